@@ -1,0 +1,1 @@
+"""PriorDrive service wing: FastAPI app, prior store (PostGIS / SQLite), imports, CLI. Imports ``model``."""
