@@ -65,3 +65,15 @@ WINDOW_SLACK_M: Final = 10.0
 # Online local prior retrieval (the paper's best): search radius in metres and maximum number of maps.
 LOCAL_SEARCH_RADIUS_M: Final = 5.0
 LOCAL_MAX_MAPS: Final = 5
+
+# OpenStreetMap highway classes that carry cars (the SD prior); the official code uses trunk ... residential
+# and the *_link classes; we add the remaining public car roads.
+DRIVABLE_HIGHWAYS: Final[frozenset[str]] = frozenset(
+    {
+        "motorway", "trunk", "primary", "secondary", "tertiary", "unclassified", "residential",
+        "motorway_link", "trunk_link", "primary_link", "secondary_link", "tertiary_link",
+        "living_street", "service", "road",
+    }
+)  # fmt: skip
+# Tags kept on SD centerlines.
+SD_TAGS: Final[tuple[str, ...]] = ("highway", "lanes", "oneway", "name")

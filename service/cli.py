@@ -1,4 +1,4 @@
-"""The ``priordrive`` command line (typer + rich). Sub-commands of each domain are registered here."""
+"""The ``priordrive`` command line (typer + rich). Domain commands live beside their domain and register here."""
 
 from __future__ import annotations
 
@@ -14,7 +14,12 @@ app = typer.Typer(
 
 
 def _register() -> None:
-    """Attach every domain's commands (kept in their own modules, imported lazily where heavy)."""
+    from service.cli_service import db_app, import_app, keys_app, serve
+
+    app.command("serve")(serve)
+    app.add_typer(db_app, name="db")
+    app.add_typer(keys_app, name="keys")
+    app.add_typer(import_app, name="import")
 
 
 _register()

@@ -1,0 +1,1 @@
+"""Readers of external map formats (OpenStreetMap, ...) into plain lon/lat records."""

@@ -1,0 +1,53 @@
+"""The FastAPI application factory."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+
+from service import problems
+from service.auth.keys import KeyCache
+from service.bodylimit import BodyLimit
+from service.deps import AppState
+from service.elements.endpoints import router as elements_router
+from service.maps.endpoints import router as maps_router
+from service.priors.endpoints import router as priors_router
+from service.settings import Settings, get_settings
+from service.store import Store, make_engine, upgrade_schema
+from service.store.engine import is_sqlite
+from service.system.endpoints import router as system_router
+from service.uploads.endpoints import router as uploads_router
+
+DESCRIPTION = """Crowd-sourced vector map priors for online HD mapping (PriorDrive).
+
+Vehicles upload their online local maps (ego frame); anyone with a key gets the fused SD / HD / local priors
+for a pose in its own ego frame (x forward, y left, metres). Errors are RFC 9457 problem+json naming the field.
+Auth: `Authorization: Bearer <key>` (roles vehicle, researcher, ops)."""
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    settings = settings or get_settings()
+    if is_sqlite(settings.db):
+        # The embedded default creates or upgrades its schema on start; PostGIS uses `priordrive db upgrade`.
+        upgrade_schema(settings.db)
+    engine = make_engine(settings.db, settings.db_pool_size)
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        yield
+        engine.dispose()
+
+    app = FastAPI(title="PriorDrive prior service", version="1", description=DESCRIPTION, lifespan=lifespan)
+    app.state.priordrive = AppState(settings, engine, Store(engine.dialect.name), KeyCache(settings.key_cache_ttl_s))
+    problems.install(app)
+    for router in (uploads_router, priors_router, elements_router, maps_router, system_router):
+        app.include_router(router)
+    app.add_middleware(BodyLimit, max_bytes=settings.limits.max_body_bytes)
+    return app
+
+
+def app_from_env() -> FastAPI:
+    """Entry point for uvicorn workers (``--factory``): settings come from PRIORDRIVE_* variables."""
+    return create_app(Settings())

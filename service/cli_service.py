@@ -1,0 +1,188 @@
+"""CLI commands of the service wing: serve, db upgrade, keys, map imports."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import NoReturn
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from service.settings import DEFAULT_DB_URL
+
+err = Console(stderr=True)
+DbOpt = typer.Option(None, "--db", help=f"SQLAlchemy URL (default: $PRIORDRIVE_DB or {DEFAULT_DB_URL})")
+
+
+def _db(url: str | None) -> str:
+    return url or os.environ.get("PRIORDRIVE_DB") or DEFAULT_DB_URL
+
+
+def fail(msg: str) -> NoReturn:
+    err.print(f"[bold red]error:[/] {msg}")
+    raise typer.Exit(2)
+
+
+def serve(
+    db: str | None = DbOpt,
+    host: str = typer.Option("127.0.0.1", help="bind address"),
+    port: int = typer.Option(8000, help="port"),
+    workers: int = typer.Option(1, min=1, help="uvicorn worker processes"),
+) -> None:
+    """Run the HTTP API (uvicorn)."""
+    import uvicorn
+
+    from service.store.engine import is_sqlite, upgrade_schema
+
+    url = _db(db)
+    os.environ["PRIORDRIVE_DB"] = url
+    if is_sqlite(url):
+        upgrade_schema(url)  # once here, so that workers do not race on it
+    uvicorn.run("service.app:app_from_env", factory=True, host=host, port=port, workers=workers,
+                log_level="warning", access_log=False)  # fmt: skip
+
+
+db_app = typer.Typer(help="Database schema.", no_args_is_help=True)
+
+
+@db_app.command("upgrade")
+def db_upgrade(db: str | None = DbOpt, revision: str = typer.Option("head")) -> None:
+    """Create or upgrade the schema (Alembic)."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from service.store import upgrade_schema
+
+    try:
+        upgrade_schema(_db(db), revision)
+    except SQLAlchemyError as exc:
+        fail(f"cannot upgrade {_db(db)}: {exc.__class__.__name__}: {str(exc).splitlines()[0]}")
+    err.print(f"schema at {revision} on {_db(db).split('@')[-1]}")
+
+
+keys_app = typer.Typer(help="API keys.", no_args_is_help=True)
+
+
+@keys_app.command("create")
+def keys_create(
+    role: str = typer.Option(..., help="vehicle | researcher | ops"),
+    vehicle_id: str | None = typer.Option(None, "--vehicle-id", help="the vehicle a vehicle key uploads as"),
+    db: str | None = DbOpt,
+) -> None:
+    """Create a key; the key is printed as the last line (it is stored only hashed)."""
+    from service.auth.keys import Role, create_key
+
+    try:
+        role_v = Role(role)
+    except ValueError:
+        fail(f"--role must be one of {', '.join(r.value for r in Role)}")
+    store, engine = _open(db)
+    from service.store import unit_of_work
+
+    try:
+        with unit_of_work(engine, write=True) as conn:
+            key, key_id = create_key(store, conn, role_v, vehicle_id)
+    except ValueError as exc:
+        fail(str(exc))
+    err.print(f"created {role_v.value} key #{key_id}" + (f" for vehicle {vehicle_id}" if vehicle_id else ""))
+    print(key)
+
+
+@keys_app.command("revoke")
+def keys_revoke(prefix: str = typer.Argument(..., help="the key's first 11 characters"), db: str | None = DbOpt) -> None:
+    """Revoke keys by prefix."""
+    from service.store import unit_of_work
+
+    store, engine = _open(db)
+    with unit_of_work(engine, write=True) as conn:
+        n = store.revoke_key(conn, prefix)
+    if not n:
+        fail(f"no key with prefix {prefix!r}")
+    err.print(f"revoked {n} key(s)")
+
+
+def _open(db: str | None):  # type: ignore[no-untyped-def]
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from service.store import Store, make_engine, upgrade_schema
+    from service.store.engine import is_sqlite
+
+    url = _db(db)
+    try:
+        if is_sqlite(url):
+            upgrade_schema(url)
+        engine = make_engine(url)
+        return Store(engine.dialect.name), engine
+    except (SQLAlchemyError, ValueError) as exc:
+        fail(f"cannot open database {url.split('@')[-1]}: {str(exc).splitlines()[0]}")
+
+
+import_app = typer.Typer(help="Import maps into the store (idempotent per source + version).", no_args_is_help=True)
+
+
+def _import(db: str | None, source: str, layer: str, version: str, load: Callable[[], list], licence: str | None) -> None:  # type: ignore[type-arg]
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from service.maps.importers import ImportError_, run_import
+    from service.store import StoreConflict
+
+    store, engine = _open(db)
+    t0 = time.perf_counter()
+    try:
+        records = load()
+        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                      TimeElapsedColumn(), console=err, transient=not sys.stderr.isatty()) as bar:  # fmt: skip
+            task = bar.add_task(f"importing {source}@{version}", total=len(records))
+            result = run_import(engine, store, source, layer, version, records, licence,
+                                progress=lambda n: bar.advance(task, n))  # fmt: skip
+    except (ImportError_, StoreConflict, OSError) as exc:
+        fail(str(exc))
+    except SQLAlchemyError as exc:
+        fail(f"database error: {str(exc).splitlines()[0]}")
+    dt = time.perf_counter() - t0
+    err.print(f"{result.status}: {result.elements} {layer} elements of {source}@{version} in {dt:.2f} s")
+
+
+def _existing(path: Path) -> Path:
+    if not path.is_file():
+        fail(f"no such file: {path}")
+    return path
+
+
+@import_app.command("osm")
+def import_osm(
+    file: Path = typer.Argument(..., help="OpenStreetMap .osm.pbf / .osm file"),
+    source: str | None = typer.Option(None, help="source name (default osm-<file stem>)"),
+    version: str | None = typer.Option(None, help="version (default: the file's SHA-256 prefix)"),
+    db: str | None = DbOpt,
+) -> None:
+    """SD road centerlines of drivable highway classes, with highway / lanes / oneway / name tags."""
+    from service.maps.importers import file_digest, osm_sd_records
+
+    path = _existing(file)
+    name = source or "osm-" + path.name.split(".")[0]
+    _import(db, name, "sd", version or file_digest(path), lambda: osm_sd_records(path),
+            "ODbL 1.0, (c) OpenStreetMap contributors")  # fmt: skip
+
+
+@import_app.command("geojson")
+def import_geojson(
+    file: Path = typer.Argument(..., help="GeoJSON FeatureCollection (WGS84), optionally .gz"),
+    layer: str = typer.Option(..., help="sd | hd"),
+    source: str = typer.Option(..., help="source name"),
+    version: str | None = typer.Option(None, help="version (default: the file's SHA-256 prefix)"),
+    licence: str | None = typer.Option(None, help="licence text stored with the version"),
+    db: str | None = DbOpt,
+) -> None:
+    """Features with a `class` property; LineString, MultiLineString and Polygon (ring) geometries."""
+    from service.maps.importers import MAP_LAYERS, file_digest, geojson_records, read_geojson
+
+    if layer not in MAP_LAYERS:
+        fail(f"--layer must be one of {', '.join(MAP_LAYERS)}")
+    path = _existing(file)
+    _import(db, source, layer, version or file_digest(path), lambda: geojson_records(read_geojson(path), layer),
+            licence)  # fmt: skip

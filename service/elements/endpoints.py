@@ -1,0 +1,99 @@
+"""GET /v1/elements: raw stored elements as a GeoJSON FeatureCollection (RFC 7946), paged by an opaque cursor."""
+
+from __future__ import annotations
+
+import base64
+import math
+from typing import Any
+
+import orjson
+from fastapi import APIRouter, Query, Request, Response
+from sqlalchemy import Connection
+
+from model.conventions import LAYERS, RING_CLASSES
+from service.auth.keys import Role
+from service.deps import Principal, ReadConn, require, state
+from service.problems import Problem
+from service.store import BBox
+from service.store.geometry import decode_lines
+
+router = APIRouter(prefix="/v1", tags=["elements"])
+GEOJSON = "application/geo+json"
+
+
+def _parse_bbox(raw: str, max_area: float) -> BBox:
+    try:
+        vals = [float(v) for v in raw.split(",")]
+    except ValueError:
+        vals = []
+    if len(vals) != 4 or not all(math.isfinite(v) for v in vals):
+        raise Problem(400, "Bad request", "bbox must be minlon,minlat,maxlon,maxlat (4 finite numbers)", field="bbox")
+    box = BBox(*vals)
+    if not (-180 <= box.minlon <= box.maxlon <= 180 and -90 <= box.minlat <= box.maxlat <= 90):
+        raise Problem(400, "Bad request", "bbox needs -180<=minlon<=maxlon<=180 and -90<=minlat<=maxlat<=90",
+                      field="bbox")  # fmt: skip
+    if box.area_deg2 > max_area:
+        raise Problem(400, "Bad request", f"bbox covers {box.area_deg2:.4g} square degrees, over the cap of "
+                      f"{max_area}", field="bbox")  # fmt: skip
+    return box
+
+
+def encode_cursor(last_id: int) -> str:
+    return base64.urlsafe_b64encode(orjson.dumps({"after": last_id})).decode().rstrip("=")
+
+
+def decode_cursor(raw: str) -> int:
+    try:
+        data = orjson.loads(base64.urlsafe_b64decode(raw + "=" * (-len(raw) % 4)))
+        after = int(data["after"])
+    except (ValueError, KeyError, TypeError, orjson.JSONDecodeError):
+        raise Problem(400, "Bad request", "cursor is not one this server issued", field="cursor") from None
+    return after
+
+
+def _geometry(cls: str, coords: list[list[float]]) -> dict[str, Any]:
+    if cls in RING_CLASSES and len(coords) >= 4 and coords[0] == coords[-1]:
+        return {"type": "Polygon", "coordinates": [coords]}
+    return {"type": "LineString", "coordinates": coords}
+
+
+@router.get("/elements", summary="Raw elements in a bbox as GeoJSON", response_class=Response,
+            responses={200: {"content": {GEOJSON: {}}}})  # fmt: skip
+def get_elements(
+    request: Request,
+    bbox: str = Query(description="minlon,minlat,maxlon,maxlat (WGS84)"),
+    layer: str | None = Query(None, description="sd | hd | local"),
+    limit: int | None = Query(None, description="features per page (default 100, max 10000)"),
+    cursor: str | None = Query(None, description="the `next` cursor of the previous page"),
+    _principal: Principal = require(Role.RESEARCHER, Role.OPS),
+    conn: Connection = ReadConn,
+) -> Response:
+    st = state(request)
+    lim = st.settings.limits
+    box = _parse_bbox(bbox, lim.elements_max_bbox_deg2)
+    if layer is not None and layer not in LAYERS:
+        raise Problem(422, "Invalid request", f"layer must be one of {', '.join(LAYERS)}", field="layer")
+    n = lim.elements_default_limit if limit is None else limit
+    if not 1 <= n <= lim.elements_max_limit:
+        raise Problem(422, "Invalid request", f"limit must be in [1, {lim.elements_max_limit}]", field="limit")
+    after = decode_cursor(cursor) if cursor else 0
+    rows = st.store.list_elements(conn, box, layer, after, n + 1)
+    more = len(rows) > n
+    rows = rows[:n]
+    features = []
+    for row, coords in zip(rows, decode_lines([r.wkb for r in rows]), strict=True):
+        props: dict[str, Any] = {"layer": row.layer, "class": row.cls}
+        if row.score is not None:
+            props["score"] = row.score
+        if row.source is not None:
+            props["source"], props["version"] = row.source, row.version
+        if row.upload_pk is not None:
+            props["upload_pk"] = row.upload_pk
+        if row.attributes:
+            props["attributes"] = row.attributes
+        features.append({"type": "Feature", "id": row.id, "geometry": _geometry(row.cls, coords.tolist()),
+                         "properties": props})  # fmt: skip
+    body: dict[str, Any] = {"type": "FeatureCollection", "features": features, "numberReturned": len(features)}
+    if more:
+        body["next"] = encode_cursor(rows[-1].id)
+    return Response(orjson.dumps(body), media_type=GEOJSON)

@@ -1,0 +1,124 @@
+"""Map imports: files -> ``NewElement`` records -> one transaction through the store.
+
+Idempotent per (source, version): re-importing the same content is a no-op, other content under an existing
+version is refused. HD formats (Argoverse 2, Lanelet2) plug in here as further readers yielding records.
+"""
+
+from __future__ import annotations
+
+import gzip
+import hashlib
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import orjson
+from sqlalchemy import Engine
+
+from model.conventions import CENTERLINE, HD_CLASSES, LAYER_HD, LAYER_SD, RING_CLASSES, SD_CLASSES
+from model.sources.osm_sd import read_sd_roads
+from service.store import NewElement, Store, unit_of_work
+from service.store.records import ImportResult
+
+MAP_LAYERS = (LAYER_SD, LAYER_HD)
+_LAYER_CLASSES = {LAYER_SD: SD_CLASSES, LAYER_HD: HD_CLASSES}
+
+
+class ImportError_(ValueError):
+    """A map file that cannot be imported; the message names the feature and field."""
+
+
+def file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:16]
+
+
+def _coords(raw: Any, where: str) -> np.ndarray:
+    try:
+        arr = np.asarray(raw, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ImportError_(f"{where}: coordinates must be numbers") from None
+    if arr.ndim != 2 or arr.shape[1] < 2 or len(arr) < 2:
+        raise ImportError_(f"{where}: need at least 2 positions of [lon, lat]")
+    arr = arr[:, :2]
+    if not np.isfinite(arr).all():
+        raise ImportError_(f"{where}: non-finite coordinate")
+    if (np.abs(arr[:, 0]) > 180).any() or (np.abs(arr[:, 1]) > 90).any():
+        raise ImportError_(f"{where}: longitude/latitude out of range")
+    return arr
+
+
+def geojson_records(data: Any, layer: str) -> list[NewElement]:
+    """Features with a ``class`` property; LineString, MultiLineString, Polygon (exterior ring) geometries."""
+    if layer not in MAP_LAYERS:
+        raise ImportError_(f"layer must be one of {', '.join(MAP_LAYERS)}")
+    if not isinstance(data, dict) or data.get("type") != "FeatureCollection" or not isinstance(
+        data.get("features"), list
+    ):
+        raise ImportError_("not a GeoJSON FeatureCollection (need type and features)")
+    allowed = _LAYER_CLASSES[layer]
+    out: list[NewElement] = []
+    for i, feat in enumerate(data["features"]):
+        where = f"features[{i}]"
+        if not isinstance(feat, dict) or not isinstance(feat.get("geometry"), dict):
+            raise ImportError_(f"{where}: not a Feature with a geometry")
+        props = feat.get("properties") or {}
+        cls = props.get("class")
+        if cls not in allowed:
+            raise ImportError_(f"{where}.properties.class: {cls!r} is not a {layer} class ({', '.join(allowed)})")
+        attrs = {k: v for k, v in props.items() if k != "class"} or None
+        geom = feat["geometry"]
+        kind, coords = geom.get("type"), geom.get("coordinates")
+        if kind == "LineString":
+            lines = [_coords(coords, f"{where}.geometry")]
+        elif kind == "MultiLineString" and isinstance(coords, list):
+            lines = [_coords(c, f"{where}.geometry[{j}]") for j, c in enumerate(coords)]
+        elif kind == "Polygon" and isinstance(coords, list) and coords:
+            ring = _coords(coords[0], f"{where}.geometry exterior ring")
+            if len(ring) < 4 or not np.array_equal(ring[0], ring[-1]):
+                raise ImportError_(f"{where}.geometry: a polygon ring needs >= 4 positions, first = last")
+            lines = [ring]
+        else:
+            raise ImportError_(f"{where}.geometry.type: {kind!r} not supported (LineString, MultiLineString, Polygon)")
+        for line in lines:
+            if cls in RING_CLASSES and not np.array_equal(line[0], line[-1]):
+                line = np.concatenate([line, line[:1]])
+            out.append(NewElement(cls, line, None, attrs))
+    return out
+
+
+def read_geojson(path: Path) -> Any:
+    raw = gzip.decompress(path.read_bytes()) if path.suffix == ".gz" else path.read_bytes()
+    try:
+        return orjson.loads(raw)
+    except orjson.JSONDecodeError as exc:
+        raise ImportError_(f"{path}: malformed JSON ({exc})") from None
+
+
+def osm_sd_records(path: Path) -> list[NewElement]:
+    return [NewElement(CENTERLINE, r.lonlat, None, {"osm_id": r.osm_id, **r.tags}) for r in read_sd_roads(path)]
+
+
+def run_import(
+    engine: Engine,
+    store: Store,
+    source: str,
+    layer: str,
+    version: str,
+    records: Iterable[NewElement],
+    licence: str | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> ImportResult:
+    recs = list(records)
+    if not recs:
+        raise ImportError_("nothing to import: no elements found")
+    if not (1 <= len(source) <= 64) or not all(c.isalnum() or c in "._-" for c in source):
+        raise ImportError_("source must be 1-64 characters of letters, digits, '.', '_' or '-'")
+    if not (1 <= len(version) <= 64):
+        raise ImportError_("version must be 1-64 characters")
+    with unit_of_work(engine, write=True) as conn:
+        return store.import_map(conn, source, layer, version, recs, licence, progress)

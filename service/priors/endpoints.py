@@ -1,0 +1,75 @@
+from __future__ import annotations
+
+from fastapi import APIRouter, Query, Request, Response
+from sqlalchemy import Connection
+
+from model.conventions import LAYERS, Window
+from model.geometry import Pose
+from service.auth.keys import Role
+from service.deps import Principal, ReadConn, require, state
+from service.priors.schemas import PriorsOut
+from service.priors.service import PriorQuery, fused_priors
+from service.problems import FastJSON, Problem
+from service.settings import Limits
+
+router = APIRouter(prefix="/v1", tags=["priors"])
+
+
+def _bounded(name: str, value: float, lo: float, hi: float) -> None:
+    if not lo <= value <= hi:
+        raise Problem(422, "Invalid request", f"{name} must be in [{lo}, {hi}], got {value}", field=name)
+
+
+def _parse_layers(raw: str) -> frozenset[str]:
+    names = [p.strip() for p in raw.split(",") if p.strip()]
+    unknown = [n for n in names if n not in LAYERS]
+    if unknown or not names:
+        raise Problem(422, "Invalid request", f"layers must be a comma list of {', '.join(LAYERS)}; got {raw!r}",
+                      field="layers")  # fmt: skip
+    return frozenset(names)
+
+
+def build_query(
+    limits: Limits, lat: float, lon: float, yaw: float, layers: str, range_x: float | None, range_y: float | None,
+    search_radius: float | None, max_local: int | None, points: int | None, max_age_s: float | None,
+    trip_id: str | None,
+) -> PriorQuery:  # fmt: skip
+    range_x = limits.default_range_x_m if range_x is None else range_x
+    range_y = limits.default_range_y_m if range_y is None else range_y
+    search_radius = limits.default_search_radius_m if search_radius is None else search_radius
+    max_local = limits.default_max_local if max_local is None else max_local
+    points = limits.default_points if points is None else points
+    _bounded("range_x", range_x, 1.0, limits.max_range_x_m)
+    _bounded("range_y", range_y, 1.0, limits.max_range_y_m)
+    _bounded("search_radius", search_radius, 0.0, limits.max_search_radius_m)
+    _bounded("max_local", max_local, 0, limits.max_max_local)
+    _bounded("points", points, limits.min_points, limits.max_points)
+    if max_age_s is not None:
+        _bounded("max_age_s", max_age_s, 0.0, 1e10)
+    return PriorQuery(
+        Pose(lat, lon, yaw), Window(range_x, range_y), _parse_layers(layers), points, search_radius, max_local,
+        trip_id, max_age_s,
+    )  # fmt: skip
+
+
+@router.get("/priors", response_model=PriorsOut, summary="Fused SD / HD / local priors in the ego frame of a pose")
+def get_priors(
+    request: Request,
+    lat: float = Query(ge=-90, le=90, allow_inf_nan=False, description="WGS84 latitude, degrees"),
+    lon: float = Query(ge=-180, le=180, allow_inf_nan=False, description="WGS84 longitude, degrees"),
+    yaw: float = Query(allow_inf_nan=False, description="radians, ENU (0 = east, counter-clockwise)"),
+    layers: str = Query(",".join(LAYERS), description="comma list of sd, hd, local"),
+    range_x: float | None = Query(None, allow_inf_nan=False, description="half-range forward, metres (default 30)"),
+    range_y: float | None = Query(None, allow_inf_nan=False, description="half-range left, metres (default 15)"),
+    search_radius: float | None = Query(None, allow_inf_nan=False, description="local prior radius, m (default 5)"),
+    max_local: int | None = Query(None, description="at most this many local prior maps (default 5)"),
+    points: int | None = Query(None, description="points per element (default 20)"),
+    max_age_s: float | None = Query(None, allow_inf_nan=False, description="ignore uploads older than this"),
+    trip_id: str | None = Query(None, max_length=64, description="the caller's trip, for local prior ordering"),
+    _principal: Principal = require(Role.VEHICLE, Role.RESEARCHER, Role.OPS),
+    conn: Connection = ReadConn,
+) -> Response:
+    st = state(request)
+    q = build_query(st.settings.limits, lat, lon, yaw, layers, range_x, range_y, search_radius, max_local, points,
+                    max_age_s, trip_id)  # fmt: skip
+    return FastJSON(fused_priors(st.store, conn, q))

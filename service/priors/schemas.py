@@ -1,0 +1,58 @@
+"""Wire schemas of GET /v1/priors (documentation of the response; the hot path builds dicts directly)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel
+
+from service.wire import AnyClass, HdClass, Point2, Pose
+
+
+class Frame(BaseModel):
+    x: str = "forward"
+    y: str = "left"
+    range_x: float
+    range_y: float
+    points: int
+
+
+class SdElement(BaseModel):
+    model_config = {"populate_by_name": True}
+    cls: AnyClass
+    points: list[Point2]
+    source: str
+    version: str
+    attributes: dict[str, Any] | None = None
+
+
+class HdElement(SdElement):
+    pass
+
+
+class LocalElement(BaseModel):
+    cls: HdClass
+    points: list[Point2]
+    score: float | None = None
+
+
+class LocalMap(BaseModel):
+    upload_id: str
+    vehicle_id: str
+    trip_id: str
+    model: str
+    distance_m: float
+    age_s: float
+    elements: list[LocalElement]
+
+
+class Layers(BaseModel):
+    sd: list[SdElement] = []
+    hd: list[HdElement] = []
+    local: list[LocalMap] = []
+
+
+class PriorsOut(BaseModel):
+    pose: Pose
+    frame: Frame
+    layers: Layers

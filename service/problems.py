@@ -1,0 +1,122 @@
+"""RFC 9457 problem+json errors. Every 4xx/5xx the API sends has this shape and names the field at fault."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import orjson
+from fastapi import FastAPI, HTTPException, Request
+from fastapi.exceptions import RequestValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.responses import Response
+
+PROBLEM_TYPE_BASE = "https://priordrive.dev/problems/"
+MEDIA_TYPE = "application/problem+json"
+
+
+class Problem(HTTPException):
+    """An error answered as problem+json. ``field`` is a JSON pointer (body) or a parameter name (query)."""
+
+    def __init__(
+        self,
+        status: int,
+        title: str,
+        detail: str,
+        field: str | None = None,
+        kind: str | None = None,
+        headers: dict[str, str] | None = None,
+    ) -> None:
+        super().__init__(status, detail, headers)
+        self.status = status
+        self.title = title
+        self.detail = detail
+        self.field = field
+        self.kind = kind or title.lower().replace(" ", "-")
+        self.headers = headers
+
+
+class FastJSON(Response):
+    media_type = "application/json"
+
+    def render(self, content: Any) -> bytes:
+        return orjson.dumps(content, option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+def problem_response(
+    status: int,
+    title: str,
+    detail: str,
+    kind: str,
+    errors: list[dict[str, str]] | None = None,
+    instance: str | None = None,
+    headers: dict[str, str] | None = None,
+) -> Response:
+    body: dict[str, Any] = {"type": PROBLEM_TYPE_BASE + kind, "title": title, "status": status, "detail": detail}
+    if instance:
+        body["instance"] = instance
+    if errors:
+        body["errors"] = errors
+        body["field"] = errors[0]["field"]
+    return Response(orjson.dumps(body), status_code=status, media_type=MEDIA_TYPE, headers=headers)
+
+
+def _pointer(loc: tuple[Any, ...]) -> tuple[str, str]:
+    """FastAPI error location -> (JSON pointer or parameter name, where)."""
+    where = str(loc[0]) if loc else "body"
+    rest = [str(p) for p in loc[1:]]
+    if where == "body":
+        return "/" + "/".join(rest) if rest else "/", where
+    return ".".join(rest) if rest else where, where
+
+
+_STATUS_TITLES = {
+    400: "Bad request", 401: "Unauthorized", 403: "Forbidden", 404: "Not found", 405: "Method not allowed",
+    409: "Conflict", 413: "Payload too large", 415: "Unsupported media type", 422: "Unprocessable content",
+    429: "Too many requests", 503: "Service unavailable",
+}  # fmt: skip
+
+
+def install(app: FastAPI) -> None:
+    @app.exception_handler(Problem)
+    async def _problem(request: Request, exc: Problem) -> Response:
+        errors = [{"field": exc.field, "message": exc.detail}] if exc.field else None
+        return problem_response(
+            exc.status, exc.title, exc.detail, exc.kind, errors, request.url.path, headers=exc.headers
+        )
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError) -> Response:
+        errors = []
+        malformed = False
+        for err in exc.errors():
+            field, where = _pointer(tuple(err.get("loc", ())))
+            if err.get("type") == "json_invalid":
+                malformed = True
+                ctx = err.get("ctx") or {}
+                msg = f"malformed JSON: {ctx.get('error', err.get('msg'))}"
+                errors.append({"field": "/", "message": msg})
+                continue
+            errors.append({"field": field, "in": where, "message": str(err.get("msg"))})
+        status = 400 if malformed else 422
+        first = errors[0] if errors else {"field": "/", "message": "invalid request"}
+        detail = f"{first['field']}: {first['message']}"
+        if len(errors) > 1:
+            detail += f" (and {len(errors) - 1} more)"
+        title = "Malformed request body" if malformed else "Invalid request"
+        return problem_response(status, title, detail, "malformed-json" if malformed else "validation", errors,
+                                request.url.path)  # fmt: skip
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> Response:
+        title = _STATUS_TITLES.get(exc.status_code, "Error")
+        detail = exc.detail if isinstance(exc.detail, str) else title
+        return problem_response(exc.status_code, title, detail, title.lower().replace(" ", "-"),
+                                instance=request.url.path, headers=getattr(exc, "headers", None))  # fmt: skip
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception) -> Response:
+        # Never leak a traceback; the server log has it.
+        logging.getLogger("priordrive").error("unhandled error on %s: %r", request.url.path, exc)
+        return problem_response(500, "Internal server error", "unexpected error; see the server log", "internal",
+                                instance=request.url.path)  # fmt: skip

@@ -1,0 +1,104 @@
+"""Plain records passed in and out of the store (geometry as (N, 2) lon/lat float64 arrays)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from datetime import datetime
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+LonLat = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class NewElement:
+    cls: str
+    lonlat: LonLat
+    score: float | None = None
+    attributes: dict[str, Any] | None = None
+
+
+@dataclass(frozen=True)
+class NewUpload:
+    upload_id: str
+    vehicle_id: str
+    trip_id: str
+    ts: datetime
+    lat: float
+    lon: float
+    yaw: float
+    model: str
+    body_hash: str
+    elements: list[NewElement]
+
+
+@dataclass(frozen=True)
+class UploadRow:
+    pk: int
+    upload_id: str
+    vehicle_id: str
+    trip_id: str
+    ts: datetime
+    lat: float
+    lon: float
+    yaw: float
+    model: str
+    received_at: datetime
+    body_hash: str
+    element_count: int
+
+
+@dataclass(frozen=True)
+class ElementRow:
+    id: int
+    layer: str
+    cls: str
+    wkb: bytes
+    score: float | None
+    attributes: dict[str, Any] | None
+    upload_pk: int | None = None
+    source: str | None = None
+    version: str | None = None
+
+
+@dataclass(frozen=True)
+class KeyRow:
+    id: int
+    role: str
+    vehicle_id: str | None
+    revoked: bool
+
+
+@dataclass(frozen=True)
+class ImportResult:
+    source: str
+    version: str
+    layer: str
+    elements: int
+    status: str  # "imported" | "unchanged"
+    version_id: int
+
+
+@dataclass(frozen=True)
+class BBox:
+    minlon: float
+    minlat: float
+    maxlon: float
+    maxlat: float
+
+    @property
+    def area_deg2(self) -> float:
+        return (self.maxlon - self.minlon) * (self.maxlat - self.minlat)
+
+
+@dataclass
+class UploadOutcome:
+    row: UploadRow
+    created: bool
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class StoreConflict(Exception):
+    """The same idempotency key (upload id, or source + version) with different content."""

@@ -1,0 +1,378 @@
+"""The prior store: one interface over PostGIS and embedded SQLite.
+
+Every method takes the caller's ``Connection`` (its unit of work), so an upload and all its elements, or an
+import and all its elements, commit or roll back together. Hot paths are hand-written SQL; the two dialects
+differ only in how the bounding-box index is used (PostGIS ``&&`` on a GiST index, SQLite R*Tree tables).
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable, Iterable, Sequence
+from datetime import UTC, datetime
+from typing import Any
+
+import orjson
+from sqlalchemy import Connection, bindparam, text
+
+from service.store.geometry import encode_lines, morton_order
+from service.store.records import (
+    BBox,
+    ElementRow,
+    ImportResult,
+    KeyRow,
+    NewElement,
+    NewUpload,
+    StoreConflict,
+    UploadOutcome,
+    UploadRow,
+)
+
+_UPLOAD_COLS = (
+    "id, upload_id, vehicle_id, trip_id, ts, lat, lon, yaw, model, received_at, body_hash, element_count"
+)
+_CHUNK = 5000
+
+
+def _now() -> datetime:
+    return datetime.now(UTC)
+
+
+def _aware(value: datetime | str) -> datetime:
+    # SQLite keeps ISO strings (see Store._ts); everything stored is UTC.
+    dt = datetime.fromisoformat(value) if isinstance(value, str) else value
+    return dt if dt.tzinfo is not None else dt.replace(tzinfo=UTC)
+
+
+def _upload_row(r: Any) -> UploadRow:
+    return UploadRow(
+        pk=int(r.id),
+        upload_id=r.upload_id,
+        vehicle_id=r.vehicle_id,
+        trip_id=r.trip_id,
+        ts=_aware(r.ts),
+        lat=float(r.lat),
+        lon=float(r.lon),
+        yaw=float(r.yaw),
+        model=r.model,
+        received_at=_aware(r.received_at),
+        body_hash=r.body_hash,
+        element_count=int(r.element_count),
+    )
+
+
+def _attrs(value: Any) -> dict[str, Any] | None:
+    if value is None or isinstance(value, dict):
+        return value
+    return orjson.loads(value)  # type: ignore[no-any-return]
+
+
+class Store:
+    """Repository for keys, uploads, map sources/versions and elements."""
+
+    def __init__(self, dialect: str) -> None:
+        if dialect not in ("postgresql", "sqlite"):
+            raise ValueError(f"unsupported database dialect: {dialect}")
+        self.pg = dialect == "postgresql"
+
+    def _ts(self, dt: datetime | None) -> datetime | str | None:
+        """Bind value of a timestamp: native on PostGIS; fixed-width UTC ISO text on SQLite (sorts as time)."""
+        if dt is None or self.pg:
+            return dt
+        return dt.astimezone(UTC).isoformat(timespec="microseconds")
+
+    # ---- spatial SQL fragments -------------------------------------------------------------------
+    def _bbox_join(self, table: str, alias: str) -> tuple[str, str]:
+        """(FROM clause, WHERE clause) selecting rows of ``table`` whose bbox meets :minlon..:maxlat."""
+        if self.pg:
+            col = "geom" if table == "elements" else "pose"
+            return (
+                f"{table} {alias}",
+                f"{alias}.{col} && ST_MakeEnvelope(:minlon, :minlat, :maxlon, :maxlat, 4326)",
+            )
+        return (
+            f"{table}_rtree r JOIN {table} {alias} ON {alias}.id = r.id",
+            "r.maxx >= :minlon AND r.minx <= :maxlon AND r.maxy >= :minlat AND r.miny <= :maxlat",
+        )
+
+    def _geom_out(self, alias: str) -> str:
+        return f"ST_AsBinary({alias}.geom)" if self.pg else f"{alias}.geom"
+
+    # ---- keys ------------------------------------------------------------------------------------
+    def add_key(self, conn: Connection, key_hash: str, prefix: str, role: str, vehicle_id: str | None) -> int:
+        row = conn.execute(
+            text(
+                "INSERT INTO api_keys (key_hash, prefix, role, vehicle_id, created_at, revoked) "
+                "VALUES (:h, :p, :r, :v, :t, false) RETURNING id"
+            ),
+            {"h": key_hash, "p": prefix, "r": role, "v": vehicle_id, "t": self._ts(_now())},
+        ).one()
+        return int(row.id)
+
+    def find_key(self, conn: Connection, key_hash: str) -> KeyRow | None:
+        r = conn.execute(
+            text("SELECT id, role, vehicle_id, revoked FROM api_keys WHERE key_hash = :h"), {"h": key_hash}
+        ).first()
+        return None if r is None else KeyRow(int(r.id), r.role, r.vehicle_id, bool(r.revoked))
+
+    def revoke_key(self, conn: Connection, prefix: str) -> int:
+        return conn.execute(text("UPDATE api_keys SET revoked = true WHERE prefix = :p"), {"p": prefix}).rowcount
+
+    # ---- uploads ---------------------------------------------------------------------------------
+    def put_upload(self, conn: Connection, up: NewUpload) -> UploadOutcome:
+        """Store an upload and its elements once. Same id + same body: the stored row; other body: conflict."""
+        pose = "ST_SetSRID(ST_MakePoint(:lon, :lat), 4326)" if self.pg else "NULL"
+        received = _now()
+        row = conn.execute(
+            text(
+                "INSERT INTO uploads (upload_id, vehicle_id, trip_id, ts, lat, lon, yaw, pose, model, "
+                "received_at, body_hash, element_count) VALUES (:upload_id, :vehicle_id, :trip_id, :ts, :lat, "
+                f":lon, :yaw, {pose}, :model, :received_at, :body_hash, :n) "
+                "ON CONFLICT (upload_id) DO NOTHING RETURNING id"
+            ),
+            {
+                "upload_id": up.upload_id,
+                "vehicle_id": up.vehicle_id,
+                "trip_id": up.trip_id,
+                "ts": self._ts(up.ts),
+                "lat": up.lat,
+                "lon": up.lon,
+                "yaw": up.yaw,
+                "model": up.model,
+                "received_at": self._ts(received),
+                "body_hash": up.body_hash,
+                "n": len(up.elements),
+            },
+        ).first()
+        if row is None:
+            existing = self.get_upload(conn, up.upload_id)
+            if existing is None:  # deleted between the two statements; let the client retry
+                raise StoreConflict(f"upload {up.upload_id!r} is being written concurrently")
+            if existing.body_hash != up.body_hash:
+                raise StoreConflict(f"upload_id {up.upload_id!r} exists with a different body")
+            return UploadOutcome(existing, created=False)
+        pk = int(row.id)
+        if not self.pg:
+            conn.execute(
+                text("INSERT INTO uploads_rtree (id, minx, maxx, miny, maxy) VALUES (:id, :x, :x, :y, :y)"),
+                {"id": pk, "x": up.lon, "y": up.lat},
+            )
+        self._insert_elements(conn, "local", up.elements, upload_pk=pk, version_id=None)
+        stored = UploadRow(
+            pk, up.upload_id, up.vehicle_id, up.trip_id, up.ts, up.lat, up.lon, up.yaw, up.model,
+            received, up.body_hash, len(up.elements),
+        )  # fmt: skip
+        return UploadOutcome(stored, created=True)
+
+    def get_upload(self, conn: Connection, upload_id: str) -> UploadRow | None:
+        r = conn.execute(
+            text(f"SELECT {_UPLOAD_COLS} FROM uploads WHERE upload_id = :u"), {"u": upload_id}
+        ).first()
+        return None if r is None else _upload_row(r)
+
+    def nearby_uploads(
+        self,
+        conn: Connection,
+        box: BBox,
+        lon: float,
+        lat: float,
+        lon_scale: float,
+        trip_id: str | None,
+        min_ts: datetime | None,
+        limit: int,
+    ) -> tuple[list[UploadRow], list[UploadRow]]:
+        """Candidates in ``box``: (other trips by approximate distance, same trip latest first).
+
+        ``lon_scale`` = metres per degree of longitude / metres per degree of latitude at the query, so the
+        SQL ordering is by (nearly) metric distance; callers re-rank exactly.
+        """
+        frm, where = self._bbox_join("uploads", "u")
+        params: dict[str, Any] = {
+            "minlon": box.minlon, "minlat": box.minlat, "maxlon": box.maxlon, "maxlat": box.maxlat,
+            "lon": lon, "lat": lat, "k": lon_scale**2, "n": limit, "trip": trip_id or "", "min_ts": self._ts(min_ts),
+        }  # fmt: skip
+        age = " AND u.ts >= :min_ts" if min_ts is not None else ""
+        cols = ", ".join(f"u.{c.strip()}" for c in _UPLOAD_COLS.split(","))
+        dist = "(u.lon - :lon) * (u.lon - :lon) * :k + (u.lat - :lat) * (u.lat - :lat)"
+        others = conn.execute(
+            text(f"SELECT {cols} FROM {frm} WHERE {where}{age} AND u.trip_id <> :trip ORDER BY {dist} LIMIT :n"),
+            params,
+        ).all()
+        same: Sequence[Any] = []
+        if trip_id:
+            same = conn.execute(
+                text(f"SELECT {cols} FROM {frm} WHERE {where}{age} AND u.trip_id = :trip ORDER BY u.ts DESC LIMIT :n"),
+                params,
+            ).all()
+        return [_upload_row(r) for r in others], [_upload_row(r) for r in same]
+
+    def upload_elements(self, conn: Connection, upload_pks: Sequence[int]) -> list[ElementRow]:
+        if not upload_pks:
+            return []
+        stmt = text(
+            f"SELECT e.id, e.cls, {self._geom_out('e')} AS wkb, e.score, e.upload_pk FROM elements e "
+            "WHERE e.upload_pk IN :pks ORDER BY e.id"
+        ).bindparams(bindparam("pks", expanding=True))
+        rows = conn.execute(stmt, {"pks": list(upload_pks)}).all()
+        return [ElementRow(int(r.id), "local", r.cls, bytes(r.wkb), r.score, None, int(r.upload_pk)) for r in rows]
+
+    # ---- map sources -----------------------------------------------------------------------------
+    def import_map(
+        self,
+        conn: Connection,
+        source: str,
+        layer: str,
+        version: str,
+        records: Sequence[NewElement],
+        licence: str | None = None,
+        progress: Callable[[int], None] | None = None,
+    ) -> ImportResult:
+        """Import one version of a map source; idempotent per (source, version), which is immutable."""
+        digest = content_hash(records)
+        src = conn.execute(text("SELECT id, layer FROM map_sources WHERE name = :n"), {"n": source}).first()
+        if src is None:
+            src_id = int(
+                conn.execute(
+                    text("INSERT INTO map_sources (name, layer, created_at) VALUES (:n, :l, :t) RETURNING id"),
+                    {"n": source, "l": layer, "t": self._ts(_now())},
+                ).one().id
+            )
+        elif src.layer != layer:
+            raise StoreConflict(f"source {source!r} holds layer {src.layer!r}, not {layer!r}")
+        else:
+            src_id = int(src.id)
+        ver = conn.execute(
+            text("SELECT id, content_hash, element_count FROM map_versions WHERE source_id = :s AND version = :v"),
+            {"s": src_id, "v": version},
+        ).first()
+        if ver is not None:
+            if ver.content_hash != digest:
+                raise StoreConflict(f"{source} version {version!r} exists with different content")
+            return ImportResult(source, version, layer, int(ver.element_count), "unchanged", int(ver.id))
+        ver_id = int(
+            conn.execute(
+                text(
+                    "INSERT INTO map_versions (source_id, version, imported_at, element_count, content_hash, licence) "
+                    "VALUES (:s, :v, :t, :n, :h, :lic) RETURNING id"
+                ),
+                {"s": src_id, "v": version, "t": self._ts(_now()), "n": len(records), "h": digest, "lic": licence},
+            ).one().id
+        )
+        self._insert_elements(conn, layer, records, upload_pk=None, version_id=ver_id, progress=progress)
+        conn.execute(text("UPDATE map_sources SET latest_version_id = :v WHERE id = :s"), {"v": ver_id, "s": src_id})
+        return ImportResult(source, version, layer, len(records), "imported", ver_id)
+
+    def list_sources(self, conn: Connection) -> list[dict[str, Any]]:
+        rows = conn.execute(
+            text(
+                "SELECT s.name, s.layer, v.version, v.element_count, v.imported_at FROM map_sources s "
+                "LEFT JOIN map_versions v ON v.id = s.latest_version_id ORDER BY s.name"
+            )
+        ).all()
+        return [dict(r._mapping) for r in rows]
+
+    # ---- elements --------------------------------------------------------------------------------
+    def _insert_elements(
+        self,
+        conn: Connection,
+        layer: str,
+        records: Sequence[NewElement],
+        upload_pk: int | None,
+        version_id: int | None,
+        progress: Callable[[int], None] | None = None,
+    ) -> None:
+        if not records:
+            return
+        wkbs, bounds = encode_lines([r.lonlat for r in records])
+        # Imports are written in Z-order so that a window's elements sit on few pages.
+        order = morton_order(bounds) if version_id is not None else range(len(records))
+        geom = "ST_GeomFromWKB(:wkb, 4326)" if self.pg else ":wkb"
+        attrs = "CAST(:attributes AS jsonb)" if self.pg else ":attributes"
+        stmt = text(
+            "INSERT INTO elements (layer, cls, geom, minx, miny, maxx, maxy, score, attributes, upload_pk, "
+            f"version_id) VALUES (:layer, :cls, {geom}, :minx, :miny, :maxx, :maxy, :score, {attrs}, :upload_pk, "
+            ":version_id)"
+        )
+        batch: list[dict[str, Any]] = []
+        for i in order:
+            r, b = records[i], bounds[i]
+            batch.append(
+                {
+                    "layer": layer, "cls": r.cls, "wkb": wkbs[i],
+                    "minx": float(b[0]), "miny": float(b[1]), "maxx": float(b[2]), "maxy": float(b[3]),
+                    "score": r.score,
+                    "attributes": None if r.attributes is None else orjson.dumps(r.attributes).decode(),
+                    "upload_pk": upload_pk, "version_id": version_id,
+                }
+            )  # fmt: skip
+            if len(batch) >= _CHUNK:
+                conn.execute(stmt, batch)
+                if progress:
+                    progress(len(batch))
+                batch = []
+        if batch:
+            conn.execute(stmt, batch)
+            if progress:
+                progress(len(batch))
+        if not self.pg:
+            owner = "upload_pk = :o" if upload_pk is not None else "version_id = :o"
+            conn.execute(
+                text(f"INSERT INTO elements_rtree SELECT id, minx, maxx, miny, maxy FROM elements WHERE {owner}"),
+                {"o": upload_pk if upload_pk is not None else version_id},
+            )
+
+    def map_elements(self, conn: Connection, box: BBox, layers: Iterable[str]) -> list[ElementRow]:
+        """Imported elements of the latest version of each source whose bbox meets ``box``."""
+        layers = list(layers)
+        if not layers:
+            return []
+        frm, where = self._bbox_join("elements", "e")
+        stmt = text(
+            f"SELECT e.id, e.layer, e.cls, {self._geom_out('e')} AS wkb, e.score, e.attributes, s.name AS source, "
+            f"v.version FROM {frm} JOIN map_versions v ON v.id = e.version_id "
+            f"JOIN map_sources s ON s.latest_version_id = v.id WHERE {where} AND e.layer IN :layers"
+        ).bindparams(bindparam("layers", expanding=True))
+        rows = conn.execute(stmt, {**_box(box), "layers": layers}).all()
+        return [
+            ElementRow(int(r.id), r.layer, r.cls, bytes(r.wkb), r.score, _attrs(r.attributes), None, r.source, r.version)
+            for r in rows
+        ]
+
+    def list_elements(
+        self, conn: Connection, box: BBox, layer: str | None, after_id: int, limit: int
+    ) -> list[ElementRow]:
+        """Raw elements meeting ``box`` (map layers: latest versions only), by id, after ``after_id``."""
+        frm, where = self._bbox_join("elements", "e")
+        layer_sql = " AND e.layer = :layer" if layer else ""
+        stmt = text(
+            f"SELECT e.id, e.layer, e.cls, {self._geom_out('e')} AS wkb, e.score, e.attributes, e.upload_pk, "
+            f"s.name AS source, v.version FROM {frm} LEFT JOIN map_versions v ON v.id = e.version_id "
+            f"LEFT JOIN map_sources s ON s.id = v.source_id WHERE {where}{layer_sql} AND e.id > :after "
+            "AND (e.upload_pk IS NOT NULL OR s.latest_version_id = v.id) ORDER BY e.id LIMIT :lim"
+        )
+        rows = conn.execute(stmt, {**_box(box), "layer": layer, "after": after_id, "lim": limit}).all()
+        return [
+            ElementRow(
+                int(r.id), r.layer, r.cls, bytes(r.wkb), r.score, _attrs(r.attributes),
+                None if r.upload_pk is None else int(r.upload_pk), r.source, r.version,
+            )  # fmt: skip
+            for r in rows
+        ]
+
+    def counts(self, conn: Connection) -> dict[str, int]:
+        rows = conn.execute(text("SELECT layer, COUNT(*) AS n FROM elements GROUP BY layer")).all()
+        return {r.layer: int(r.n) for r in rows}
+
+
+def _box(box: BBox) -> dict[str, float]:
+    return {"minlon": box.minlon, "minlat": box.minlat, "maxlon": box.maxlon, "maxlat": box.maxlat}
+
+
+def content_hash(records: Sequence[NewElement]) -> str:
+    h = hashlib.sha256()
+    for r in records:
+        h.update(r.cls.encode())
+        h.update(r.lonlat.astype("<f8").tobytes())
+        h.update(orjson.dumps(r.attributes, option=orjson.OPT_SORT_KEYS))
+        h.update(b"" if r.score is None else repr(float(r.score)).encode())
+    return h.hexdigest()

@@ -1,0 +1,114 @@
+"""Table definitions shared by both backends (PostGIS and embedded SQLite).
+
+Geometry is EPSG:4326. On PostGIS ``geom`` is a GeoAlchemy2 geometry with a GiST index; on SQLite it is WKB in
+a blob, and R*Tree virtual tables (``elements_rtree``, ``uploads_rtree``, created by the migration) index the
+bounding boxes kept in ``minx..maxy``. Exact geometry work happens in shapely on both.
+"""
+
+from __future__ import annotations
+
+from geoalchemy2 import Geometry
+from sqlalchemy import (
+    JSON,
+    BigInteger,
+    Boolean,
+    Column,
+    DateTime,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    LargeBinary,
+    MetaData,
+    String,
+    Table,
+    UniqueConstraint,
+)
+from sqlalchemy.dialects.postgresql import JSONB
+
+from model.conventions import STORAGE_EPSG
+
+metadata = MetaData()
+
+# BIGINT keys on PostGIS; SQLite needs INTEGER PRIMARY KEY to alias its rowid (and the R*Tree id).
+Id = BigInteger().with_variant(Integer(), "sqlite")
+Json = JSON().with_variant(JSONB(), "postgresql")
+
+
+def geometry(kind: str) -> Geometry:
+    return Geometry(kind, srid=STORAGE_EPSG, spatial_index=False).with_variant(LargeBinary(), "sqlite")
+
+
+api_keys = Table(
+    "api_keys",
+    metadata,
+    Column("id", Id, primary_key=True, autoincrement=True),
+    Column("key_hash", String(64), nullable=False, unique=True),
+    Column("prefix", String(16), nullable=False),
+    Column("role", String(16), nullable=False),
+    Column("vehicle_id", String(64)),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+    Column("revoked", Boolean, nullable=False, default=False),
+)
+
+map_sources = Table(
+    "map_sources",
+    metadata,
+    Column("id", Id, primary_key=True, autoincrement=True),
+    Column("name", String(64), nullable=False, unique=True),
+    Column("layer", String(8), nullable=False),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+    # The only version served; set when an import of a newer version completes.
+    Column("latest_version_id", BigInteger),
+)
+
+map_versions = Table(
+    "map_versions",
+    metadata,
+    Column("id", Id, primary_key=True, autoincrement=True),
+    Column("source_id", BigInteger, ForeignKey("map_sources.id", ondelete="CASCADE"), nullable=False),
+    Column("version", String(64), nullable=False),
+    Column("imported_at", DateTime(timezone=True), nullable=False),
+    Column("element_count", Integer, nullable=False, default=0),
+    Column("content_hash", String(64), nullable=False),
+    Column("licence", String(200)),
+    UniqueConstraint("source_id", "version", name="uq_map_versions_source_version"),
+)
+
+uploads = Table(
+    "uploads",
+    metadata,
+    Column("id", Id, primary_key=True, autoincrement=True),
+    Column("upload_id", String(128), nullable=False, unique=True),
+    Column("vehicle_id", String(64), nullable=False),
+    Column("trip_id", String(64), nullable=False),
+    Column("ts", DateTime(timezone=True), nullable=False),
+    Column("lat", Float, nullable=False),
+    Column("lon", Float, nullable=False),
+    Column("yaw", Float, nullable=False),
+    Column("pose", geometry("POINT")),
+    Column("model", String(128), nullable=False),
+    Column("received_at", DateTime(timezone=True), nullable=False),
+    Column("body_hash", String(64), nullable=False),
+    Column("element_count", Integer, nullable=False),
+    Index("ix_uploads_trip_ts", "trip_id", "ts"),
+)
+
+elements = Table(
+    "elements",
+    metadata,
+    Column("id", Id, primary_key=True, autoincrement=True),
+    Column("layer", String(8), nullable=False),
+    Column("cls", String(16), nullable=False),
+    Column("geom", geometry("LINESTRING"), nullable=False),
+    Column("minx", Float, nullable=False),
+    Column("miny", Float, nullable=False),
+    Column("maxx", Float, nullable=False),
+    Column("maxy", Float, nullable=False),
+    Column("score", Float),
+    Column("attributes", Json),
+    Column("upload_pk", BigInteger, ForeignKey("uploads.id", ondelete="CASCADE")),
+    Column("version_id", BigInteger, ForeignKey("map_versions.id", ondelete="CASCADE")),
+    Index("ix_elements_upload_pk", "upload_pk"),
+    Index("ix_elements_version_id", "version_id"),
+)

@@ -1,0 +1,36 @@
+from __future__ import annotations
+
+from fastapi import APIRouter, Request, Response
+from sqlalchemy import Connection
+
+from service.auth.keys import Role
+from service.deps import Principal, WriteConn, require, state
+from service.problems import FastJSON, Problem
+from service.uploads.schemas import UploadIn, UploadOut
+from service.uploads.service import store_upload
+
+router = APIRouter(prefix="/v1", tags=["uploads"])
+
+
+@router.post(
+    "/uploads",
+    status_code=201,
+    response_model=UploadOut,
+    responses={200: {"model": UploadOut, "description": "stored before with the same body (idempotent retry)"},
+               409: {"description": "upload_id exists with a different body"}},  # fmt: skip
+    summary="Upload a vehicle's online local map for one frame, in its ego frame",
+)
+def post_upload(
+    body: UploadIn,
+    request: Request,
+    principal: Principal = require(Role.VEHICLE),
+    conn: Connection = WriteConn,
+) -> Response:
+    if body.vehicle_id != principal.vehicle_id:
+        raise Problem(403, "Forbidden", f"this key uploads only as vehicle {principal.vehicle_id!r}",
+                      field="/vehicle_id")  # fmt: skip
+    st = state(request)
+    outcome = store_upload(st.store, conn, body, st.settings.limits)
+    row = outcome.row
+    out = {"upload_id": row.upload_id, "elements": row.element_count, "received_at": row.received_at.isoformat()}
+    return FastJSON(out, status_code=201 if outcome.created else 200)
