@@ -1,0 +1,30 @@
+"""Builders for request bodies and records used across tests."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def upload_body(
+    upload_id: str = "veh42-trip7-000123",
+    vehicle_id: str = "veh42",
+    trip_id: str = "trip7",
+    lat: float = 47.14,
+    lon: float = 9.52,
+    yaw: float = 0.3,
+    timestamp: str = "2026-12-12T10:00:00Z",
+    elements: list[dict[str, Any]] | None = None,
+) -> dict[str, Any]:
+    if elements is None:
+        elements = [{"class": "divider", "points": [[5.0, -2.0], [25.0, -2.1]], "score": 0.91}]
+    return {
+        "upload_id": upload_id, "vehicle_id": vehicle_id, "trip_id": trip_id, "timestamp": timestamp,
+        "pose": {"lat": lat, "lon": lon, "yaw": yaw}, "model": "priordrive-lidar-v1", "elements": elements,
+    }  # fmt: skip
+
+
+def table_counts(backend: Any) -> dict[str, int]:
+    from sqlalchemy import text
+
+    with backend.engine.connect() as c:
+        return {t: int(c.execute(text(f"SELECT COUNT(*) FROM {t}")).scalar_one()) for t in ("uploads", "elements")}

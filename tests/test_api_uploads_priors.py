@@ -1,0 +1,174 @@
+"""The prior loop through real HTTP: uploads (idempotent), fused priors in the ego frame, raw elements."""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import numpy as np
+
+from model.geometry import Pose, ego_to_ego, ego_to_wgs84
+from service.maps.importers import run_import
+from service.store import NewElement
+from tests.conftest import Live
+from tests.helpers import table_counts, upload_body
+
+
+def _import_hd(live: Live, version: str, elements: list[NewElement], source: str = "vendor") -> None:
+    run_import(live.backend.engine, live.backend.store, source, "hd", version, elements)
+
+
+def _wgs(pose: Pose, pts: list[list[float]]) -> np.ndarray:
+    a = np.asarray(pts, dtype=float)
+    lon, lat = ego_to_wgs84(pose, a[:, 0], a[:, 1])
+    return np.stack([lon, lat], axis=1)
+
+
+def test_upload_201_then_200_then_409(live: Live) -> None:
+    with live.client() as c:
+        r = c.post("/v1/uploads", json=upload_body())
+        assert r.status_code == 201, r.text
+        assert r.json()["upload_id"] == "veh42-trip7-000123" and r.json()["elements"] == 1
+        r2 = c.post("/v1/uploads", json=upload_body())
+        assert r2.status_code == 200 and r2.json() == r.json()
+        other = upload_body()
+        other["elements"][0]["score"] = 0.5
+        r3 = c.post("/v1/uploads", json=other)
+        assert r3.status_code == 409 and r3.headers["content-type"] == "application/problem+json"
+        assert r3.json()["field"] == "/upload_id"
+    assert table_counts(live.backend) == {"uploads": 1, "elements": 1}
+
+
+def test_concurrent_duplicates_store_exactly_once(live: Live) -> None:
+    body = upload_body(elements=[{"class": "divider", "points": [[float(i), 0.0], [float(i), 5.0]]} for i in range(20)])
+    codes: list[int] = []
+    barrier = threading.Barrier(8)
+
+    def send() -> None:
+        with live.client() as c:
+            barrier.wait()
+            codes.append(c.post("/v1/uploads", json=body).status_code)
+
+    threads = [threading.Thread(target=send) for _ in range(8)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(codes) == [200] * 7 + [201]
+    assert table_counts(live.backend) == {"uploads": 1, "elements": 20}
+
+
+def test_hd_line_due_north_seen_facing_north_is_on_plus_x(live: Live) -> None:
+    pose = Pose(47.14, 9.52, math.pi / 2)
+    lat = 47.14 + np.linspace(-0.001, 0.001, 5)
+    _import_hd(live, "v1", [NewElement("divider", np.stack([np.full(5, 9.52), lat], axis=1))])
+    with live.client("researcher") as c:
+        r = c.get("/v1/priors", params={"lat": pose.lat, "lon": pose.lon, "yaw": pose.yaw, "layers": "hd"})
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert out["frame"] == {"x": "forward", "y": "left", "range_x": 30.0, "range_y": 15.0, "points": 20}
+    (el,) = out["layers"]["hd"]
+    pts = np.asarray(el["points"])
+    assert pts.shape == (20, 2) and el["class"] == "divider" and el["version"] == "v1"
+    assert np.allclose(pts[:, 1], 0.0, atol=2e-3)
+    assert math.isclose(pts[0, 0], -30.0, abs_tol=2e-3) and math.isclose(pts[-1, 0], 30.0, abs_tol=2e-3)
+
+
+def test_only_latest_hd_version_is_served(live: Live) -> None:
+    pose = Pose(47.14, 9.52, 0.0)
+    _import_hd(live, "2024", [NewElement("divider", _wgs(pose, [[-5, 1], [5, 1]]))])
+    _import_hd(live, "2025", [NewElement("boundary", _wgs(pose, [[-5, 7], [5, 7]]))])
+    with live.client() as c:
+        r = c.get("/v1/priors", params={"lat": pose.lat, "lon": pose.lon, "yaw": 0.0, "layers": "hd,sd"})
+    hd = r.json()["layers"]["hd"]
+    assert [(e["class"], e["version"]) for e in hd] == [("boundary", "2025")]
+    assert r.json()["layers"]["sd"] == [] and "local" not in r.json()["layers"]
+
+
+def test_ped_crossing_clipped_stays_a_closed_ring(live: Live) -> None:
+    pose = Pose(47.14, 9.52, 0.0)
+    ring = [[25, -4], [40, -4], [40, 4], [25, 4], [25, -4]]  # crosses the window's front edge x = 30
+    _import_hd(live, "v1", [NewElement("ped_crossing", _wgs(pose, ring))])
+    with live.client() as c:
+        r = c.get("/v1/priors", params={"lat": pose.lat, "lon": pose.lon, "yaw": 0.0, "layers": "hd"})
+    (el,) = r.json()["layers"]["hd"]
+    pts = np.asarray(el["points"])
+    assert np.allclose(pts[0], pts[-1]) and pts[:, 0].max() <= 30.0 + 1e-6 and pts[:, 0].min() >= 25 - 1e-3
+
+
+def test_local_priors_transformed_into_the_query_frame(live: Live) -> None:
+    a = Pose(47.14, 9.52, 0.0)
+    lon_b, lat_b = ego_to_wgs84(a, 1.0, 2.0)
+    b = Pose(float(lat_b), float(lon_b), 0.2)
+    pts = [[10.0, 2.0], [20.0, 2.0]]
+    with live.client() as c:
+        body = upload_body(lat=a.lat, lon=a.lon, yaw=a.yaw, elements=[{"class": "divider", "points": pts, "score": 0.8}])
+        assert c.post("/v1/uploads", json=body).status_code == 201
+        r = c.get("/v1/priors", params={"lat": b.lat, "lon": b.lon, "yaw": b.yaw, "layers": "local", "points": 2})
+    (m,) = r.json()["layers"]["local"]
+    assert m["upload_id"] == "veh42-trip7-000123" and math.isclose(m["distance_m"], math.sqrt(5), abs_tol=2e-3)
+    assert m["age_s"] > 0
+    got = np.asarray(m["elements"][0]["points"])
+    ex, ey = ego_to_ego(a, b, [10.0, 20.0], [2.0, 2.0])
+    assert np.allclose(got, np.stack([ex, ey], axis=1), atol=2e-3)
+    assert m["elements"][0]["score"] == 0.8
+
+
+def test_local_prior_order_other_trips_nearest_then_same_trip_latest(live: Live) -> None:
+    q = Pose(47.14, 9.52, 0.0)
+    plan = [  # (upload id, trip, metres east of the query, seconds)
+        ("o-far", "A", 4.0, 0), ("o-near", "B", 1.0, 0), ("o-mid", "A", 2.5, 0), ("o-out", "C", 7.0, 0),
+        ("s-old", "me", 0.5, 0), ("s-new", "me", 0.7, 30),
+    ]  # fmt: skip
+    with live.client() as c:
+        for uid, trip, dx, dt in plan:
+            lon, lat = ego_to_wgs84(q, dx, 0.0)
+            ts = f"2026-12-12T10:00:{dt:02d}Z"
+            body = upload_body(upload_id=uid, trip_id=trip, lat=float(lat), lon=float(lon), timestamp=ts)
+            assert c.post("/v1/uploads", json=body).status_code == 201
+        params = {"lat": q.lat, "lon": q.lon, "yaw": 0.0, "layers": "local", "trip_id": "me"}
+        order = [m["upload_id"] for m in c.get("/v1/priors", params=params).json()["layers"]["local"]]
+        assert order == ["o-near", "o-mid", "o-far", "s-new", "s-old"]
+        params["max_local"] = 2
+        assert [m["upload_id"] for m in c.get("/v1/priors", params=params).json()["layers"]["local"]] == [
+            "o-near", "o-mid",
+        ]  # fmt: skip
+        params.update(max_local=5, search_radius=10)
+        order = [m["upload_id"] for m in c.get("/v1/priors", params=params).json()["layers"]["local"]]
+        assert order == ["o-near", "o-mid", "o-far", "o-out", "s-new"]
+
+
+def test_elements_geojson_pages_with_cursor(live: Live) -> None:
+    pose = Pose(47.14, 9.52, 0.0)
+    _import_hd(live, "v1", [NewElement("divider", _wgs(pose, [[i, 0], [i, 3]])) for i in range(5)]
+               + [NewElement("ped_crossing", _wgs(pose, [[0, 0], [2, 0], [2, 2], [0, 2], [0, 0]]))])  # fmt: skip
+    bbox = "9.519,47.139,9.521,47.141"
+    feats, cursor = [], None
+    with live.client("ops") as c:
+        while True:
+            params = {"bbox": bbox, "limit": 4, **({"cursor": cursor} if cursor else {})}
+            r = c.get("/v1/elements", params=params)
+            assert r.status_code == 200 and r.headers["content-type"] == "application/geo+json"
+            page = r.json()
+            assert page["type"] == "FeatureCollection"
+            feats += page["features"]
+            cursor = page.get("next")
+            if not cursor:
+                break
+    assert len(feats) == 6 and len({f["id"] for f in feats}) == 6
+    kinds = sorted(f["geometry"]["type"] for f in feats)
+    assert kinds == ["LineString"] * 5 + ["Polygon"]
+    assert all(f["properties"]["layer"] == "hd" and f["properties"]["version"] == "v1" for f in feats)
+
+
+def test_health_and_capabilities(live: Live) -> None:
+    with live.client(None) as c:
+        h = c.get("/v1/health")
+        assert h.status_code == 200 and h.json()["status"] == "ok"
+        cap = c.get("/v1/capabilities").json()
+        assert cap["limits"]["max_elements_per_upload"] == live.settings.limits.max_elements_per_upload
+        assert cap["limits"]["elements_max_limit"] == 10_000
+        openapi = c.get("/openapi.json").json()
+        assert {"/v1/uploads", "/v1/priors", "/v1/elements", "/v1/health", "/v1/capabilities", "/v1/maps/import"} <= set(
+            openapi["paths"]
+        )
