@@ -7,11 +7,13 @@ from dataclasses import dataclass
 
 from fastapi import Depends, Request
 from sqlalchemy import Connection, Engine
+from starlette.concurrency import run_in_threadpool
 
 from service.auth.keys import KeyCache, Role, hash_key
 from service.problems import Problem
 from service.settings import Settings
 from service.store import Store, unit_of_work
+from service.store.records import KeyRow
 
 
 @dataclass
@@ -51,7 +53,7 @@ class Principal:
 _AUTH_HEADERS = {"WWW-Authenticate": 'Bearer realm="priordrive"'}
 
 
-def authenticate(request: Request) -> Principal:
+async def authenticate(request: Request) -> Principal:
     header = request.headers.get("authorization", "")
     scheme, _, token = header.partition(" ")
     if scheme.lower() != "bearer" or not token.strip():
@@ -60,8 +62,8 @@ def authenticate(request: Request) -> Principal:
     h = hash_key(token.strip())
     row = st.key_cache.get(h)
     if row is None:
-        with unit_of_work(st.engine) as conn:
-            row = st.store.find_key(conn, h)
+        # Off the event loop: the database is only asked on a cache miss.
+        row = await run_in_threadpool(_find_key, st, h)
         if row is None or row.revoked:
             raise Problem(401, "Unauthorized", "unknown or revoked API key", field="Authorization",
                           headers=_AUTH_HEADERS)  # fmt: skip
@@ -69,10 +71,15 @@ def authenticate(request: Request) -> Principal:
     return Principal(row.id, Role(row.role), row.vehicle_id)
 
 
+def _find_key(st: AppState, key_hash: str) -> KeyRow | None:
+    with unit_of_work(st.engine) as conn:
+        return st.store.find_key(conn, key_hash)
+
+
 def require(*roles: Role) -> Depends:  # type: ignore[valid-type]
     allowed = frozenset(roles)
 
-    def _check(principal: Principal = Depends(authenticate)) -> Principal:
+    async def _check(principal: Principal = Depends(authenticate)) -> Principal:
         if principal.role not in allowed:
             names = ", ".join(sorted(r.value for r in allowed))
             raise Problem(403, "Forbidden", f"role {principal.role.value!r} may not do this (needs {names})",

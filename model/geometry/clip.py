@@ -1,4 +1,4 @@
-"""Clipping polylines and rings to the ego window (shapely 2, vectorized where it matters)."""
+"""Clipping polylines and rings to the ego window (shapely 2, vectorized over elements)."""
 
 from __future__ import annotations
 
@@ -11,19 +11,30 @@ from numpy.typing import NDArray
 from model.conventions import DEFAULT_WINDOW, Window
 
 F64 = NDArray[np.float64]
-
-
-def _window_box(window: Window) -> shapely.Geometry:
-    return shapely.box(*window.bounds())
+_POLYGON = 3
+_LINESTRING = 1
 
 
 def is_closed(points: NDArray[np.float64], tol: float = 1e-9) -> bool:
     return len(points) >= 4 and bool(np.all(np.abs(points[0] - points[-1]) <= tol))
 
 
+def _closed(points: F64) -> F64:
+    return points if is_closed(points) else np.concatenate([points, points[:1]], axis=0)
+
+
 def clip_polyline(points: NDArray[np.float64], window: Window = DEFAULT_WINDOW, ring: bool = False) -> list[F64]:
     """Parts of one polyline (or ring) inside the window; see :func:`clip_elements`."""
     return clip_elements([points], [ring], window)[0]
+
+
+def _build(elements: Sequence[F64], idx: NDArray[np.intp], rings: bool) -> NDArray[np.object_]:
+    pts = [_closed(np.asarray(elements[i], dtype=np.float64)) if rings else elements[i] for i in idx]
+    coords = np.concatenate(pts)
+    ind = np.repeat(np.arange(len(idx)), [len(p) for p in pts])
+    if rings:
+        return shapely.polygons(shapely.linearrings(coords, indices=ind))  # type: ignore[no-any-return]
+    return shapely.linestrings(coords, indices=ind)  # type: ignore[no-any-return]
 
 
 def clip_elements(
@@ -32,36 +43,45 @@ def clip_elements(
     """Clip many elements at once. For each input: the list of its parts inside the window.
 
     Lines become their pieces inside the window; a ring (ped crossing) becomes the closed exterior of its
-    polygon's intersection with the window, as MapTR builds crossing ground truth.
+    polygon's intersection with the window, as MapTR builds crossing ground truth. Self-intersecting rings
+    (noisy predictions) are repaired with ``make_valid`` instead of breaking the overlay.
     """
-    box = _window_box(window)
-    out: list[list[F64]] = [[] for _ in elements]
-    if not elements:
+    n = len(elements)
+    out: list[list[F64]] = [[] for _ in range(n)]
+    if n == 0:
         return out
-    geoms = np.empty(len(elements), dtype=object)
-    for i, (pts, ring) in enumerate(zip(elements, rings, strict=True)):
-        if ring and len(pts) >= 3:
-            geoms[i] = shapely.Polygon(pts)
-        elif len(pts) >= 2:
-            geoms[i] = shapely.LineString(pts)
-        else:
-            geoms[i] = None
-    fully_inside = shapely.contains_properly(box, geoms)
-    for i in np.flatnonzero(fully_inside):
-        pts = np.asarray(elements[i], dtype=np.float64)
-        out[i].append(_closed(pts) if rings[i] else pts)
-    todo = np.flatnonzero(~fully_inside & ~shapely.is_missing(geoms))
-    if len(todo):
-        clipped = shapely.intersection(geoms[todo], box)
-        for i, g in zip(todo, clipped, strict=True):
-            for part in shapely.get_parts(g):
-                if isinstance(part, shapely.Polygon):
-                    if part.area > 0:
-                        out[i].append(np.asarray(part.exterior.coords, dtype=np.float64))
-                elif isinstance(part, shapely.LineString) and part.length > 0:
-                    out[i].append(np.asarray(part.coords, dtype=np.float64))
+    arrays = [np.asarray(e, dtype=np.float64) for e in elements]
+    # A ring needs 3 distinct corners; fewer is kept as a line.
+    distinct = np.array([len(a) - (1 if is_closed(a) else 0) for a in arrays])
+    ring = np.asarray(rings, dtype=bool) & (distinct >= 3)
+    line = ~ring & (np.array([len(a) for a in arrays]) >= 2)
+    geoms = np.full(n, None, dtype=object)
+    for mask, as_ring in ((line, False), (ring, True)):
+        idx = np.flatnonzero(mask)
+        if len(idx):
+            geoms[idx] = _build(arrays, idx, as_ring)
+    bad = ring & ~shapely.is_valid(geoms)
+    if bad.any():
+        geoms[bad] = shapely.make_valid(geoms[bad])
+    box = shapely.box(*window.bounds())
+    inside = shapely.contains_properly(box, geoms) & ~bad
+    for i in np.flatnonzero(inside):
+        out[i].append(_closed(arrays[i]) if ring[i] else arrays[i])
+    todo = np.flatnonzero(~inside & ~shapely.is_missing(geoms))
+    if not len(todo):
+        return out
+    parts, owner = shapely.get_parts(shapely.intersection(geoms[todo], box), return_index=True)
+    owner = todo[owner]
+    kind = shapely.get_type_id(parts)
+    keep = ((kind == _POLYGON) & (shapely.area(parts) > 0)) | (
+        (kind == _LINESTRING) & (shapely.length(parts) > 0) & ~ring[owner]
+    )
+    parts, owner, kind = parts[keep], owner[keep], kind[keep]
+    if not len(parts):
+        return out
+    parts = np.where(kind == _POLYGON, shapely.get_exterior_ring(parts), parts)
+    coords, cidx = shapely.get_coordinates(parts, return_index=True)
+    splits = np.flatnonzero(np.diff(cidx)) + 1
+    for i, pts in zip(owner, np.split(coords, splits), strict=True):
+        out[i].append(pts)
     return out
-
-
-def _closed(points: F64) -> F64:
-    return points if is_closed(points) else np.concatenate([points, points[:1]], axis=0)

@@ -11,7 +11,8 @@ import numpy as np
 from sqlalchemy import Connection
 
 from model.conventions import LAYER_HD, LAYER_LOCAL, LAYER_SD, RING_CLASSES, Window
-from model.geometry import Pose, clip_elements, lonlat_bbox_of_window, resample_polyline, wgs84_to_ego
+from model.geometry import Pose, clip_elements, lonlat_bbox_of_window, wgs84_to_ego
+from model.geometry.resample import resample_many
 from model.geometry.frames import metres_to_degrees_lat, metres_to_degrees_lon
 from service.store import BBox, Store, UploadRow
 from service.store.geometry import decode_lines
@@ -40,8 +41,6 @@ def _to_ego(pose: Pose, lonlats: list[np.ndarray]) -> list[np.ndarray]:
     return np.split(np.stack([x, y], axis=1), np.cumsum([len(a) for a in lonlats])[:-1])
 
 
-def _finish(parts: list[np.ndarray], points: int) -> list[list[list[float]]]:
-    return [np.round(resample_polyline(p, points), _DECIMALS).tolist() for p in parts]
 
 
 def rank_local(
@@ -91,16 +90,17 @@ def fused_priors(store: Store, conn: Connection, q: PriorQuery) -> dict[str, Any
     ego = _to_ego(pose, decode_lines([r.wkb for r in rows]))
     clipped = clip_elements(ego, [r.cls in RING_CLASSES for r in rows], window)
 
+    owners = [row for row, parts in zip(rows, clipped, strict=True) for _ in parts]
+    resampled = np.round(resample_many([p for parts in clipped for p in parts], q.points), _DECIMALS).tolist()
     by_upload: dict[int, list[dict[str, Any]]] = {u.pk: [] for u, _ in picked}
-    for row, parts in zip(rows, clipped, strict=True):
-        for pts in _finish(parts, q.points):
-            if row.upload_pk is not None:
-                by_upload[row.upload_pk].append({"class": row.cls, "points": pts, "score": row.score})
-            else:
-                el: dict[str, Any] = {"class": row.cls, "points": pts, "source": row.source, "version": row.version}
-                if row.attributes:
-                    el["attributes"] = row.attributes
-                layers[row.layer].append(el)
+    for row, pts in zip(owners, resampled, strict=True):
+        if row.upload_pk is not None:
+            by_upload[row.upload_pk].append({"class": row.cls, "points": pts, "score": row.score})
+        else:
+            el: dict[str, Any] = {"class": row.cls, "points": pts, "source": row.source, "version": row.version}
+            if row.attributes:
+                el["attributes"] = row.attributes
+            layers[row.layer].append(el)
     if LAYER_LOCAL in layers:
         layers[LAYER_LOCAL] = [
             {

@@ -60,10 +60,17 @@ def upgrade_schema(url: str, revision: str = "head") -> None:
 
 @contextmanager
 def unit_of_work(engine: Engine, write: bool = False) -> Iterator[Connection]:
-    """A transaction that commits when the block succeeds and rolls back when it raises."""
+    """A transaction that commits when the block succeeds and rolls back when it raises.
+
+    PostGIS reads (``write=False``) run in autocommit: no BEGIN/COMMIT round trips on the hot query path;
+    each statement then sees its own snapshot, which is fine for reading priors.
+    """
     with engine.connect() as conn:
-        if write and conn.dialect.name == "sqlite":
-            conn = conn.execution_options(sqlite_begin="IMMEDIATE")
+        if conn.dialect.name == "sqlite":
+            if write:
+                conn = conn.execution_options(sqlite_begin="IMMEDIATE")
+        elif not write:
+            conn = conn.execution_options(isolation_level="AUTOCOMMIT")
         with conn.begin():
             yield conn
 

@@ -12,8 +12,9 @@ from collections.abc import Callable, Iterable, Sequence
 from datetime import UTC, datetime
 from typing import Any
 
+import numpy as np
 import orjson
-from sqlalchemy import Connection, bindparam, text
+from sqlalchemy import Connection, TextClause, text
 
 from service.store.geometry import encode_lines, morton_order
 from service.store.records import (
@@ -32,6 +33,35 @@ _UPLOAD_COLS = (
     "id, upload_id, vehicle_id, trip_id, ts, lat, lon, yaw, model, received_at, body_hash, element_count"
 )
 _CHUNK = 5000
+_ELEMENT_COLS = "layer, cls, geom, minx, miny, maxx, maxy, score, attributes, upload_pk, version_id"
+_PG_ELEMENT_ROWS = (
+    "SELECT :layer, t.cls, ST_GeomFromWKB(t.wkb, 4326), t.minx, t.miny, t.maxx, t.maxy, t.score, "
+    "CAST(t.attributes AS jsonb), {upload_pk}, :version_id FROM {source}unnest(CAST(:cls AS text[]), "
+    "CAST(:wkb AS bytea[]), CAST(:minx AS float8[]), CAST(:miny AS float8[]), CAST(:maxx AS float8[]), "
+    "CAST(:maxy AS float8[]), CAST(:score AS float8[]), CAST(:attributes AS text[])) "
+    "AS t(cls, wkb, minx, miny, maxx, maxy, score, attributes)"
+)
+# One statement (unnest of arrays) per chunk of elements: one round trip instead of one per row.
+_PG_INSERT_ELEMENTS = text(
+    f"INSERT INTO elements ({_ELEMENT_COLS}) " + _PG_ELEMENT_ROWS.format(upload_pk=":upload_pk", source="")
+)
+_UPLOAD_INSERT = (
+    "INSERT INTO uploads (upload_id, vehicle_id, trip_id, ts, lat, lon, yaw, pose, model, received_at, body_hash, "
+    "element_count) VALUES (:upload_id, :vehicle_id, :trip_id, :ts, :lat, :lon, :yaw, {pose}, :model, "
+    ":received_at, :body_hash, :n) ON CONFLICT (upload_id) DO NOTHING RETURNING id"
+)
+# An upload and its elements in one atomic statement: the elements are inserted only if the upload row was.
+_PG_PUT_UPLOAD = text(
+    "WITH u AS (" + _UPLOAD_INSERT.format(pose="ST_SetSRID(ST_MakePoint(:lon, :lat), 4326)") + "), "
+    f"e AS (INSERT INTO elements ({_ELEMENT_COLS}) "
+    + _PG_ELEMENT_ROWS.format(upload_pk="u.id", source="u, ")
+    + " RETURNING 1) SELECT id FROM u"
+)
+_SQLITE_PUT_UPLOAD = text(_UPLOAD_INSERT.format(pose="NULL"))
+_SQLITE_INSERT_ELEMENTS = text(
+    f"INSERT INTO elements ({_ELEMENT_COLS}) VALUES (:layer, :cls, :wkb, :minx, :miny, :maxx, :maxy, :score, "
+    ":attributes, :upload_pk, :version_id)"
+)
 
 
 def _now() -> datetime:
@@ -74,6 +104,22 @@ class Store:
         if dialect not in ("postgresql", "sqlite"):
             raise ValueError(f"unsupported database dialect: {dialect}")
         self.pg = dialect == "postgresql"
+        self._stmts: dict[tuple[str, ...], TextClause] = {}
+
+    def _stmt(self, key: tuple[str, ...], build: Callable[[], str]) -> TextClause:
+        """Statements are built once per store: a constant SQL text lets psycopg prepare it server-side."""
+        stmt = self._stmts.get(key)
+        if stmt is None:
+            stmt = self._stmts[key] = text(build())
+        return stmt
+
+    def _in(self, column: str, param: str) -> str:
+        if self.pg:
+            return f"{column} = ANY(:{param})"
+        return f"{column} IN (SELECT value FROM json_each(:{param}))"
+
+    def _list(self, values: Sequence[Any]) -> Any:
+        return list(values) if self.pg else orjson.dumps(list(values)).decode()
 
     def _ts(self, dt: datetime | None) -> datetime | str | None:
         """Bind value of a timestamp: native on PostGIS; fixed-width UTC ISO text on SQLite (sorts as time)."""
@@ -121,29 +167,18 @@ class Store:
     # ---- uploads ---------------------------------------------------------------------------------
     def put_upload(self, conn: Connection, up: NewUpload) -> UploadOutcome:
         """Store an upload and its elements once. Same id + same body: the stored row; other body: conflict."""
-        pose = "ST_SetSRID(ST_MakePoint(:lon, :lat), 4326)" if self.pg else "NULL"
         received = _now()
-        row = conn.execute(
-            text(
-                "INSERT INTO uploads (upload_id, vehicle_id, trip_id, ts, lat, lon, yaw, pose, model, "
-                "received_at, body_hash, element_count) VALUES (:upload_id, :vehicle_id, :trip_id, :ts, :lat, "
-                f":lon, :yaw, {pose}, :model, :received_at, :body_hash, :n) "
-                "ON CONFLICT (upload_id) DO NOTHING RETURNING id"
-            ),
-            {
-                "upload_id": up.upload_id,
-                "vehicle_id": up.vehicle_id,
-                "trip_id": up.trip_id,
-                "ts": self._ts(up.ts),
-                "lat": up.lat,
-                "lon": up.lon,
-                "yaw": up.yaw,
-                "model": up.model,
-                "received_at": self._ts(received),
-                "body_hash": up.body_hash,
-                "n": len(up.elements),
-            },
-        ).first()
+        params = {
+            "upload_id": up.upload_id, "vehicle_id": up.vehicle_id, "trip_id": up.trip_id, "ts": self._ts(up.ts),
+            "lat": up.lat, "lon": up.lon, "yaw": up.yaw, "model": up.model, "received_at": self._ts(received),
+            "body_hash": up.body_hash, "n": len(up.elements),
+        }  # fmt: skip
+        if self.pg:
+            cols = _element_columns(up.elements, np.arange(len(up.elements)), *encode_lines([e.lonlat for e in up.elements]))
+            params.update(cols, layer="local", version_id=None)
+            row = conn.execute(_PG_PUT_UPLOAD, params).first()
+        else:
+            row = conn.execute(_SQLITE_PUT_UPLOAD, params).first()
         if row is None:
             existing = self.get_upload(conn, up.upload_id)
             if existing is None:  # deleted between the two statements; let the client retry
@@ -157,7 +192,7 @@ class Store:
                 text("INSERT INTO uploads_rtree (id, minx, maxx, miny, maxy) VALUES (:id, :x, :x, :y, :y)"),
                 {"id": pk, "x": up.lon, "y": up.lat},
             )
-        self._insert_elements(conn, "local", up.elements, upload_pk=pk, version_id=None)
+            self._insert_elements(conn, "local", up.elements, upload_pk=pk, version_id=None)
         stored = UploadRow(
             pk, up.upload_id, up.vehicle_id, up.trip_id, up.ts, up.lat, up.lon, up.yaw, up.model,
             received, up.body_hash, len(up.elements),
@@ -194,14 +229,15 @@ class Store:
         age = " AND u.ts >= :min_ts" if min_ts is not None else ""
         cols = ", ".join(f"u.{c.strip()}" for c in _UPLOAD_COLS.split(","))
         dist = "(u.lon - :lon) * (u.lon - :lon) * :k + (u.lat - :lat) * (u.lat - :lat)"
+        frm_where = f"FROM {frm} WHERE {where}{age}"
         others = conn.execute(
-            text(f"SELECT {cols} FROM {frm} WHERE {where}{age} AND u.trip_id <> :trip ORDER BY {dist} LIMIT :n"),
+            self._stmt(("others", age), lambda: f"SELECT {cols} {frm_where} AND u.trip_id <> :trip ORDER BY {dist} LIMIT :n"),
             params,
         ).all()
         same: Sequence[Any] = []
         if trip_id:
             same = conn.execute(
-                text(f"SELECT {cols} FROM {frm} WHERE {where}{age} AND u.trip_id = :trip ORDER BY u.ts DESC LIMIT :n"),
+                self._stmt(("same", age), lambda: f"SELECT {cols} {frm_where} AND u.trip_id = :trip ORDER BY u.ts DESC LIMIT :n"),
                 params,
             ).all()
         return [_upload_row(r) for r in others], [_upload_row(r) for r in same]
@@ -209,11 +245,12 @@ class Store:
     def upload_elements(self, conn: Connection, upload_pks: Sequence[int]) -> list[ElementRow]:
         if not upload_pks:
             return []
-        stmt = text(
-            f"SELECT e.id, e.cls, {self._geom_out('e')} AS wkb, e.score, e.upload_pk FROM elements e "
-            "WHERE e.upload_pk IN :pks ORDER BY e.id"
-        ).bindparams(bindparam("pks", expanding=True))
-        rows = conn.execute(stmt, {"pks": list(upload_pks)}).all()
+        stmt = self._stmt(
+            ("upload_elements",),
+            lambda: f"SELECT e.id, e.cls, {self._geom_out('e')} AS wkb, e.score, e.upload_pk FROM elements e "
+            f"WHERE {self._in('e.upload_pk', 'pks')} ORDER BY e.id",
+        )
+        rows = conn.execute(stmt, {"pks": self._list(upload_pks)}).all()
         return [ElementRow(int(r.id), "local", r.cls, bytes(r.wkb), r.score, None, int(r.upload_pk)) for r in rows]
 
     # ---- map sources -----------------------------------------------------------------------------
@@ -285,35 +322,19 @@ class Store:
             return
         wkbs, bounds = encode_lines([r.lonlat for r in records])
         # Imports are written in Z-order so that a window's elements sit on few pages.
-        order = morton_order(bounds) if version_id is not None else range(len(records))
-        geom = "ST_GeomFromWKB(:wkb, 4326)" if self.pg else ":wkb"
-        attrs = "CAST(:attributes AS jsonb)" if self.pg else ":attributes"
-        stmt = text(
-            "INSERT INTO elements (layer, cls, geom, minx, miny, maxx, maxy, score, attributes, upload_pk, "
-            f"version_id) VALUES (:layer, :cls, {geom}, :minx, :miny, :maxx, :maxy, :score, {attrs}, :upload_pk, "
-            ":version_id)"
-        )
-        batch: list[dict[str, Any]] = []
-        for i in order:
-            r, b = records[i], bounds[i]
-            batch.append(
-                {
-                    "layer": layer, "cls": r.cls, "wkb": wkbs[i],
-                    "minx": float(b[0]), "miny": float(b[1]), "maxx": float(b[2]), "maxy": float(b[3]),
-                    "score": r.score,
-                    "attributes": None if r.attributes is None else orjson.dumps(r.attributes).decode(),
-                    "upload_pk": upload_pk, "version_id": version_id,
-                }
-            )  # fmt: skip
-            if len(batch) >= _CHUNK:
-                conn.execute(stmt, batch)
-                if progress:
-                    progress(len(batch))
-                batch = []
-        if batch:
-            conn.execute(stmt, batch)
+        order = morton_order(bounds) if version_id is not None else np.arange(len(records))
+        for lo in range(0, len(order), _CHUNK):
+            chunk = order[lo : lo + _CHUNK]
+            cols = _element_columns(records, chunk, wkbs, bounds)
+            if self.pg:
+                conn.execute(_PG_INSERT_ELEMENTS, {**cols, "layer": layer, "upload_pk": upload_pk, "version_id": version_id})
+            else:
+                rows = [dict(zip(cols, vals, strict=True)) for vals in zip(*cols.values(), strict=True)]
+                for r in rows:
+                    r.update(layer=layer, upload_pk=upload_pk, version_id=version_id)
+                conn.execute(_SQLITE_INSERT_ELEMENTS, rows)
             if progress:
-                progress(len(batch))
+                progress(len(chunk))
         if not self.pg:
             owner = "upload_pk = :o" if upload_pk is not None else "version_id = :o"
             conn.execute(
@@ -327,12 +348,13 @@ class Store:
         if not layers:
             return []
         frm, where = self._bbox_join("elements", "e")
-        stmt = text(
-            f"SELECT e.id, e.layer, e.cls, {self._geom_out('e')} AS wkb, e.score, e.attributes, s.name AS source, "
-            f"v.version FROM {frm} JOIN map_versions v ON v.id = e.version_id "
-            f"JOIN map_sources s ON s.latest_version_id = v.id WHERE {where} AND e.layer IN :layers"
-        ).bindparams(bindparam("layers", expanding=True))
-        rows = conn.execute(stmt, {**_box(box), "layers": layers}).all()
+        stmt = self._stmt(
+            ("map_elements",),
+            lambda: f"SELECT e.id, e.layer, e.cls, {self._geom_out('e')} AS wkb, e.score, e.attributes, "
+            f"s.name AS source, v.version FROM {frm} JOIN map_versions v ON v.id = e.version_id "
+            f"JOIN map_sources s ON s.latest_version_id = v.id WHERE {where} AND {self._in('e.layer', 'layers')}",
+        )
+        rows = conn.execute(stmt, {**_box(box), "layers": self._list(layers)}).all()
         return [
             ElementRow(int(r.id), r.layer, r.cls, bytes(r.wkb), r.score, _attrs(r.attributes), None, r.source, r.version)
             for r in rows
@@ -344,11 +366,12 @@ class Store:
         """Raw elements meeting ``box`` (map layers: latest versions only), by id, after ``after_id``."""
         frm, where = self._bbox_join("elements", "e")
         layer_sql = " AND e.layer = :layer" if layer else ""
-        stmt = text(
-            f"SELECT e.id, e.layer, e.cls, {self._geom_out('e')} AS wkb, e.score, e.attributes, e.upload_pk, "
+        stmt = self._stmt(
+            ("list_elements", layer_sql),
+            lambda: f"SELECT e.id, e.layer, e.cls, {self._geom_out('e')} AS wkb, e.score, e.attributes, e.upload_pk, "
             f"s.name AS source, v.version FROM {frm} LEFT JOIN map_versions v ON v.id = e.version_id "
             f"LEFT JOIN map_sources s ON s.id = v.source_id WHERE {where}{layer_sql} AND e.id > :after "
-            "AND (e.upload_pk IS NOT NULL OR s.latest_version_id = v.id) ORDER BY e.id LIMIT :lim"
+            "AND (e.upload_pk IS NOT NULL OR s.latest_version_id = v.id) ORDER BY e.id LIMIT :lim",
         )
         rows = conn.execute(stmt, {**_box(box), "layer": layer, "after": after_id, "lim": limit}).all()
         return [
@@ -362,6 +385,21 @@ class Store:
     def counts(self, conn: Connection) -> dict[str, int]:
         rows = conn.execute(text("SELECT layer, COUNT(*) AS n FROM elements GROUP BY layer")).all()
         return {r.layer: int(r.n) for r in rows}
+
+
+def _element_columns(
+    records: Sequence[NewElement], idx: Any, wkbs: Sequence[bytes], bounds: Any
+) -> dict[str, list[Any]]:
+    """Column arrays of the elements ``idx`` (for unnest on PostGIS, rows on SQLite)."""
+    return {
+        "cls": [records[i].cls for i in idx],
+        "wkb": [wkbs[i] for i in idx],
+        "minx": bounds[idx, 0].tolist(), "miny": bounds[idx, 1].tolist(),
+        "maxx": bounds[idx, 2].tolist(), "maxy": bounds[idx, 3].tolist(),
+        "score": [records[i].score for i in idx],
+        "attributes": [None if records[i].attributes is None else orjson.dumps(records[i].attributes).decode()
+                       for i in idx],
+    }  # fmt: skip
 
 
 def _box(box: BBox) -> dict[str, float]:

@@ -6,10 +6,11 @@ from sqlalchemy import Connection
 from service.auth.keys import Role
 from service.deps import Principal, WriteConn, require, state
 from service.problems import FastJSON, Problem
+from service.routing import OrjsonRoute
 from service.uploads.schemas import UploadIn, UploadOut
 from service.uploads.service import store_upload
 
-router = APIRouter(prefix="/v1", tags=["uploads"])
+router = APIRouter(prefix="/v1", tags=["uploads"], route_class=OrjsonRoute)
 
 
 @router.post(

@@ -17,47 +17,54 @@ from service.store.records import UploadOutcome
 from service.uploads.schemas import UploadIn
 
 
-def check_limits(body: UploadIn, limits: Limits) -> None:
+def _points(body: UploadIn) -> tuple[np.ndarray, np.ndarray]:
+    """All points of all elements as one (N, 2) array, and each element's point count."""
+    counts = np.fromiter((len(el.points) for el in body.elements), dtype=np.intp, count=len(body.elements))
+    flat = np.array([p for el in body.elements for p in el.points], dtype=np.float64).reshape(-1, 2)
+    return flat, counts
+
+
+def check_limits(body: UploadIn, limits: Limits, flat: np.ndarray, counts: np.ndarray) -> None:
     if body.timestamp.tzinfo is None:
         raise Problem(422, "Invalid request", "timestamp needs a time zone (e.g. 'Z')", field="/timestamp")
     if len(body.elements) > limits.max_elements_per_upload:
         raise Problem(422, "Invalid request", f"more than {limits.max_elements_per_upload} elements",
                       field="/elements")  # fmt: skip
+    for i in np.flatnonzero((counts < limits.min_points_per_element) | (counts > limits.max_points_per_element))[:1]:
+        few = counts[i] < limits.min_points_per_element
+        msg = f"fewer than {limits.min_points_per_element}" if few else f"more than {limits.max_points_per_element}"
+        raise Problem(422, "Invalid request", f"{msg} points", field=f"/elements/{i}/points")
     max_x = limits.upload_window_x_m + limits.upload_window_slack_m
     max_y = limits.upload_window_y_m + limits.upload_window_slack_m
-    for i, el in enumerate(body.elements):
-        n = len(el.points)
-        if n < limits.min_points_per_element:
-            raise Problem(422, "Invalid request", f"fewer than {limits.min_points_per_element} points",
-                          field=f"/elements/{i}/points")  # fmt: skip
-        if n > limits.max_points_per_element:
-            raise Problem(422, "Invalid request", f"more than {limits.max_points_per_element} points",
-                          field=f"/elements/{i}/points")  # fmt: skip
-        pts = np.asarray(el.points)
-        bad = np.flatnonzero((np.abs(pts[:, 0]) > max_x) | (np.abs(pts[:, 1]) > max_y))
-        if len(bad):
-            j = int(bad[0])
-            raise Problem(
-                422, "Invalid request",
-                f"point {pts[j].tolist()} lies more than {limits.upload_window_slack_m} m outside the ego window "
-                f"|x| <= {limits.upload_window_x_m}, |y| <= {limits.upload_window_y_m}",
-                field=f"/elements/{i}/points/{j}",
-            )  # fmt: skip
+    bad = np.flatnonzero((np.abs(flat[:, 0]) > max_x) | (np.abs(flat[:, 1]) > max_y))
+    if len(bad):
+        k = int(bad[0])
+        i = int(np.searchsorted(np.cumsum(counts), k, side="right"))
+        j = k - int(np.cumsum(counts)[i - 1] if i else 0)
+        raise Problem(
+            422, "Invalid request",
+            f"point {flat[k].tolist()} lies more than {limits.upload_window_slack_m} m outside the ego window "
+            f"|x| <= {limits.upload_window_x_m}, |y| <= {limits.upload_window_y_m}",
+            field=f"/elements/{i}/points/{j}",
+        )  # fmt: skip
 
 
-def body_hash(body: UploadIn) -> str:
-    canonical = body.model_dump(mode="json", by_alias=True)
-    return hashlib.sha256(orjson.dumps(canonical, option=orjson.OPT_SORT_KEYS)).hexdigest()
+def body_hash(body: UploadIn, flat: np.ndarray, counts: np.ndarray) -> str:
+    """Hash of the parsed body (not its bytes): the same upload re-sent with other whitespace is the same."""
+    head = body.model_dump(mode="json", exclude={"elements"})
+    h = hashlib.sha256(orjson.dumps(head, option=orjson.OPT_SORT_KEYS))
+    h.update(orjson.dumps([[el.cls, el.score] for el in body.elements]))
+    h.update(counts.astype("<i8").tobytes())
+    h.update(flat.astype("<f8").tobytes())
+    return h.hexdigest()
 
 
-def to_new_upload(body: UploadIn) -> NewUpload:
+def to_new_upload(body: UploadIn, flat: np.ndarray, counts: np.ndarray) -> NewUpload:
     pose = Pose(body.pose.lat, body.pose.lon, body.pose.yaw)
     elements: list[NewElement] = []
-    if body.elements:
-        pts = [np.asarray(el.points, dtype=np.float64) for el in body.elements]
-        flat = np.concatenate(pts)
+    if len(flat):
         lon, lat = ego_to_wgs84(pose, flat[:, 0], flat[:, 1])
-        lonlat = np.split(np.stack([lon, lat], axis=1), np.cumsum([len(p) for p in pts])[:-1])
+        lonlat = np.split(np.stack([lon, lat], axis=1), np.cumsum(counts)[:-1])
         elements = [NewElement(el.cls, ll, el.score) for el, ll in zip(body.elements, lonlat, strict=True)]
     return NewUpload(
         upload_id=body.upload_id,
@@ -68,14 +75,15 @@ def to_new_upload(body: UploadIn) -> NewUpload:
         lon=pose.lon,
         yaw=pose.yaw,
         model=body.model,
-        body_hash=body_hash(body),
+        body_hash=body_hash(body, flat, counts),
         elements=elements,
     )
 
 
 def store_upload(store: Store, conn: Connection, body: UploadIn, limits: Limits) -> UploadOutcome:
-    check_limits(body, limits)
+    flat, counts = _points(body)
+    check_limits(body, limits, flat, counts)
     try:
-        return store.put_upload(conn, to_new_upload(body))
+        return store.put_upload(conn, to_new_upload(body, flat, counts))
     except StoreConflict as exc:
         raise Problem(409, "Conflict", str(exc), field="/upload_id") from exc

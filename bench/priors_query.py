@@ -1,0 +1,249 @@
+"""Benchmark: GET /v1/priors latency/throughput and POST /v1/uploads ingest rate, through a real uvicorn process.
+
+    python bench/priors_query.py --db postgresql+psycopg://user@host:port/db --elements 1000000
+
+Loads synthetic map-like HD elements (20-point lines of 15-40 m along a jittered street grid, a density that
+puts ~40 elements in a 60x30 m window) through the store's import path, starts `priordrive serve`, then
+measures priors latency at 1 connection (sequential) and throughput at 8 concurrent connections for the
+default 60x30 m window, then ingest through POST /v1/uploads (realistic 40-element uploads, 8 connections).
+Prints a table, and as its last line one JSON object with the figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import math
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from model.conventions import DEFAULT_WINDOW, HD_CLASSES, NUM_POINTS  # noqa: E402
+from model.geometry import Pose, ego_to_wgs84  # noqa: E402
+from service.auth.keys import Role, create_key  # noqa: E402
+from service.store import NewElement, Store, make_engine, unit_of_work, upgrade_schema  # noqa: E402
+from service.store.engine import is_sqlite  # noqa: E402
+
+ORIGIN = Pose(47.0, 9.0, 0.0)
+DENSITY_PER_M2 = 40 / (67.0 * 67.0)  # elements whose bbox meets the window's lon/lat box
+
+
+def synthetic_elements(n: int, rng: np.random.Generator) -> tuple[list[NewElement], float]:
+    """Lines along a street grid (both axes, ~8 lines per street cross-section) over a square of side ``side``."""
+    side = math.sqrt(n / DENSITY_PER_M2)
+    length = rng.uniform(15, 40, n)
+    horizontal = rng.random(n) < 0.5
+    start = rng.uniform(0, side, (n, 2))
+    # Snap the across-street coordinate near a street every 50 m, spread over the carriageway.
+    across = np.round(start[:, 1] / 50.0) * 50.0 + rng.uniform(-12, 12, n)
+    t = np.linspace(0.0, 1.0, NUM_POINTS)
+    along = start[:, :1] + length[:, None] * t[None, :]
+    wiggle = across[:, None] + 0.3 * np.sin(t[None, :] * math.pi * rng.uniform(0.5, 2, (n, 1)))
+    x = np.where(horizontal[:, None], along, wiggle)
+    y = np.where(horizontal[:, None], wiggle, along)
+    lon, lat = ego_to_wgs84(ORIGIN, x.ravel(), y.ravel())
+    lonlat = np.stack([lon, lat], axis=1).reshape(n, NUM_POINTS, 2)
+    classes = rng.choice(len(HD_CLASSES), n, p=[0.1, 0.5, 0.4])
+    # Ped crossings: closed 4 x 8 m rectangles (19 + closing point), like imported crossing rings.
+    ped = np.flatnonzero(classes == 0)
+    box = np.array([[0, 0], [4, 0], [4, 8], [0, 8], [0, 0]], dtype=float)
+    ring = np.stack([np.interp(np.linspace(0, 4, NUM_POINTS), np.arange(5), box[:, d]) for d in range(2)], axis=1)
+    rx = start[ped, :1] + ring[None, :, 0]
+    ry = across[ped, None] + ring[None, :, 1]
+    plon, plat = ego_to_wgs84(ORIGIN, rx.ravel(), ry.ravel())
+    lonlat[ped] = np.stack([plon, plat], axis=1).reshape(len(ped), NUM_POINTS, 2)
+    lonlat[ped, -1] = lonlat[ped, 0]
+    return [NewElement(HD_CLASSES[c], lonlat[i]) for i, c in enumerate(classes)], side
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def percentile(values: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(values), q)) if values else float("nan")
+
+
+def query_params(rng: np.random.Generator, side: float) -> dict[str, float]:
+    x, y = rng.uniform(100, side - 100, 2)
+    lon, lat = ego_to_wgs84(ORIGIN, x, y)
+    return {"lat": float(lat), "lon": float(lon), "yaw": float(rng.uniform(-math.pi, math.pi))}
+
+
+def sequential(base: str, key: str, side: float, n: int, rng: np.random.Generator) -> tuple[list[float], float, int]:
+    lat_ms, sizes = [], 0
+    with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {key}"}) as c:
+        for _ in range(20):  # warm-up
+            c.get("/v1/priors", params=query_params(rng, side))
+        t0 = time.perf_counter()
+        for _ in range(n):
+            p = query_params(rng, side)
+            s = time.perf_counter()
+            r = c.get("/v1/priors", params=p)
+            lat_ms.append((time.perf_counter() - s) * 1000)
+            r.raise_for_status()
+            sizes += len(r.json()["layers"]["hd"])
+        wall = time.perf_counter() - t0
+    return lat_ms, n / wall, sizes // n
+
+
+async def concurrent(base: str, key: str, side: float, conns: int, seconds: float, seed: int) -> tuple[list[float], float]:
+    rng = np.random.default_rng(seed)
+    lat_ms: list[float] = []
+    stop = time.perf_counter() + seconds
+    limits = httpx.Limits(max_connections=conns, max_keepalive_connections=conns)
+    async with httpx.AsyncClient(base_url=base, headers={"Authorization": f"Bearer {key}"}, limits=limits) as c:
+
+        async def worker() -> None:
+            while time.perf_counter() < stop:
+                s = time.perf_counter()
+                r = await c.get("/v1/priors", params=query_params(rng, side))
+                r.raise_for_status()
+                lat_ms.append((time.perf_counter() - s) * 1000)
+
+        t0 = time.perf_counter()
+        await asyncio.gather(*(worker() for _ in range(conns)))
+        wall = time.perf_counter() - t0
+    return lat_ms, len(lat_ms) / wall
+
+
+def upload_bodies(n: int, per: int, side: float, rng: np.random.Generator, tag: str) -> list[dict]:  # type: ignore[type-arg]
+    bodies = []
+    w = DEFAULT_WINDOW
+    t = np.linspace(0.0, 1.0, NUM_POINTS)
+    for i in range(n):
+        p = query_params(rng, side)
+        y0 = rng.uniform(-w.range_y, w.range_y, per)
+        x0 = rng.uniform(-w.range_x, 0, per)
+        length = rng.uniform(10, w.range_x, per)
+        els = []
+        for j in range(per):
+            xs = x0[j] + length[j] * t
+            ys = y0[j] + 0.2 * np.sin(t * 3)
+            els.append({"class": HD_CLASSES[j % 3 if j % 5 else 0], "points": np.round(np.stack([xs, ys], 1), 3).tolist(),
+                        "score": 0.9})  # fmt: skip
+        bodies.append({"upload_id": f"{tag}-{i:06d}", "vehicle_id": "bench", "trip_id": f"trip{i % 50}",
+                       "timestamp": "2026-12-12T10:00:00Z", "pose": p, "model": "bench", "elements": els})  # fmt: skip
+    return bodies
+
+
+async def ingest(base: str, key: str, bodies: list[dict], conns: int) -> float:  # type: ignore[type-arg]
+    queue = list(reversed(bodies))
+    limits = httpx.Limits(max_connections=conns, max_keepalive_connections=conns)
+    async with httpx.AsyncClient(base_url=base, headers={"Authorization": f"Bearer {key}"}, limits=limits,
+                                 timeout=60) as c:  # fmt: skip
+
+        async def worker() -> None:
+            while queue:
+                body = queue.pop()
+                r = await c.post("/v1/uploads", content=json.dumps(body), headers={"content-type": "application/json"})
+                if r.status_code != 201:
+                    raise RuntimeError(f"upload failed: {r.status_code} {r.text[:200]}")
+
+        t0 = time.perf_counter()
+        await asyncio.gather(*(worker() for _ in range(conns)))
+        return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--db", default=None, help="SQLAlchemy URL (default: a temporary SQLite file)")
+    ap.add_argument("--elements", type=int, default=1_000_000)
+    ap.add_argument("--queries", type=int, default=2000, help="sequential queries at 1 connection")
+    ap.add_argument("--seconds", type=float, default=15.0, help="duration of the 8-connection phase")
+    ap.add_argument("--uploads", type=int, default=1500, help="uploads in the ingest phase")
+    ap.add_argument("--per-upload", type=int, default=40, help="elements per upload")
+    ap.add_argument("--workers", type=int, default=2, help="uvicorn worker processes")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    tmp = tempfile.mkdtemp(prefix="pd-bench-")
+    db = args.db or f"sqlite:///{tmp}/bench.db"
+    rng = np.random.default_rng(args.seed)
+
+    upgrade_schema(db)
+    engine = make_engine(db)
+    store = Store(engine.dialect.name)
+    tag = f"b{int(time.time())}"
+    t0 = time.perf_counter()
+    records, side = synthetic_elements(args.elements, rng)
+    gen_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    with unit_of_work(engine, write=True) as conn:
+        result = store.import_map(conn, f"bench-{args.elements}", "hd", f"seed{args.seed}", records)
+        key, _ = create_key(store, conn, Role.RESEARCHER, None)
+        vkey, _ = create_key(store, conn, Role.VEHICLE, "bench")
+    load_s = time.perf_counter() - t0
+    if not is_sqlite(db):
+        with engine.connect() as c:
+            c.exec_driver_sql("ANALYZE")
+            c.commit()
+    engine.dispose()
+    del records
+
+    port = free_port()
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    server = subprocess.Popen(
+        [sys.executable, "-m", "service.cli", "serve", "--db", db, "--port", str(port), "--workers", str(args.workers)],
+        env=env, cwd=Path(__file__).resolve().parent.parent,
+    )  # fmt: skip
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.time() + 60
+        while True:
+            try:
+                if httpx.get(base + "/v1/health").status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.time() > deadline:
+                raise RuntimeError("server did not start")
+            time.sleep(0.2)
+        lat1, rps1, per_resp = sequential(base, key, side, args.queries, rng)
+        lat8, rps8 = asyncio.run(concurrent(base, key, side, 8, args.seconds, args.seed + 1))
+        bodies = upload_bodies(args.uploads, args.per_upload, side, rng, tag)
+        ingest_s = asyncio.run(ingest(base, vkey, bodies, 8))
+    finally:
+        server.terminate()
+        server.wait(20)
+    ingest_eps = args.uploads * args.per_upload / ingest_s
+    backend = "sqlite" if is_sqlite(db) else "postgis"
+    figures = {
+        "backend": backend, "elements": args.elements, "status": result.status, "load_s": round(load_s, 1),
+        "generate_s": round(gen_s, 1), "hd_elements_per_response": per_resp,
+        "p50_ms": round(percentile(lat1, 50), 2), "p99_ms": round(percentile(lat1, 99), 2), "rps_1": round(rps1, 1),
+        "p50_ms_8": round(percentile(lat8, 50), 2), "p99_ms_8": round(percentile(lat8, 99), 2), "rps_8": round(rps8, 1),
+        "ingest_elements_per_s": round(ingest_eps), "ingest_uploads_per_s": round(args.uploads / ingest_s, 1),
+        "workers": args.workers,
+    }  # fmt: skip
+    rows = [
+        ("backend / elements", f"{backend} / {args.elements:,} ({result.status}, load {load_s:.1f} s)"),
+        ("hd elements per response", f"{per_resp}"),
+        ("GET /v1/priors 1 conn  p50 / p99", f"{figures['p50_ms']} ms / {figures['p99_ms']} ms"),
+        ("GET /v1/priors 1 conn  throughput", f"{figures['rps_1']} req/s"),
+        ("GET /v1/priors 8 conns p50 / p99", f"{figures['p50_ms_8']} ms / {figures['p99_ms_8']} ms"),
+        ("GET /v1/priors 8 conns throughput", f"{figures['rps_8']} req/s"),
+        ("POST /v1/uploads 8 conns ingest", f"{figures['ingest_elements_per_s']:,} elements/s "
+                                            f"({figures['ingest_uploads_per_s']} uploads/s x {args.per_upload})"),
+    ]  # fmt: skip
+    width = max(len(a) for a, _ in rows)
+    print(f"{'measure'.ljust(width)}  value")
+    print(f"{'-' * width}  {'-' * 40}")
+    for a, b in rows:
+        print(f"{a.ljust(width)}  {b}")
+    print(json.dumps(figures))
+
+
+if __name__ == "__main__":
+    main()
