@@ -12,8 +12,8 @@ from sqlalchemy import Connection
 
 from model.conventions import LAYER_HD, LAYER_LOCAL, LAYER_SD, RING_CLASSES, Window
 from model.geometry import Pose, clip_elements, lonlat_bbox_of_window, wgs84_to_ego
-from model.geometry.resample import resample_many
 from model.geometry.frames import metres_to_degrees_lat, metres_to_degrees_lon
+from model.geometry.resample import resample_many
 from service.store import BBox, Store, UploadRow
 from service.store.geometry import decode_lines
 
