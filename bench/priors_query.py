@@ -25,6 +25,7 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import orjson
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -140,7 +141,8 @@ def upload_bodies(n: int, per: int, side: float, rng: np.random.Generator, tag: 
 
 
 async def ingest(base: str, key: str, bodies: list[dict], conns: int) -> float:  # type: ignore[type-arg]
-    queue = list(reversed(bodies))
+    # Serialized before the clock starts: the client's JSON encoding is not the server's ingest cost.
+    queue = [orjson.dumps(b) for b in reversed(bodies)]
     limits = httpx.Limits(max_connections=conns, max_keepalive_connections=conns)
     async with httpx.AsyncClient(base_url=base, headers={"Authorization": f"Bearer {key}"}, limits=limits,
                                  timeout=60) as c:  # fmt: skip
@@ -148,7 +150,7 @@ async def ingest(base: str, key: str, bodies: list[dict], conns: int) -> float: 
         async def worker() -> None:
             while queue:
                 body = queue.pop()
-                r = await c.post("/v1/uploads", content=json.dumps(body), headers={"content-type": "application/json"})
+                r = await c.post("/v1/uploads", content=body, headers={"content-type": "application/json"})
                 if r.status_code != 201:
                     raise RuntimeError(f"upload failed: {r.status_code} {r.text[:200]}")
 
