@@ -1,0 +1,72 @@
+"""A small typed client for the prior service: upload online maps, fetch fused priors, page raw elements."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import httpx
+
+from service.uploads.schemas import UploadIn
+
+
+class PriorServiceError(Exception):
+    """A problem+json answer: ``status``, ``field`` and the whole ``problem`` document."""
+
+    def __init__(self, status: int, problem: dict[str, Any]) -> None:
+        super().__init__(f"{status}: {problem.get('detail', problem)}")
+        self.status = status
+        self.problem = problem
+        self.field = problem.get("field")
+
+
+class PriorClient:
+    def __init__(self, base_url: str, key: str, timeout: float = 10.0, **kw: Any) -> None:
+        self._http = httpx.Client(base_url=base_url, headers={"Authorization": f"Bearer {key}"}, timeout=timeout, **kw)
+
+    def __enter__(self) -> PriorClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._http.close()
+
+    def _check(self, r: httpx.Response) -> httpx.Response:
+        if r.status_code >= 400:
+            try:
+                problem = r.json()
+            except ValueError:
+                problem = {"detail": r.text}
+            raise PriorServiceError(r.status_code, problem)
+        return r
+
+    def upload(self, body: UploadIn | dict[str, Any]) -> dict[str, Any]:
+        """POST /v1/uploads; validated locally first. Retries of the same body are safe (idempotent)."""
+        model = body if isinstance(body, UploadIn) else UploadIn.model_validate(body)
+        payload = model.model_dump(mode="json", by_alias=True, exclude_none=True)
+        return self._check(self._http.post("/v1/uploads", json=payload)).json()  # type: ignore[no-any-return]
+
+    def priors(self, lat: float, lon: float, yaw: float, **params: Any) -> dict[str, Any]:
+        """GET /v1/priors (layers, range_x, range_y, search_radius, max_local, points, max_age_s, trip_id)."""
+        q = {"lat": lat, "lon": lon, "yaw": yaw, **{k: v for k, v in params.items() if v is not None}}
+        if isinstance(q.get("layers"), list | tuple):
+            q["layers"] = ",".join(q["layers"])
+        return self._check(self._http.get("/v1/priors", params=q)).json()  # type: ignore[no-any-return]
+
+    def elements(self, bbox: tuple[float, float, float, float], layer: str | None = None,
+                 limit: int = 1000) -> Iterator[dict[str, Any]]:  # fmt: skip
+        """Every GeoJSON feature in ``bbox``, following ``next`` cursors."""
+        params: dict[str, Any] = {"bbox": ",".join(map(str, bbox)), "limit": limit}
+        if layer:
+            params["layer"] = layer
+        while True:
+            page = self._check(self._http.get("/v1/elements", params=params)).json()
+            yield from page["features"]
+            if "next" not in page:
+                return
+            params["cursor"] = page["next"]
+
+    def capabilities(self) -> dict[str, Any]:
+        return self._check(self._http.get("/v1/capabilities")).json()  # type: ignore[no-any-return]

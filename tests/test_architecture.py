@@ -1,0 +1,41 @@
+"""Import rules of the three wings (docs/architecture.md), checked on the source."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _imports(folder: str) -> list[tuple[Path, str]]:
+    found = []
+    for path in (REPO / folder).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                found += [(path, a.name) for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                found.append((path, node.module))
+    return found
+
+
+@pytest.mark.parametrize("forbidden", ["service", "clients"])
+def test_model_never_imports_service_or_clients(forbidden: str) -> None:
+    bad = [(p, m) for p, m in _imports("model") if m == forbidden or m.startswith(forbidden + ".")]
+    assert not bad, bad
+
+
+def test_service_never_imports_clients() -> None:
+    bad = [(p, m) for p, m in _imports("service") if m == "clients" or m.startswith("clients.")]
+    assert not bad, bad
+
+
+def test_clients_share_only_wire_schemas() -> None:
+    allowed = ("service.wire",)
+    bad = [
+        (p, m) for p, m in _imports("clients")
+        if m.startswith("service") and not (m in allowed or m.endswith(".schemas"))
+    ]  # fmt: skip
+    assert not bad, bad
