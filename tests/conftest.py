@@ -87,7 +87,8 @@ def backend(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFac
 
 @pytest.fixture
 def conn(backend: Backend) -> Iterator[Connection]:
-    """A transaction rolled back after the test: contract tests leave nothing behind."""
+    """A transaction rolled back after the test, over an emptied store: contract tests leave nothing behind."""
+    backend.reset()
     with backend.engine.connect() as c:
         tx = c.begin()
         try:
