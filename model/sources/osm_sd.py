@@ -29,7 +29,7 @@ def read_sd_roads(path: str | Path) -> Iterator[SdRoad]:
         .with_filter(osmium.filter.KeyFilter("highway"))
     )
     for obj in fp:
-        if not obj.is_way():
+        if not isinstance(obj, osmium.osm.Way):
             continue
         highway = obj.tags.get("highway")
         if highway not in DRIVABLE_HIGHWAYS or obj.tags.get("area") == "yes":

@@ -168,7 +168,7 @@ class Store:
     def put_upload(self, conn: Connection, up: NewUpload) -> UploadOutcome:
         """Store an upload and its elements once. Same id + same body: the stored row; other body: conflict."""
         received = _now()
-        params = {
+        params: dict[str, Any] = {
             "upload_id": up.upload_id, "vehicle_id": up.vehicle_id, "trip_id": up.trip_id, "ts": self._ts(up.ts),
             "lat": up.lat, "lon": up.lon, "yaw": up.yaw, "model": up.model, "received_at": self._ts(received),
             "body_hash": up.body_hash, "n": len(up.elements),
