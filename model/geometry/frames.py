@@ -20,6 +20,8 @@ from pyproj import Transformer
 from model.conventions import DEFAULT_WINDOW, Window
 
 F64 = NDArray[np.float64]
+_EARTH_RADIUS_M = 6_371_000.0
+_HEIGHT_TOL_M = 1e-3
 
 
 @lru_cache(maxsize=1)
@@ -79,7 +81,7 @@ def wgs84_to_ego(pose: Pose, lon: ArrayLike, lat: ArrayLike) -> tuple[F64, F64]:
     return east * c + north * s, -east * s + north * c
 
 
-def ego_to_wgs84(pose: Pose, x: ArrayLike, y: ArrayLike, iterations: int = 3) -> tuple[F64, F64]:
+def ego_to_wgs84(pose: Pose, x: ArrayLike, y: ArrayLike, max_iterations: int = 4) -> tuple[F64, F64]:
     """Ego x, y (metres) -> longitudes, latitudes (degrees) of the height-0 points."""
     x_a, y_a = _as_arrays(x, y)
     origin, rot = _enu_basis(pose.lat, pose.lon)
@@ -87,13 +89,17 @@ def ego_to_wgs84(pose: Pose, x: ArrayLike, y: ArrayLike, iterations: int = 3) ->
     east = x_a * c - y_a * s
     north = x_a * s + y_a * c
     # Start from the sphere's drop below the tangent plane, then correct along "up" by the height error.
-    up = -(east**2 + north**2) / (2.0 * 6_371_000.0)
+    # A height error h moves lon/lat by only ~h * distance / R, so stop once |h| is below a millimetre.
+    up = -(east**2 + north**2) / (2.0 * _EARTH_RADIUS_M)
     to_geo = _ecef_to_geodetic()
     lon_out = lat_out = np.zeros_like(x_a)
-    for _ in range(iterations):
+    for _ in range(max_iterations):
         p = origin + east[..., None] * rot[0] + north[..., None] * rot[1] + up[..., None] * rot[2]
         lon_out, lat_out, h = to_geo.transform(p[..., 0], p[..., 1], p[..., 2])
-        up = up - np.asarray(h)
+        h = np.asarray(h)
+        if h.size == 0 or float(np.max(np.abs(h))) < _HEIGHT_TOL_M:
+            break
+        up = up - h
     return np.asarray(lon_out, dtype=np.float64), np.asarray(lat_out, dtype=np.float64)
 
 
