@@ -1,0 +1,1 @@
+"""Map worlds from real HD and SD maps, and MapTR-style ground truth in the ego frame."""
