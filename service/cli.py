@@ -15,6 +15,9 @@ app = typer.Typer(
 
 def _register() -> None:
     """Attach every domain's commands (kept in their own modules, imported lazily where heavy)."""
+    from model.worlds.cli import app as world_app
+
+    app.add_typer(world_app, name="world")
 
 
 _register()

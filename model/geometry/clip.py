@@ -21,7 +21,9 @@ def is_closed(points: NDArray[np.float64], tol: float = 1e-9) -> bool:
     return len(points) >= 4 and bool(np.all(np.abs(points[0] - points[-1]) <= tol))
 
 
-def clip_polyline(points: NDArray[np.float64], window: Window = DEFAULT_WINDOW, ring: bool = False) -> list[F64]:
+def clip_polyline(
+    points: NDArray[np.float64], window: Window = DEFAULT_WINDOW, ring: bool = False
+) -> list[F64]:
     """Parts of one polyline (or ring) inside the window; see :func:`clip_elements`."""
     return clip_elements([points], [ring], window)[0]
 

@@ -72,7 +72,9 @@ def wgs84_to_ego(pose: Pose, lon: ArrayLike, lat: ArrayLike) -> tuple[F64, F64]:
     lon_a, lat_a = _as_arrays(lon, lat)
     origin, rot = _enu_basis(pose.lat, pose.lon)
     ex, ey, ez = _geodetic_to_ecef().transform(lon_a, lat_a, np.zeros_like(lon_a))
-    d = np.stack([np.asarray(ex) - origin[0], np.asarray(ey) - origin[1], np.asarray(ez) - origin[2]], axis=-1)
+    d = np.stack(
+        [np.asarray(ex) - origin[0], np.asarray(ey) - origin[1], np.asarray(ez) - origin[2]], axis=-1
+    )
     east = d @ rot[0]
     north = d @ rot[1]
     c, s = math.cos(pose.yaw), math.sin(pose.yaw)
@@ -108,7 +110,8 @@ def lonlat_bbox_of_window(
 ) -> tuple[float, float, float, float]:
     """(minlon, minlat, maxlon, maxlat) covering the window at any yaw, grown by ``margin_m``."""
     r = window.half_diagonal + margin_m
-    lon, lat = ego_to_wgs84(Pose(pose.lat, pose.lon, 0.0), np.array([r, -r, 0.0, 0.0]), np.array([0.0, 0.0, r, -r]))
+    xs, ys = np.array([r, -r, 0.0, 0.0]), np.array([0.0, 0.0, r, -r])
+    lon, lat = ego_to_wgs84(Pose(pose.lat, pose.lon, 0.0), xs, ys)
     return float(lon.min()), float(lat.min()), float(lon.max()), float(lat.max())
 
 

@@ -1,0 +1,184 @@
+"""Ground truth of one frame in the ego frame, MapTR-style vectorization.
+
+Rules (see docs/worlds.md):
+- dividers: clipped to the window, split into single lines;
+- ped crossings: the union of the overlapping crossings, clipped to the window, as closed rings;
+- boundaries: the world's boundary lines (contours of the union of drivable polygons where the source has
+  them) clipped by the window shrunk by 0.2 m, so the window edge itself never becomes a boundary;
+- every element resampled to ``NUM_POINTS`` by arc length;
+- permutation-equivalent target orders: an open line in both directions, a closed ring every roll of its
+  start point in both directions, padded with ``PAD_VALUE`` to ``num_orders(num_points)`` orders.
+
+The world-to-ego step is a 2-D rigid transform from the world tangent plane (position and heading of the
+pose carried exactly through ``model.geometry.frames``); its error against the per-point WGS84 -> ego
+conversion is far below a millimetre within a few kilometres of the world origin (tested).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import shapely
+from numpy.typing import NDArray
+
+from model.conventions import (
+    BOUNDARY,
+    DEFAULT_WINDOW,
+    DIVIDER,
+    HD_CLASSES,
+    LABEL_IDS,
+    LAYER_HD,
+    NUM_POINTS,
+    PED_CROSSING,
+    Window,
+)
+from model.geometry.clip import clip_elements, is_closed
+from model.geometry.frames import Pose
+from model.geometry.resample import polyline_length, resample_polyline
+from model.worlds.world import MapWorld
+
+F64 = NDArray[np.float64]
+
+PAD_VALUE = -10000.0  # MapTR's padding of unused target orders
+BOUNDARY_SHRINK_M = 0.2
+MIN_LENGTH_M = 1e-3  # clip slivers shorter than this are numerical noise, not map elements
+
+
+def num_orders(num_points: int = NUM_POINTS) -> int:
+    """Closed rings have ``num_points - 1`` distinct start points, times two directions."""
+    return 2 * (num_points - 1)
+
+
+@dataclass
+class FrameGT:
+    """Ground truth of one frame; instances ordered by label id (ped crossings, dividers, boundaries)."""
+
+    polylines: list[F64]  # clipped, before resampling (evaluation resamples these to its own count)
+    labels: NDArray[np.int64]  # model.conventions.LABEL_IDS
+    closed: NDArray[np.bool_]
+    points: F64  # (M, num_points, 2)
+    orders: F64  # (M, num_orders, num_points, 2), padded with PAD_VALUE
+    order_mask: NDArray[np.bool_]  # (M, num_orders): True where the order is real
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+    def of_class(self, cls: str) -> list[F64]:
+        """Resampled points of the instances of one class."""
+        return [p for p, lab in zip(self.points, self.labels, strict=True) if lab == LABEL_IDS[cls]]
+
+
+@lru_cache(maxsize=8)
+def _order_index(num_points: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Gather indices: closed (num_orders, num_points) into a ring's distinct points; open (2, num_points)."""
+    n = num_points - 1
+    k = np.arange(n)[:, None]
+    fwd = (k + np.arange(n)[None, :]) % n
+    rev = (n - 1) - fwd
+    closed = np.concatenate([fwd, rev], axis=0)
+    closed = np.concatenate([closed, closed[:, :1]], axis=1)  # close each order again
+    opened = np.stack([np.arange(num_points), np.arange(num_points)[::-1]])
+    return closed, opened
+
+
+def target_orders(points: F64, closed: NDArray[np.bool_]) -> tuple[F64, NDArray[np.bool_]]:
+    """Permutation-equivalent orders of resampled instances ``points`` (M, P, 2)."""
+    m, p = points.shape[0], points.shape[1]
+    k = num_orders(p)
+    orders = np.full((m, k, p, 2), PAD_VALUE, dtype=np.float64)
+    mask = np.zeros((m, k), dtype=bool)
+    cidx, oidx = _order_index(p)
+    if closed.any():
+        orders[closed] = points[closed][:, cidx]
+        mask[closed] = True
+    if (~closed).any():
+        orders[~closed, :2] = points[~closed][:, oidx]
+        mask[~closed, :2] = True
+    return orders, mask
+
+
+def _to_ego(arrays: list[F64], x0: float, y0: float, yaw: float) -> list[F64]:
+    c, s = math.cos(yaw), math.sin(yaw)
+    rot = np.array([[c, -s], [s, c]])  # row vector (dx, dy) @ rot = (dx c + dy s, -dx s + dy c)
+    return [(a - (x0, y0)) @ rot for a in arrays]
+
+
+def _merge_pieces(pieces: list[F64]) -> list[F64]:
+    """Rejoin the pieces of one element that touch end to end (chunk seams, a ring's start vertex)."""
+    if len(pieces) < 2:
+        return pieces
+    merged = shapely.line_merge(shapely.MultiLineString(pieces))
+    return [np.asarray(g.coords, dtype=np.float64) for g in shapely.get_parts(merged)]
+
+
+def _lines(world: MapWorld, chunks: NDArray, frame: tuple[float, float, float], window: Window) -> list[F64]:
+    if not len(chunks):
+        return []
+    ego = _to_ego([world.chunk_xy[i] for i in chunks], *frame)
+    parts = clip_elements(ego, [False] * len(ego), window)
+    by_owner: dict[int, list[F64]] = {}
+    for owner, ps in zip(world.chunk_owner[chunks], parts, strict=True):
+        by_owner.setdefault(int(owner), []).extend(ps)
+    out: list[F64] = []
+    for owner in sorted(by_owner):
+        out.extend(_merge_pieces(by_owner[owner]))
+    return out
+
+
+def _crossings(
+    world: MapWorld, chunks: NDArray, frame: tuple[float, float, float], window: Window
+) -> list[F64]:
+    if not len(chunks):
+        return []
+    ego = _to_ego([world.chunk_xy[i] for i in chunks], *frame)
+    polys = shapely.make_valid(np.array([shapely.Polygon(a) for a in ego], dtype=object))
+    union = shapely.union_all(polys)
+    rings: list[F64] = []
+    for part in shapely.get_parts(union):
+        if isinstance(part, shapely.Polygon) and part.area > 0:
+            rings.append(np.asarray(shapely.orient_polygons(part).exterior.coords, dtype=np.float64))
+    out: list[F64] = []
+    for ps in clip_elements(rings, [True] * len(rings), window):
+        for ring in ps:
+            out.append(np.asarray(shapely.orient_polygons(shapely.Polygon(ring)).exterior.coords))
+    return out
+
+
+def frame_gt(
+    world: MapWorld, pose: Pose, window: Window = DEFAULT_WINDOW, num_points: int = NUM_POINTS
+) -> FrameGT:
+    """MapTR-style ground truth of the HD layer around ``pose`` (see the module docstring)."""
+    frame = world.pose_to_world(pose)
+    x0, y0, yaw = frame
+    c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
+    ex = c * window.range_x + s * window.range_y
+    ey = s * window.range_x + c * window.range_y
+    keys = [f"{LAYER_HD}/{cls}" for cls in HD_CLASSES]
+    hits = world.query_chunks((x0 - ex, y0 - ey, x0 + ex, y0 + ey), keys)
+    key_of = world.chunk_key[hits]
+    shrunk = Window(window.range_x - BOUNDARY_SHRINK_M, window.range_y - BOUNDARY_SHRINK_M)
+    per_class = {
+        PED_CROSSING: _crossings(world, hits[key_of == f"{LAYER_HD}/{PED_CROSSING}"], frame, window),
+        DIVIDER: _lines(world, hits[key_of == f"{LAYER_HD}/{DIVIDER}"], frame, window),
+        BOUNDARY: _lines(world, hits[key_of == f"{LAYER_HD}/{BOUNDARY}"], frame, shrunk),
+    }
+    polylines: list[F64] = []
+    labels: list[int] = []
+    for cls in HD_CLASSES:
+        for pl in per_class[cls]:
+            if polyline_length(pl) >= MIN_LENGTH_M:
+                polylines.append(pl)
+                labels.append(LABEL_IDS[cls])
+    closed = np.array(
+        [cls == LABEL_IDS[PED_CROSSING] or is_closed(p) for p, cls in zip(polylines, labels, strict=True)],
+        dtype=bool,
+    )
+    if polylines:
+        points = np.stack([resample_polyline(p, num_points) for p in polylines])
+    else:
+        points = np.zeros((0, num_points, 2))
+    orders, mask = target_orders(points, closed)
+    return FrameGT(polylines, np.asarray(labels, dtype=np.int64), closed, points, orders, mask)
