@@ -40,29 +40,51 @@ def clip_elements(
     out: list[list[F64]] = [[] for _ in elements]
     if not elements:
         return out
-    geoms = np.empty(len(elements), dtype=object)
-    for i, (pts, ring) in enumerate(zip(elements, rings, strict=True)):
-        if ring and len(pts) >= 3:
-            geoms[i] = shapely.Polygon(pts)
-        elif len(pts) >= 2:
-            geoms[i] = shapely.LineString(pts)
-        else:
-            geoms[i] = None
+    geoms = _geometries([np.asarray(e, dtype=np.float64) for e in elements], np.asarray(rings, dtype=bool))
     fully_inside = shapely.contains_properly(box, geoms)
     for i in np.flatnonzero(fully_inside):
         pts = np.asarray(elements[i], dtype=np.float64)
         out[i].append(_closed(pts) if rings[i] else pts)
     todo = np.flatnonzero(~fully_inside & ~shapely.is_missing(geoms))
-    if len(todo):
-        clipped = shapely.intersection(geoms[todo], box)
-        for i, g in zip(todo, clipped, strict=True):
-            for part in shapely.get_parts(g):
-                if isinstance(part, shapely.Polygon):
-                    if part.area > 0:
-                        out[i].append(np.asarray(part.exterior.coords, dtype=np.float64))
-                elif isinstance(part, shapely.LineString) and part.length > 0:
-                    out[i].append(np.asarray(part.coords, dtype=np.float64))
+    if not len(todo):
+        return out
+    # Built, clipped and read back in whole arrays: per-element shapely calls dominate the cost otherwise.
+    parts, owner = shapely.get_parts(shapely.intersection(geoms[todo], box), return_index=True)
+    type_id = shapely.get_type_id(parts)
+    is_poly = (type_id == shapely.GeometryType.POLYGON) & (shapely.area(parts) > 0)
+    is_line = (type_id == shapely.GeometryType.LINESTRING) & (shapely.length(parts) > 0)
+    keep = np.flatnonzero(is_poly | is_line)
+    if not len(keep):
+        return out
+    lines = parts[keep].copy()
+    lines[is_poly[keep]] = shapely.get_exterior_ring(parts[keep][is_poly[keep]])
+    coords, idx = shapely.get_coordinates(lines, return_index=True)
+    for k, c in zip(
+        keep, np.split(coords, np.cumsum(np.bincount(idx, minlength=len(keep)))[:-1]), strict=True
+    ):
+        out[todo[owner[k]]].append(c)
     return out
+
+
+def _geometries(pts: list[F64], rings: NDArray[np.bool_]) -> NDArray[np.object_]:
+    """Polygons for rings of 3+ points, lines for the rest of 2+ points, None below that."""
+    n = np.array([len(p) for p in pts])
+    geoms = np.full(len(pts), None, dtype=object)
+    as_poly = rings & (n >= 3)
+    as_line = ~as_poly & (n >= 2)
+    for mask, poly in ((as_line, False), (as_poly, True)):
+        sel = np.flatnonzero(mask)
+        if not len(sel):
+            continue
+        chosen = [_closed(pts[i]) if poly else pts[i] for i in sel]
+        flat = np.concatenate(chosen, axis=0)
+        index = np.repeat(np.arange(len(sel)), [len(c) for c in chosen])
+        geoms[sel] = (
+            shapely.polygons(shapely.linearrings(flat, indices=index))
+            if poly
+            else shapely.linestrings(flat, indices=index)
+        )
+    return geoms
 
 
 def _closed(points: F64) -> F64:

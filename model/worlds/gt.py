@@ -37,7 +37,7 @@ from model.conventions import (
 )
 from model.geometry.clip import clip_elements, is_closed
 from model.geometry.frames import Pose
-from model.geometry.resample import polyline_length, resample_polyline
+from model.geometry.resample import resample_polylines
 from model.worlds.world import MapWorld
 
 F64 = NDArray[np.float64]
@@ -101,31 +101,53 @@ def target_orders(points: F64, closed: NDArray[np.bool_]) -> tuple[F64, NDArray[
 
 
 def _to_ego(arrays: list[F64], x0: float, y0: float, yaw: float) -> list[F64]:
+    if not arrays:
+        return []
     c, s = math.cos(yaw), math.sin(yaw)
     rot = np.array([[c, -s], [s, c]])  # row vector (dx, dy) @ rot = (dx c + dy s, -dx s + dy c)
-    return [(a - (x0, y0)) @ rot for a in arrays]
+    flat = (np.concatenate(arrays, axis=0) - (x0, y0)) @ rot
+    return np.split(flat, np.cumsum([len(a) for a in arrays])[:-1])
 
 
-def _merge_pieces(pieces: list[F64]) -> list[F64]:
-    """Rejoin the pieces of one element that touch end to end (chunk seams, a ring's start vertex)."""
-    if len(pieces) < 2:
-        return pieces
-    merged = shapely.line_merge(shapely.MultiLineString(pieces))
-    return [np.asarray(g.coords, dtype=np.float64) for g in shapely.get_parts(merged)]
+def _merge_by_owner(pieces: list[F64], owners: list[int]) -> list[F64]:
+    """Rejoin the pieces of one element that touch end to end (chunk seams, a ring's start vertex), for all
+    elements in one vectorized line merge; elements come out in owner order."""
+    order = np.argsort(np.asarray(owners), kind="stable")
+    own = np.asarray(owners)[order]
+    pcs = [pieces[i] for i in order]
+    first = np.concatenate([[True], own[1:] != own[:-1]])
+    group = np.cumsum(first) - 1
+    counts = np.bincount(group)
+    single = counts[group] == 1
+    out: list[tuple[int, F64]] = [(int(own[i]), pcs[i]) for i in np.flatnonzero(single)]
+    multi = np.flatnonzero(~single)
+    if len(multi):
+        flat = np.concatenate([pcs[i] for i in multi])
+        lines = shapely.linestrings(
+            flat, indices=np.repeat(np.arange(len(multi)), [len(pcs[i]) for i in multi])
+        )
+        _, first_of, g = np.unique(group[multi], return_index=True, return_inverse=True)
+        merged = shapely.line_merge(shapely.multilinestrings(lines, indices=g))
+        parts, idx = shapely.get_parts(merged, return_index=True)
+        coords, cidx = shapely.get_coordinates(parts, return_index=True)
+        split = np.split(coords, np.cumsum(np.bincount(cidx, minlength=len(parts)))[:-1])
+        merged_owner = own[multi][first_of]
+        out.extend((int(merged_owner[i]), c) for i, c in zip(idx, split, strict=True))
+    out.sort(key=lambda t: t[0])
+    return [c for _, c in out]
 
 
 def _lines(world: MapWorld, chunks: NDArray, frame: tuple[float, float, float], window: Window) -> list[F64]:
     if not len(chunks):
         return []
     ego = _to_ego([world.chunk_xy[i] for i in chunks], *frame)
-    parts = clip_elements(ego, [False] * len(ego), window)
-    by_owner: dict[int, list[F64]] = {}
-    for owner, ps in zip(world.chunk_owner[chunks], parts, strict=True):
-        by_owner.setdefault(int(owner), []).extend(ps)
-    out: list[F64] = []
-    for owner in sorted(by_owner):
-        out.extend(_merge_pieces(by_owner[owner]))
-    return out
+    pieces: list[F64] = []
+    owners: list[int] = []
+    clipped = clip_elements(ego, [False] * len(ego), window)
+    for owner, ps in zip(world.chunk_owner[chunks].tolist(), clipped, strict=True):
+        pieces.extend(ps)
+        owners.extend([owner] * len(ps))
+    return _merge_by_owner(pieces, owners) if pieces else []
 
 
 def _crossings(
@@ -145,6 +167,18 @@ def _crossings(
         for ring in ps:
             out.append(np.asarray(shapely.orient_polygons(shapely.Polygon(ring)).exterior.coords))
     return out
+
+
+def _long_enough(polylines: list[F64], labels: list[int]) -> tuple[list[F64], list[int]]:
+    n = np.array([len(p) for p in polylines])
+    starts = np.concatenate([[0], np.cumsum(n)[:-1]])
+    seg = np.linalg.norm(np.diff(np.concatenate(polylines), axis=0), axis=1)
+    seg = np.append(seg, 0.0)
+    seg[starts[1:] - 1] = 0.0  # no segment across two polylines
+    ok = np.add.reduceat(seg, starts) >= MIN_LENGTH_M
+    return [p for p, k in zip(polylines, ok, strict=True) if k], [
+        c for c, k in zip(labels, ok, strict=True) if k
+    ]
 
 
 def frame_gt(
@@ -168,17 +202,14 @@ def frame_gt(
     polylines: list[F64] = []
     labels: list[int] = []
     for cls in HD_CLASSES:
-        for pl in per_class[cls]:
-            if polyline_length(pl) >= MIN_LENGTH_M:
-                polylines.append(pl)
-                labels.append(LABEL_IDS[cls])
+        polylines.extend(per_class[cls])
+        labels.extend([LABEL_IDS[cls]] * len(per_class[cls]))
+    if polylines:  # drop numerical slivers
+        polylines, labels = _long_enough(polylines, labels)
     closed = np.array(
         [cls == LABEL_IDS[PED_CROSSING] or is_closed(p) for p, cls in zip(polylines, labels, strict=True)],
         dtype=bool,
     )
-    if polylines:
-        points = np.stack([resample_polyline(p, num_points) for p in polylines])
-    else:
-        points = np.zeros((0, num_points, 2))
+    points = resample_polylines(polylines, num_points) if polylines else np.zeros((0, num_points, 2))
     orders, mask = target_orders(points, closed)
     return FrameGT(polylines, np.asarray(labels, dtype=np.int64), closed, points, orders, mask)
