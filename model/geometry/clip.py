@@ -42,7 +42,7 @@ def clip_elements(
         return out
     geoms = _geometries([np.asarray(e, dtype=np.float64) for e in elements], np.asarray(rings, dtype=bool))
     fully_inside = shapely.contains_properly(box, geoms)
-    for i in np.flatnonzero(fully_inside):
+    for i in np.flatnonzero(fully_inside).tolist():
         pts = np.asarray(elements[i], dtype=np.float64)
         out[i].append(_closed(pts) if rings[i] else pts)
     todo = np.flatnonzero(~fully_inside & ~shapely.is_missing(geoms))
