@@ -1,0 +1,43 @@
+"""``priordrive world stats``: JSON shape, and clear errors with exit 2 (no traceback)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from service.cli import app
+
+runner = CliRunner()
+
+
+def test_stats_json_on_lanelet2(data: Path):
+    r = runner.invoke(app, ["world", "stats", str(data / "lanelet2/mapping_example.osm"), "--json"])
+    assert r.exit_code == 0, r.output
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    assert set(s) == {"counts", "length_m", "bbox_m", "bbox_deg"}
+    assert s["counts"]["divider"] == 187 and len(s["bbox_m"]) == 4 and len(s["bbox_deg"]) == 4
+    assert 8.4 < s["bbox_deg"][0] < s["bbox_deg"][2] < 8.5
+
+
+def test_stats_table_on_osm(data: Path):
+    r = runner.invoke(app, ["world", "stats", str(data / "osm/finland-test.osm.pbf")])
+    assert r.exit_code == 0, r.output
+    assert "centerline" in r.stdout and "bbox" in r.stdout
+
+
+def test_stats_bad_inputs_exit_2_without_traceback(tmp_path: Path):
+    (tmp_path / "notes.txt").write_text("x")
+    (tmp_path / "broken.osm.pbf").write_bytes(b"\x00\x01garbage")
+    for args in (
+        [str(tmp_path / "missing.osm.pbf")],
+        [str(tmp_path / "notes.txt")],
+        [str(tmp_path)],
+        [str(tmp_path / "broken.osm.pbf")],
+        [str(tmp_path / "notes.txt"), "--synthesize-hd"],
+    ):
+        r = runner.invoke(app, ["world", "stats", *args])
+        assert r.exit_code == 2, (args, r.output)
+        assert "Traceback" not in r.output and "error:" in r.output
+        assert r.exception is None or isinstance(r.exception, SystemExit)
