@@ -21,7 +21,9 @@ EDGE_X, EDGE_Y = 30.0 - BOUNDARY_SHRINK_M, 15.0 - BOUNDARY_SHRINK_M
 def two_lane_road(length: float = 200.0) -> list[tuple[str, str, Any, dict[str, Any]]]:
     """Along world x (east): kerbs from the drivable rectangle's contour, a dashed centre line."""
     half = length / 2
-    items: list[tuple[str, str, Any, dict[str, Any]]] = [(LAYER_HD, BOUNDARY, c, {}) for c in union_contours([shapely.box(-half, -3.5, half, 3.5)])]
+    items: list[tuple[str, str, Any, dict[str, Any]]] = [
+        (LAYER_HD, BOUNDARY, c, {}) for c in union_contours([shapely.box(-half, -3.5, half, 3.5)])
+    ]
     items.append((LAYER_HD, DIVIDER, line((-half, 0.0), (half, 0.0)), {"mark_type": "DASHED_WHITE"}))
     return items
 
