@@ -35,7 +35,7 @@ from model.conventions import (
     PED_CROSSING,
     Window,
 )
-from model.geometry.clip import clip_elements, is_closed
+from model.geometry.clip import clip_elements
 from model.geometry.frames import Pose
 from model.geometry.resample import resample_polylines
 from model.worlds.world import MapWorld
@@ -206,10 +206,11 @@ def frame_gt(
         labels.extend([LABEL_IDS[cls]] * len(per_class[cls]))
     if polylines:  # drop numerical slivers
         polylines, labels = _long_enough(polylines, labels)
-    closed = np.array(
-        [cls == LABEL_IDS[PED_CROSSING] or is_closed(p) for p, cls in zip(polylines, labels, strict=True)],
-        dtype=bool,
-    )
+    closed = np.asarray(labels, dtype=np.int64) == LABEL_IDS[PED_CROSSING]
+    if polylines:  # model.geometry.clip.is_closed, for all at once
+        ends = np.array([(p[0], p[-1]) for p in polylines])
+        n_pts = np.array([len(p) for p in polylines])
+        closed |= (n_pts >= 4) & np.all(np.abs(ends[:, 0] - ends[:, 1]) <= 1e-9, axis=1)
     points = resample_polylines(polylines, num_points) if polylines else np.zeros((0, num_points, 2))
     orders, mask = target_orders(points, closed)
     return FrameGT(polylines, np.asarray(labels, dtype=np.int64), closed, points, orders, mask)
