@@ -29,7 +29,7 @@ def stats(
     err = Console(stderr=True)
     try:
         world = load_world(source, synthesize_hd=synthesize_hd)
-    except (WorldSourceError, OSError) as exc:
+    except (WorldSourceError, OSError, RuntimeError) as exc:  # malformed input, not a bug of ours
         err.print(f"[red]error:[/red] {exc}", highlight=False)
         raise typer.Exit(2) from None
     s = world_stats(world)

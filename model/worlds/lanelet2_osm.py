@@ -89,15 +89,18 @@ def _parse_xml(path: Path) -> _L2:
         out.points[int(n.get("id", "0"))] = (float(n.get("lon", "nan")), float(n.get("lat", "nan")))
     for w in root.iter("way"):
         tags = {t.get("k", ""): t.get("v", "") for t in w.iter("tag")}
-        out.lines[int(w.get("id", "0"))] = (tags, [int(nd.get("ref", "0")) for nd in w.iter("nd")])
+        refs = [int(nd.get("ref", "0")) for nd in w.iter("nd")]
+        out.lines[int(w.get("id", "0"))] = (tags, [r for r in refs if r in out.points])  # as loadRobust
     for r in root.iter("relation"):
         tags = {t.get("k", ""): t.get("v", "") for t in r.iter("tag")}
         if tags.get("type") != "lanelet":
             continue
         roles = {m.get("role"): int(m.get("ref", "0")) for m in r.iter("member") if m.get("type") == "way"}
-        if "left" not in roles or "right" not in roles:
-            continue
+        if roles.get("left") not in out.lines or roles.get("right") not in out.lines:
+            continue  # dangling references: skipped, as loadRobust leaves such lanelets without bounds
         left, right = out.lines[roles["left"]][1], out.lines[roles["right"]][1]
+        if len(left) < 2 or len(right) < 2:
+            continue
         left, right = _orient_bounds(left, right, out.points)
         out.lanelets.append((int(r.get("id", "0")), tags, left, right, roles["left"], roles["right"]))
     return out
@@ -111,7 +114,10 @@ def _parse_lanelet2(path: Path) -> _L2:
     # Any origin works: every point is projected and projected back with the same projector.
     first = _first_node(path)
     proj = UtmProjector(Origin(first[1], first[0]))
-    lmap, errors = lanelet2.io.loadRobust(str(path), proj)
+    try:
+        lmap, _ = lanelet2.io.loadRobust(str(path), proj)  # tolerates dangling references, like the XML path
+    except RuntimeError as exc:
+        raise WorldSourceError(f"{path}: not a readable Lanelet2 map ({exc})") from exc
     out = _L2()
 
     def lonlat(p: Any) -> tuple[float, float]:
@@ -126,6 +132,8 @@ def _parse_lanelet2(path: Path) -> _L2:
         out.lines[ls.id] = ({k: str(v) for k, v in ls.attributes.items()}, ids)
     for ll in lmap.laneletLayer:
         left, right = ll.leftBound, ll.rightBound  # already oriented along the lanelet
+        if len(left) < 2 or len(right) < 2:
+            continue
         out.lanelets.append(
             (
                 ll.id,
@@ -141,16 +149,24 @@ def _parse_lanelet2(path: Path) -> _L2:
 
 
 def _first_node(path: Path) -> tuple[float, float]:
-    for _, el in ET.iterparse(path, events=("start",)):
-        if el.tag == "node":
-            return (float(el.get("lon", "0")), float(el.get("lat", "0")))
+    try:
+        for _, el in ET.iterparse(path, events=("start",)):
+            if el.tag == "node":
+                return (float(el.get("lon", "0")), float(el.get("lat", "0")))
+    except (ET.ParseError, ValueError) as exc:
+        raise WorldSourceError(f"{path}: not readable OSM XML ({exc})") from exc
     raise WorldSourceError(f"{path}: no nodes")
 
 
 def lanelet2_records(path: Path, use_lanelet2: bool | None = None) -> list[MapElementRecord]:
     if use_lanelet2 is None:
         use_lanelet2 = lanelet2_available()
-    data = _parse_lanelet2(path) if use_lanelet2 else _parse_xml(path)
+    try:
+        data = _parse_lanelet2(path) if use_lanelet2 else _parse_xml(path)
+    except WorldSourceError:
+        raise
+    except ValueError as exc:  # bad numbers
+        raise WorldSourceError(f"{path}: malformed Lanelet2 map ({exc})") from exc
     if not data.lanelets:
         raise WorldSourceError(f"{path}: no lanelets (not a Lanelet2 map)")
 

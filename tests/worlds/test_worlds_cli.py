@@ -30,11 +30,19 @@ def test_stats_table_on_osm(data: Path):
 def test_stats_bad_inputs_exit_2_without_traceback(tmp_path: Path):
     (tmp_path / "notes.txt").write_text("x")
     (tmp_path / "broken.osm.pbf").write_bytes(b"\x00\x01garbage")
+    (tmp_path / "broken_lanelet2.osm").write_text("<osm><node id='1' lat='1' lon='1'/> lanelet <way")
+    (tmp_path / "dangling.osm").write_text(
+        "<osm><node id='1' lat='1' lon='1'/><way id='2'><nd ref='1'/><nd ref='9'/></way>"
+        "<relation id='3'><member type='way' ref='2' role='left'/><member type='way' ref='7' role='right'/>"
+        "<tag k='type' v='lanelet'/></relation></osm>"
+    )
     for args in (
         [str(tmp_path / "missing.osm.pbf")],
         [str(tmp_path / "notes.txt")],
         [str(tmp_path)],
         [str(tmp_path / "broken.osm.pbf")],
+        [str(tmp_path / "broken_lanelet2.osm")],
+        [str(tmp_path / "dangling.osm")],
         [str(tmp_path / "notes.txt"), "--synthesize-hd"],
     ):
         r = runner.invoke(app, ["world", "stats", *args])
