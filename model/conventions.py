@@ -75,5 +75,3 @@ DRIVABLE_HIGHWAYS: Final[frozenset[str]] = frozenset(
         "living_street", "service", "road",
     }
 )  # fmt: skip
-# Tags kept on SD centerlines.
-SD_TAGS: Final[tuple[str, ...]] = ("highway", "lanes", "oneway", "name")

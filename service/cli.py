@@ -14,12 +14,15 @@ app = typer.Typer(
 
 
 def _register() -> None:
+    """Attach every domain's commands (kept in their own modules)."""
+    from model.worlds.cli import app as world_app
     from service.cli_service import db_app, import_app, keys_app, serve
 
     app.command("serve")(serve)
     app.add_typer(db_app, name="db")
     app.add_typer(keys_app, name="keys")
     app.add_typer(import_app, name="import")
+    app.add_typer(world_app, name="world")
 
 
 _register()

@@ -15,7 +15,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from service.settings import DEFAULT_DB_URL
 
-err = Console(stderr=True)
+err = Console(stderr=True, soft_wrap=True)
 DbOpt = typer.Option(None, "--db", help=f"SQLAlchemy URL (default: $PRIORDRIVE_DB or {DEFAULT_DB_URL})")
 
 
@@ -153,20 +153,59 @@ def _existing(path: Path) -> Path:
     return path
 
 
+def _import_world(path: Path, db: str | None, source: str | None, synthesize_hd: bool = False) -> None:
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from model.worlds import load_world
+    from model.worlds.errors import WorldSourceError
+    from service.maps.importers import ImportError_, run_world_import, world_imports
+    from service.store import StoreConflict
+
+    store, engine = _open(db)
+    t0 = time.perf_counter()
+    try:
+        imports = world_imports(load_world(path, synthesize_hd=synthesize_hd), source)
+        total = sum(len(i.records) for i in imports)
+        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                      TimeElapsedColumn(), console=err, transient=not sys.stderr.isatty()) as bar:  # fmt: skip
+            task = bar.add_task(f"importing {path.name}", total=total)
+            results = run_world_import(engine, store, imports, progress=lambda n: bar.advance(task, n))
+    except (WorldSourceError, ImportError_, StoreConflict, OSError) as exc:
+        fail(str(exc))
+    except SQLAlchemyError as exc:
+        fail(f"database error: {str(exc).splitlines()[0]}")
+    dt = time.perf_counter() - t0
+    for r in results:
+        err.print(f"{r.status}: {r.elements} {r.layer} elements of {r.source}@{r.version}")
+    err.print(f"done in {dt:.2f} s")
+
+
+SourceOpt = typer.Option(None, help="source name prefix (default <format>-<name>); layers get -sd / -hd")
+
+
 @import_app.command("osm")
 def import_osm(
     file: Path = typer.Argument(..., help="OpenStreetMap .osm.pbf / .osm file"),
-    source: str | None = typer.Option(None, help="source name (default osm-<file stem>)"),
-    version: str | None = typer.Option(None, help="version (default: the file's SHA-256 prefix)"),
+    synthesize_hd: bool = typer.Option(False, "--synthesize-hd", help="also build synthesized HD lanes"),
+    source: str | None = SourceOpt,
     db: str | None = DbOpt,
 ) -> None:
-    """SD road centerlines of drivable highway classes, with highway / lanes / oneway / name tags."""
-    from service.maps.importers import file_digest, osm_sd_records
+    """SD road centerlines of drivable highway classes with their tags (optionally synthesized HD)."""
+    _import_world(file, db, source, synthesize_hd)
 
-    path = _existing(file)
-    name = source or "osm-" + path.name.split(".")[0]
-    _import(db, name, "sd", version or file_digest(path), lambda: osm_sd_records(path),
-            "ODbL 1.0, (c) OpenStreetMap contributors")  # fmt: skip
+
+@import_app.command("av2")
+def import_av2(directory: Path = typer.Argument(..., help="an Argoverse 2 log folder"),
+               source: str | None = SourceOpt, db: str | None = DbOpt) -> None:  # fmt: skip
+    """Argoverse 2 HD map crop (dividers, boundaries, crossings, lane centerlines)."""
+    _import_world(directory, db, source)
+
+
+@import_app.command("lanelet2")
+def import_lanelet2(file: Path = typer.Argument(..., help="a Lanelet2 .osm map"),
+                    source: str | None = SourceOpt, db: str | None = DbOpt) -> None:  # fmt: skip
+    """Lanelet2 HD map (line_thin/thick dividers, road borders and curbs, crosswalks, lanelet centerlines)."""
+    _import_world(file, db, source)
 
 
 @import_app.command("geojson")

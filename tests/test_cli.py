@@ -70,7 +70,7 @@ def test_import_geojson_idempotent_and_bad_file(tmp_path: Path) -> None:
     assert r.returncode == 0 and "imported: 2" in r.stderr, r.stderr
     r = cli("import", "geojson", str(path), "--layer", "hd", "--source", "vendor", "--version", "2024", "--db", db)
     assert r.returncode == 0 and "unchanged: 2" in r.stderr
-    fc["features"][0]["properties"]["class"] = "centerline"
+    fc["features"][0]["properties"]["class"] = "lane"
     path.write_text(json.dumps(fc))
     r = cli("import", "geojson", str(path), "--layer", "hd", "--source", "vendor", "--version", "2025", "--db", db)
     assert r.returncode == 2 and "features[0].properties.class" in r.stderr
@@ -83,13 +83,40 @@ def test_import_geojson_idempotent_and_bad_file(tmp_path: Path) -> None:
 def test_import_osm_liechtenstein(backend: Backend) -> None:
     r = cli("import", "osm", str(LIECHTENSTEIN), "--db", backend.url)
     assert r.returncode == 0, r.stderr
-    assert "imported: 3942 sd elements" in r.stderr
+    assert "imported: 3942 sd elements of osm-liechtenstein-sd" in r.stderr
     r = cli("import", "osm", str(LIECHTENSTEIN), "--db", backend.url)
     assert "unchanged: 3942" in r.stderr
     with unit_of_work(backend.engine) as c:
         rows = backend.store.map_elements(c, BBox(9.50, 47.13, 9.53, 47.15), ["sd"])  # Vaduz
         assert len(rows) > 50
         assert all(r.cls == "centerline" and r.attributes and "highway" in r.attributes for r in rows)
+    backend.reset()
+
+
+AV2_LOG = DATA_DIR / "av2" / "adcf7d18-0510-35b0-a2fa-b4cea13a6d76"
+LANELET2 = DATA_DIR / "lanelet2" / "mapping_example.osm"
+
+
+@pytest.mark.skipif(not AV2_LOG.is_dir() or not LANELET2.is_file(), reason=f"HD data not found under {DATA_DIR}")
+def test_import_hd_worlds_and_serve_them_as_priors(backend: Backend) -> None:
+    from model.conventions import Window
+    from model.geometry import Pose
+    from model.worlds import load_world
+    from service.priors.service import PriorQuery, fused_priors
+
+    r = cli("import", "av2", str(AV2_LOG), "--db", backend.url)
+    assert r.returncode == 0 and "hd elements of av2-adcf7d18" in r.stderr, r.stderr
+    r = cli("import", "lanelet2", str(LANELET2), "--db", backend.url)
+    assert r.returncode == 0 and "hd elements of lanelet2-mapping_example-hd" in r.stderr, r.stderr
+    traj = load_world(AV2_LOG).trajectory
+    assert traj is not None
+    pose = Pose(float(traj.lat[0]), float(traj.lon[0]), float(traj.yaw[0]))
+    q = PriorQuery(pose, Window(), frozenset({"hd"}), 20, 5.0, 5, None, None)
+    with unit_of_work(backend.engine) as c:
+        out = fused_priors(backend.store, c, q)
+    classes = {e["class"] for e in out["layers"]["hd"]}
+    assert {"divider", "boundary"} <= classes
+    assert all(abs(x) <= 30.0 + 1e-3 and abs(y) <= 15.0 + 1e-3 for e in out["layers"]["hd"] for x, y in e["points"])
     backend.reset()
 
 

@@ -7,7 +7,7 @@ import pytest
 
 from model.conventions import Window
 from model.geometry import clip_elements
-from model.geometry.resample import resample_many, resample_polyline
+from model.geometry.resample import resample_polyline, resample_polylines
 
 
 def test_line_clipped_to_window_and_split() -> None:
@@ -45,10 +45,10 @@ def test_custom_window() -> None:
     assert np.allclose(parts[0][[0, -1], 0], [-60, 60]) or np.allclose(parts[0][[0, -1], 0], [60, -60])
 
 
-def test_resample_many_matches_one_by_one() -> None:
+def test_resample_polylines_matches_one_by_one() -> None:
     rng = np.random.default_rng(0)
     parts = [rng.normal(size=(int(rng.integers(2, 30)), 2)) * 10 for _ in range(200)]
     parts += [np.array([[1.0, 1.0], [1.0, 1.0]]), np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0]])]
-    many = resample_many(parts, 20)
+    many = resample_polylines(parts, 20)
     one = np.stack([resample_polyline(p, 20) for p in parts])
     assert many.shape == (len(parts), 20, 2) and np.abs(many - one).max() < 1e-6

@@ -9,6 +9,7 @@ from __future__ import annotations
 import gzip
 import hashlib
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -16,13 +17,15 @@ import numpy as np
 import orjson
 from sqlalchemy import Engine
 
-from model.conventions import CENTERLINE, HD_CLASSES, LAYER_HD, LAYER_SD, RING_CLASSES, SD_CLASSES
-from model.sources.osm_sd import read_sd_roads
+from model.conventions import ALL_CLASSES, LAYER_HD, LAYER_SD, RING_CLASSES, SD_CLASSES
+from model.worlds import MapWorld
+from model.worlds.world import SYNTHESIZED
 from service.store import NewElement, Store, unit_of_work
 from service.store.records import ImportResult
 
 MAP_LAYERS = (LAYER_SD, LAYER_HD)
-_LAYER_CLASSES = {LAYER_SD: SD_CLASSES, LAYER_HD: HD_CLASSES}
+# HD maps may carry lane centerlines besides the three element classes.
+_LAYER_CLASSES = {LAYER_SD: SD_CLASSES, LAYER_HD: ALL_CLASSES}
 
 
 class ImportError_(ValueError):
@@ -99,8 +102,52 @@ def read_geojson(path: Path) -> Any:
         raise ImportError_(f"{path}: malformed JSON ({exc})") from None
 
 
-def osm_sd_records(path: Path) -> list[NewElement]:
-    return [NewElement(CENTERLINE, r.lonlat, None, {"osm_id": r.osm_id, **r.tags}) for r in read_sd_roads(path)]
+@dataclass(frozen=True)
+class LayerImport:
+    """One layer of a world, as one (source, version) of the store."""
+
+    source: str
+    layer: str
+    version: str
+    licence: str
+    records: list[NewElement]
+
+
+def world_imports(world: MapWorld, source: str | None = None) -> list[LayerImport]:
+    """The SD and HD layers of a world as store imports: ``<name>-sd`` and ``<name>-hd`` (``-synth-hd``
+    when the HD layer is synthesized), so each source holds one layer and versions stay per layer."""
+    meta = world.meta
+    base = source or f"{meta.source}-{meta.name}"
+    by_layer: dict[str, list[NewElement]] = {}
+    for r in world.to_records():
+        by_layer.setdefault(r.layer, []).append(NewElement(r.cls, r.lonlat, None, r.attributes or None))
+    out = []
+    for layer, records in sorted(by_layer.items(), key=lambda kv: kv[0] != LAYER_SD):
+        synthesized = layer == LAYER_HD and meta.hd_provenance == SYNTHESIZED
+        # The SD layer is the file's own content: its version drops the synthesizer's "+synthN" suffix.
+        version = meta.version if synthesized else meta.version.split("+synth")[0]
+        suffix = "synth-hd" if synthesized else layer
+        out.append(LayerImport(f"{base}-{suffix}"[:64], layer, version[:64], meta.licence, records))
+    return out
+
+
+def run_world_import(
+    engine: Engine, store: Store, imports: list[LayerImport], progress: Callable[[int], None] | None = None
+) -> list[ImportResult]:
+    """Every layer of one world in one transaction: all of them land, or none."""
+    for imp in imports:
+        _check_names(imp.source, imp.version)
+    with unit_of_work(engine, write=True) as conn:
+        return [
+            store.import_map(conn, i.source, i.layer, i.version, i.records, i.licence, progress) for i in imports
+        ]
+
+
+def _check_names(source: str, version: str) -> None:
+    if not (1 <= len(source) <= 64) or not all(c.isalnum() or c in "._-" for c in source):
+        raise ImportError_("source must be 1-64 characters of letters, digits, '.', '_' or '-'")
+    if not (1 <= len(version) <= 64):
+        raise ImportError_("version must be 1-64 characters")
 
 
 def run_import(
@@ -116,9 +163,6 @@ def run_import(
     recs = list(records)
     if not recs:
         raise ImportError_("nothing to import: no elements found")
-    if not (1 <= len(source) <= 64) or not all(c.isalnum() or c in "._-" for c in source):
-        raise ImportError_("source must be 1-64 characters of letters, digits, '.', '_' or '-'")
-    if not (1 <= len(version) <= 64):
-        raise ImportError_("version must be 1-64 characters")
+    _check_names(source, version)
     with unit_of_work(engine, write=True) as conn:
         return store.import_map(conn, source, layer, version, recs, licence, progress)

@@ -13,7 +13,7 @@ from sqlalchemy import Connection
 from model.conventions import LAYER_HD, LAYER_LOCAL, LAYER_SD, RING_CLASSES, Window
 from model.geometry import Pose, clip_elements, lonlat_bbox_of_window, wgs84_to_ego
 from model.geometry.frames import metres_to_degrees_lat, metres_to_degrees_lon
-from model.geometry.resample import resample_many
+from model.geometry.resample import resample_polylines
 from service.store import BBox, Store, UploadRow
 from service.store.geometry import decode_lines
 
@@ -91,7 +91,7 @@ def fused_priors(store: Store, conn: Connection, q: PriorQuery) -> dict[str, Any
     clipped = clip_elements(ego, [r.cls in RING_CLASSES for r in rows], window)
 
     owners = [row for row, parts in zip(rows, clipped, strict=True) for _ in parts]
-    resampled = np.round(resample_many([p for parts in clipped for p in parts], q.points), _DECIMALS).tolist()
+    resampled = np.round(resample_polylines([p for parts in clipped for p in parts], q.points), _DECIMALS).tolist()
     by_upload: dict[int, list[dict[str, Any]]] = {u.pk: [] for u, _ in picked}
     for row, pts in zip(owners, resampled, strict=True):
         if row.upload_pk is not None:

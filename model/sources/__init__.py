@@ -1,1 +1,0 @@
-"""Readers of external map formats (OpenStreetMap, ...) into plain lon/lat records."""
