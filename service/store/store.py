@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 import orjson
+import shapely
 from sqlalchemy import Connection, TextClause, text
 
 from service.store.geometry import encode_lines, morton_order
@@ -34,12 +35,13 @@ _UPLOAD_COLS = (
 )
 _CHUNK = 5000
 _ELEMENT_COLS = "layer, cls, geom, minx, miny, maxx, maxy, score, attributes, upload_pk, version_id"
+# PostGIS element rows from column arrays plus ONE multi-line WKB (a single binary parameter: arrays of
+# bytea go through psycopg's slow text escaping), exploded by ST_Dump and joined back by position.
 _PG_ELEMENT_ROWS = (
-    "SELECT :layer, t.cls, ST_GeomFromWKB(t.wkb, 4326), t.minx, t.miny, t.maxx, t.maxy, t.score, "
+    "SELECT :layer, t.cls, d.geom, ST_XMin(d.geom), ST_YMin(d.geom), ST_XMax(d.geom), ST_YMax(d.geom), t.score, "
     "CAST(t.attributes AS jsonb), {upload_pk}, :version_id FROM {source}unnest(CAST(:cls AS text[]), "
-    "CAST(:wkb AS bytea[]), CAST(:minx AS float8[]), CAST(:miny AS float8[]), CAST(:maxx AS float8[]), "
-    "CAST(:maxy AS float8[]), CAST(:score AS float8[]), CAST(:attributes AS text[])) "
-    "AS t(cls, wkb, minx, miny, maxx, maxy, score, attributes)"
+    "CAST(:score AS float8[]), CAST(:attributes AS text[])) WITH ORDINALITY AS t(cls, score, attributes, n) "
+    "JOIN ST_Dump(ST_GeomFromWKB(:multi, 4326)) AS d ON d.path[1] = t.n"
 )
 # One statement (unnest of arrays) per chunk of elements: one round trip instead of one per row.
 _PG_INSERT_ELEMENTS = text(
@@ -174,8 +176,7 @@ class Store:
             "body_hash": up.body_hash, "n": len(up.elements),
         }  # fmt: skip
         if self.pg:
-            cols = _element_columns(up.elements, np.arange(len(up.elements)), *encode_lines([e.lonlat for e in up.elements]))
-            params.update(cols, layer="local", version_id=None)
+            params.update(_pg_element_params(up.elements), layer="local", version_id=None)
             row = conn.execute(_PG_PUT_UPLOAD, params).first()
         else:
             row = conn.execute(_SQLITE_PUT_UPLOAD, params).first()
@@ -325,14 +326,11 @@ class Store:
         order = morton_order(bounds) if version_id is not None else np.arange(len(records))
         for lo in range(0, len(order), _CHUNK):
             chunk = order[lo : lo + _CHUNK]
-            cols = _element_columns(records, chunk, wkbs, bounds)
             if self.pg:
-                conn.execute(_PG_INSERT_ELEMENTS, {**cols, "layer": layer, "upload_pk": upload_pk, "version_id": version_id})
+                params = _pg_element_params([records[i] for i in chunk])
+                conn.execute(_PG_INSERT_ELEMENTS, {**params, "layer": layer, "upload_pk": upload_pk, "version_id": version_id})
             else:
-                rows = [dict(zip(cols, vals, strict=True)) for vals in zip(*cols.values(), strict=True)]
-                for r in rows:
-                    r.update(layer=layer, upload_pk=upload_pk, version_id=version_id)
-                conn.execute(_SQLITE_INSERT_ELEMENTS, rows)
+                conn.execute(_SQLITE_INSERT_ELEMENTS, _sqlite_element_rows(records, chunk, wkbs, bounds, layer, upload_pk, version_id))
             if progress:
                 progress(len(chunk))
         if not self.pg:
@@ -387,19 +385,36 @@ class Store:
         return {r.layer: int(r.n) for r in rows}
 
 
-def _element_columns(
-    records: Sequence[NewElement], idx: Any, wkbs: Sequence[bytes], bounds: Any
-) -> dict[str, list[Any]]:
-    """Column arrays of the elements ``idx`` (for unnest on PostGIS, rows on SQLite)."""
+def _attrs_json(record: NewElement) -> str | None:
+    return None if record.attributes is None else orjson.dumps(record.attributes).decode()
+
+
+def _pg_element_params(records: Sequence[NewElement]) -> dict[str, Any]:
+    multi = None
+    if records:
+        coords = np.concatenate([r.lonlat for r in records])
+        index = np.repeat(np.arange(len(records)), [len(r.lonlat) for r in records])
+        multi = shapely.to_wkb(shapely.multilinestrings(shapely.linestrings(coords, indices=index)))
     return {
-        "cls": [records[i].cls for i in idx],
-        "wkb": [wkbs[i] for i in idx],
-        "minx": bounds[idx, 0].tolist(), "miny": bounds[idx, 1].tolist(),
-        "maxx": bounds[idx, 2].tolist(), "maxy": bounds[idx, 3].tolist(),
-        "score": [records[i].score for i in idx],
-        "attributes": [None if records[i].attributes is None else orjson.dumps(records[i].attributes).decode()
-                       for i in idx],
-    }  # fmt: skip
+        "cls": [r.cls for r in records],
+        "score": [r.score for r in records],
+        "attributes": [_attrs_json(r) for r in records],
+        "multi": multi,
+    }
+
+
+def _sqlite_element_rows(
+    records: Sequence[NewElement], idx: Any, wkbs: Sequence[bytes], bounds: Any, layer: str,
+    upload_pk: int | None, version_id: int | None,
+) -> list[dict[str, Any]]:  # fmt: skip
+    return [
+        {
+            "layer": layer, "cls": records[i].cls, "wkb": wkbs[i],
+            "minx": float(bounds[i, 0]), "miny": float(bounds[i, 1]), "maxx": float(bounds[i, 2]), "maxy": float(bounds[i, 3]),
+            "score": records[i].score, "attributes": _attrs_json(records[i]), "upload_pk": upload_pk, "version_id": version_id,
+        }  # fmt: skip
+        for i in idx
+    ]
 
 
 def _box(box: BBox) -> dict[str, float]:
