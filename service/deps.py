@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 from fastapi import Depends, Request
-from sqlalchemy import Connection, Engine
+from sqlalchemy import Engine
 from starlette.concurrency import run_in_threadpool
 
 from service.auth.keys import KeyCache, Role, hash_key
@@ -28,19 +29,36 @@ def state(request: Request) -> AppState:
     return request.app.state.priordrive  # type: ignore[no-any-return]
 
 
-def read_conn(request: Request) -> Iterator[Connection]:
-    with unit_of_work(state(request).engine) as conn:
-        yield conn
+T = TypeVar("T")
 
 
-def write_conn(request: Request) -> Iterator[Connection]:
-    with unit_of_work(state(request).engine, write=True) as conn:
-        yield conn
+@dataclass(frozen=True)
+class UnitOfWork:
+    """The request's transaction: ``uow(fn, ...)`` runs ``fn(conn, ...)`` in one transaction that commits when
+    ``fn`` returns and rolls back when it raises, before the response is built.
+
+    Handed out by an async dependency that does no I/O; the work runs inside the (sync) endpoint's own
+    worker thread, so a request costs one thread hop rather than one per dependency step.
+    """
+
+    engine: Engine
+    write: bool
+
+    def __call__(self, fn: Callable[..., T], *args: Any) -> T:
+        with unit_of_work(self.engine, write=self.write) as conn:
+            return fn(conn, *args)
 
 
-# scope="function": the transaction ends (commits) before the response is sent.
-ReadConn = Depends(read_conn, scope="function")
-WriteConn = Depends(write_conn, scope="function")
+async def read_uow(request: Request) -> UnitOfWork:
+    return UnitOfWork(state(request).engine, write=False)
+
+
+async def write_uow(request: Request) -> UnitOfWork:
+    return UnitOfWork(state(request).engine, write=True)
+
+
+ReadUow = Depends(read_uow)
+WriteUow = Depends(write_uow)
 
 
 @dataclass(frozen=True)

@@ -113,7 +113,7 @@ def test_import_hd_worlds_and_serve_them_as_priors(backend: Backend) -> None:
     pose = Pose(float(traj.lat[0]), float(traj.lon[0]), float(traj.yaw[0]))
     q = PriorQuery(pose, Window(), frozenset({"hd"}), 20, 5.0, 5, None, None)
     with unit_of_work(backend.engine) as c:
-        out = fused_priors(backend.store, c, q)
+        out = fused_priors(c, backend.store, q)
     classes = {e["class"] for e in out["layers"]["hd"]}
     assert {"divider", "boundary"} <= classes
     assert all(abs(x) <= 30.0 + 1e-3 and abs(y) <= 15.0 + 1e-3 for e in out["layers"]["hd"] for x, y in e["points"])

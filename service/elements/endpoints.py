@@ -8,11 +8,10 @@ from typing import Any
 
 import orjson
 from fastapi import APIRouter, Query, Request, Response
-from sqlalchemy import Connection
 
 from model.conventions import LAYERS, RING_CLASSES
 from service.auth.keys import Role
-from service.deps import Principal, ReadConn, require, state
+from service.deps import Principal, ReadUow, UnitOfWork, require, state
 from service.problems import Problem
 from service.store import BBox
 from service.store.geometry import decode_lines
@@ -66,7 +65,7 @@ def get_elements(
     limit: int | None = Query(None, description="features per page (default 100, max 10000)"),
     cursor: str | None = Query(None, description="the `next` cursor of the previous page"),
     _principal: Principal = require(Role.RESEARCHER, Role.OPS),
-    conn: Connection = ReadConn,
+    uow: UnitOfWork = ReadUow,
 ) -> Response:
     st = state(request)
     lim = st.settings.limits
@@ -77,7 +76,7 @@ def get_elements(
     if not 1 <= n <= lim.elements_max_limit:
         raise Problem(422, "Invalid request", f"limit must be in [1, {lim.elements_max_limit}]", field="limit")
     after = decode_cursor(cursor) if cursor else 0
-    rows = st.store.list_elements(conn, box, layer, after, n + 1)
+    rows = uow(st.store.list_elements, box, layer, after, n + 1)
     more = len(rows) > n
     rows = rows[:n]
     features = []

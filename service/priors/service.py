@@ -63,7 +63,7 @@ def rank_local(
     return (o + s)[:max_local]
 
 
-def fused_priors(store: Store, conn: Connection, q: PriorQuery) -> dict[str, Any]:
+def fused_priors(conn: Connection, store: Store, q: PriorQuery) -> dict[str, Any]:
     now = datetime.now(UTC)
     pose, window = q.pose, q.window
     layers: dict[str, list[Any]] = {name: [] for name in (LAYER_SD, LAYER_HD, LAYER_LOCAL) if name in q.layers}

@@ -35,15 +35,17 @@ _UPLOAD_COLS = (
 )
 _CHUNK = 5000
 _ELEMENT_COLS = "layer, cls, geom, minx, miny, maxx, maxy, score, attributes, upload_pk, version_id"
-# PostGIS element rows from column arrays plus ONE multi-line WKB (a single binary parameter: arrays of
-# bytea go through psycopg's slow text escaping), exploded by ST_Dump and joined back by position.
+# PostGIS element rows from two parameters: the scalar columns as one JSON text and all geometries as ONE
+# multi-line WKB, exploded by ST_Dump and joined back by position (psycopg dumps list parameters through
+# slow per-item text escaping; these two are dumped whole).
 _PG_ELEMENT_ROWS = (
     "SELECT :layer, t.cls, d.geom, ST_XMin(d.geom), ST_YMin(d.geom), ST_XMax(d.geom), ST_YMax(d.geom), t.score, "
-    "CAST(t.attributes AS jsonb), {upload_pk}, :version_id FROM {source}unnest(CAST(:cls AS text[]), "
-    "CAST(:score AS float8[]), CAST(:attributes AS text[])) WITH ORDINALITY AS t(cls, score, attributes, n) "
+    "t.attributes, {upload_pk}, :version_id FROM {source}"
+    "ROWS FROM (json_to_recordset(CAST(:els AS json)) AS (cls text, score float8, attributes jsonb)) "
+    "WITH ORDINALITY AS t(cls, score, attributes, n) "
     "JOIN ST_Dump(ST_GeomFromWKB(:multi, 4326)) AS d ON d.path[1] = t.n"
 )
-# One statement (unnest of arrays) per chunk of elements: one round trip instead of one per row.
+# One statement per chunk of elements: one round trip instead of one per row.
 _PG_INSERT_ELEMENTS = text(
     f"INSERT INTO elements ({_ELEMENT_COLS}) " + _PG_ELEMENT_ROWS.format(upload_pk=":upload_pk", source="")
 )
@@ -395,12 +397,8 @@ def _pg_element_params(records: Sequence[NewElement]) -> dict[str, Any]:
         coords = np.concatenate([r.lonlat for r in records])
         index = np.repeat(np.arange(len(records)), [len(r.lonlat) for r in records])
         multi = shapely.to_wkb(shapely.multilinestrings(shapely.linestrings(coords, indices=index)))
-    return {
-        "cls": [r.cls for r in records],
-        "score": [r.score for r in records],
-        "attributes": [_attrs_json(r) for r in records],
-        "multi": multi,
-    }
+    els = [{"cls": r.cls, "score": r.score, "attributes": r.attributes} for r in records]
+    return {"els": orjson.dumps(els).decode(), "multi": multi}
 
 
 def _sqlite_element_rows(

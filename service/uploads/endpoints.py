@@ -1,10 +1,9 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Request, Response
-from sqlalchemy import Connection
 
 from service.auth.keys import Role
-from service.deps import Principal, WriteConn, require, state
+from service.deps import Principal, UnitOfWork, WriteUow, require, state
 from service.problems import FastJSON, Problem
 from service.routing import OrjsonRoute
 from service.uploads.schemas import UploadIn, UploadOut
@@ -25,13 +24,13 @@ def post_upload(
     body: UploadIn,
     request: Request,
     principal: Principal = require(Role.VEHICLE),
-    conn: Connection = WriteConn,
+    uow: UnitOfWork = WriteUow,
 ) -> Response:
     if body.vehicle_id != principal.vehicle_id:
         raise Problem(403, "Forbidden", f"this key uploads only as vehicle {principal.vehicle_id!r}",
                       field="/vehicle_id")  # fmt: skip
     st = state(request)
-    outcome = store_upload(st.store, conn, body, st.settings.limits)
+    outcome = uow(store_upload, st.store, body, st.settings.limits)
     row = outcome.row
     out = {"upload_id": row.upload_id, "elements": row.element_count, "received_at": row.received_at.isoformat()}
     return FastJSON(out, status_code=201 if outcome.created else 200)

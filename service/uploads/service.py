@@ -80,7 +80,7 @@ def to_new_upload(body: UploadIn, flat: np.ndarray, counts: np.ndarray) -> NewUp
     )
 
 
-def store_upload(store: Store, conn: Connection, body: UploadIn, limits: Limits) -> UploadOutcome:
+def store_upload(conn: Connection, store: Store, body: UploadIn, limits: Limits) -> UploadOutcome:
     flat, counts = _points(body)
     check_limits(body, limits, flat, counts)
     try:
