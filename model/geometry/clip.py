@@ -19,6 +19,17 @@ def is_closed(points: NDArray[np.float64], tol: float = 1e-9) -> bool:
     return len(points) >= 4 and bool(np.all(np.abs(points[0] - points[-1]) <= tol))
 
 
+def _closed_flags(arrays: list[F64], counts: NDArray[np.intp], tol: float = 1e-9) -> NDArray[np.bool_]:
+    """:func:`is_closed` of every array at once."""
+    nonempty = counts > 0
+    first = np.zeros((len(arrays), 2))
+    last = np.zeros((len(arrays), 2))
+    for i in np.flatnonzero(nonempty):
+        first[i] = arrays[i][0]
+        last[i] = arrays[i][-1]
+    return (counts >= 4) & np.all(np.abs(first - last) <= tol, axis=1)
+
+
 def _closed(points: F64) -> F64:
     return points if is_closed(points) else np.concatenate([points, points[:1]], axis=0)
 
@@ -29,7 +40,8 @@ def clip_polyline(points: NDArray[np.float64], window: Window = DEFAULT_WINDOW, 
 
 
 def _build(elements: Sequence[F64], idx: NDArray[np.intp], rings: bool) -> NDArray[np.object_]:
-    pts = [_closed(np.asarray(elements[i], dtype=np.float64)) if rings else elements[i] for i in idx]
+    # linearrings() closes open rings itself.
+    pts = [elements[i] for i in idx]
     coords = np.concatenate(pts)
     ind = np.repeat(np.arange(len(idx)), [len(p) for p in pts])
     if rings:
@@ -51,10 +63,11 @@ def clip_elements(
     if n == 0:
         return out
     arrays = [np.asarray(e, dtype=np.float64) for e in elements]
+    counts = np.fromiter((len(a) for a in arrays), dtype=np.intp, count=n)
+    closed = _closed_flags(arrays, counts)
     # A ring needs 3 distinct corners; fewer is kept as a line.
-    distinct = np.array([len(a) - (1 if is_closed(a) else 0) for a in arrays])
-    ring = np.asarray(rings, dtype=bool) & (distinct >= 3)
-    line = ~ring & (np.array([len(a) for a in arrays]) >= 2)
+    ring = np.asarray(rings, dtype=bool) & (counts - closed >= 3)
+    line = ~ring & (counts >= 2)
     geoms = np.full(n, None, dtype=object)
     for mask, as_ring in ((line, False), (ring, True)):
         idx = np.flatnonzero(mask)
@@ -66,7 +79,7 @@ def clip_elements(
     box = shapely.box(*window.bounds())
     inside = shapely.contains_properly(box, geoms) & ~bad
     for i in np.flatnonzero(inside):
-        out[i].append(_closed(arrays[i]) if ring[i] else arrays[i])
+        out[i].append(arrays[i] if closed[i] or not ring[i] else _closed(arrays[i]))
     todo = np.flatnonzero(~inside & ~shapely.is_missing(geoms))
     if not len(todo):
         return out

@@ -91,7 +91,8 @@ def fused_priors(conn: Connection, store: Store, q: PriorQuery) -> dict[str, Any
     clipped = clip_elements(ego, [r.cls in RING_CLASSES for r in rows], window)
 
     owners = [row for row, parts in zip(rows, clipped, strict=True) for _ in parts]
-    resampled = np.round(resample_polylines([p for parts in clipped for p in parts], q.points), _DECIMALS).tolist()
+    # Kept as numpy: orjson serializes (contiguous) arrays natively, far faster than lists of floats.
+    resampled = np.round(resample_polylines([p for parts in clipped for p in parts], q.points), _DECIMALS)
     by_upload: dict[int, list[dict[str, Any]]] = {u.pk: [] for u, _ in picked}
     for row, pts in zip(owners, resampled, strict=True):
         if row.upload_pk is not None:
