@@ -15,6 +15,10 @@ app = typer.Typer(
 
 def _register() -> None:
     """Attach every domain's commands (kept in their own modules, imported lazily where heavy)."""
+    from model.evaluation.cli import eval_command, plot_command
+
+    app.command("eval")(eval_command)
+    app.command("plot")(plot_command)
 
 
 _register()

@@ -1,0 +1,87 @@
+"""Reading ground-truth / prediction files (JSON or gzipped JSON) and writing results.
+
+Every problem is an :class:`EvalInputError` whose message names the file, the sample token and the field.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+from pathlib import Path
+from typing import Any
+
+from model.evaluation.samples import Checked, EvalInputError, Sample, check_sample, where
+
+GZIP_MAGIC = b"\x1f\x8b"
+
+
+def read_json(path: Path | str) -> Any:
+    """Parse ``path``; gzip is recognised by its magic bytes, whatever the suffix."""
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            gz = fh.read(2) == GZIP_MAGIC
+        opener = gzip.open if gz else open
+        with opener(path, "rt", encoding="utf-8") as fh:
+            return json.load(fh)
+    except FileNotFoundError:
+        raise EvalInputError(f"{path}: no such file") from None
+    except (OSError, EOFError, UnicodeDecodeError) as exc:
+        raise EvalInputError(f"{path}: unreadable file ({exc})") from None
+    except json.JSONDecodeError as exc:
+        raise EvalInputError(
+            f"{path}: malformed file: invalid JSON at line {exc.lineno} column {exc.colno}"
+        ) from None
+
+
+def write_json(path: Path | str, doc: Any) -> None:
+    """Write ``doc`` as indented JSON (gzipped when the name ends in ``.gz``)."""
+    path = Path(path)
+    text = json.dumps(doc, indent=2) + "\n"
+    if path.suffix == ".gz":
+        with gzip.open(path, "wt", encoding="utf-8") as fh:
+            fh.write(text)
+    else:
+        path.write_text(text, encoding="utf-8")
+
+
+def _item(item: Any, loc: str, fields: tuple[str, ...]) -> list[Any]:
+    if not isinstance(item, dict):
+        raise EvalInputError(f"{loc}: must be an object with {', '.join(fields)}")
+    values = []
+    for name in fields:
+        if name not in item or item[name] is None:
+            what = "missing score" if name == "score" else "missing field"
+            raise EvalInputError(f"{loc}.{name}: {what}")
+        values.append(item[name])
+    return values
+
+
+def parse_samples(doc: Any, is_pred: bool, source: str = "") -> list[Checked]:
+    """Validated samples of a GT (``elements``) or prediction (``predictions``) document."""
+    kind = "predictions" if is_pred else "elements"
+    fields = ("label", "points", "score") if is_pred else ("label", "points")
+    if not isinstance(doc, dict) or not isinstance(doc.get("samples"), list):
+        raise EvalInputError(f'{source}: malformed file: expected an object with a "samples" list')
+    out: list[Checked] = []
+    for i, raw in enumerate(doc["samples"]):
+        if not isinstance(raw, dict):
+            raise EvalInputError(f"{source}: samples[{i}]: malformed sample: must be an object")
+        token = raw.get("token")
+        if not isinstance(token, str) or not token:
+            raise EvalInputError(f"{source}: samples[{i}].token: missing or not a non-empty string")
+        loc = where(token, i, source)
+        items = raw.get(kind)
+        if not isinstance(items, list):
+            raise EvalInputError(f"{loc}: {kind}: missing field or not a list")
+        rows = [_item(item, f"{loc}: {kind}[{j}]", fields) for j, item in enumerate(items)]
+        labels = [r[0] for r in rows]
+        points = [r[1] for r in rows]
+        scores = [r[2] for r in rows] if is_pred else None
+        out.append(check_sample(Sample(token, labels, points, scores), is_pred, i, source))
+    return out
+
+
+def load_samples(path: Path | str, is_pred: bool) -> list[Checked]:
+    """Validated samples of a GT or prediction file (``.json`` or ``.json.gz``)."""
+    return parse_samples(read_json(path), is_pred, str(path))
