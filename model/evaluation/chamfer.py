@@ -42,10 +42,18 @@ class Elements:
     hi: F64  # (N, 2) bounding-box maximum
     ends: F64  # (N, 2, 2) first and last point
     interior: B  # (N, P): point farther than radius + margin from both of its own end points
+    # (N,): GEOS buffers this element like a line or a simple ring; only such elements enter fast proofs.
+    # A closed line is buffered as a ring, and for a degenerate (self-overlapping, zero-area) ring GEOS
+    # can return a polygon that misses part of the line itself.
+    trusted: B
 
     @classmethod
     def build(cls, points: F64) -> Elements:
         """``points``: (N, P, 2)."""
+        closed = np.nonzero((points[:, 0] == points[:, -1]).all(axis=1))[0]
+        trusted = np.ones(len(points), dtype=bool)
+        if len(closed):
+            trusted[closed] = shapely.is_valid(shapely.polygons(points[closed]))
         x = np.ascontiguousarray(points[:, :, 0])
         y = np.ascontiguousarray(points[:, :, 1])
         ends = points[:, [0, -1], :]
@@ -54,7 +62,7 @@ class Elements:
         d1 = np.hypot(x - ends[:, 1:, 0], y - ends[:, 1:, 1])
         lo = np.stack([x.min(1), y.min(1)], axis=1) if len(x) else np.zeros((0, 2))
         hi = np.stack([x.max(1), y.max(1)], axis=1) if len(x) else np.zeros((0, 2))
-        return cls(x, y, lo, hi, ends, (d0 > far) & (d1 > far))
+        return cls(x, y, lo, hi, ends, (d0 > far) & (d1 > far), trusted)
 
     def __len__(self) -> int:
         return len(self.x)
@@ -104,6 +112,7 @@ def chamfer_pairs(pred: Elements, gt: Elements, pi: I64, gi: I64, limit: float) 
     matter). A point of one polyline that is within ``radius - margin`` of the other polyline's points and
     farther than ``radius + margin`` from all four end points lies in both flat-capped, mitre-joined
     buffers (docs/evaluation.md), so the buffers intersect; ``False`` means "not proven", not "disjoint".
+    Pairs with an untrusted element (a degenerate ring) are never proven.
     """
     n = len(pi)
     cd = np.empty(n)
@@ -133,15 +142,20 @@ def chamfer_pairs(pred: Elements, gt: Elements, pi: I64, gi: I64, limit: float) 
         via_gt = (
             (to_pred[sel] <= near) & gt.interior[gs] & _far_from_ends(gx[sel], gy[sel], pred.ends[ps])
         ).any(axis=1)
-        proven[s + sel] = via_pred | via_gt
+        proven[s + sel] = (via_pred | via_gt) & pred.trusted[ps] & gt.trusted[gs]
     return cd, proven
 
 
 def buffers(elements: Elements, idx: I64) -> NDArray[np.object_]:
     """Shapely buffers (radius 2 m, flat caps, mitre joins) of the resampled polylines ``idx``."""
-    return shapely.buffer(
-        elements.linestrings(idx), BUFFER_RADIUS_M, cap_style=BUFFER_CAP_STYLE, join_style=BUFFER_JOIN_STYLE
-    )
+    # Degenerate rings make GEOS divide by zero internally; its result is still shapely's answer.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return shapely.buffer(
+            elements.linestrings(idx),
+            BUFFER_RADIUS_M,
+            cap_style=BUFFER_CAP_STYLE,
+            join_style=BUFFER_JOIN_STYLE,
+        )
 
 
 def buffers_intersect(pred: Elements, gt: Elements, pi: I64, gi: I64) -> B:
