@@ -10,6 +10,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+import orjson
+
 from model.evaluation.samples import Checked, EvalInputError, Sample, check_sample, where
 
 GZIP_MAGIC = b"\x1f\x8b"
@@ -19,15 +21,23 @@ def read_json(path: Path | str) -> Any:
     """Parse ``path``; gzip is recognised by its magic bytes, whatever the suffix."""
     path = Path(path)
     try:
-        with path.open("rb") as fh:
-            gz = fh.read(2) == GZIP_MAGIC
-        opener = gzip.open if gz else open
-        with opener(path, "rt", encoding="utf-8") as fh:
-            return json.load(fh)
+        data = path.read_bytes()
+        if data[:2] == GZIP_MAGIC:
+            data = gzip.decompress(data)
     except FileNotFoundError:
         raise EvalInputError(f"{path}: no such file") from None
-    except (OSError, EOFError, UnicodeDecodeError) as exc:
+    except (OSError, EOFError, gzip.BadGzipFile) as exc:
         raise EvalInputError(f"{path}: unreadable file ({exc})") from None
+    try:
+        return orjson.loads(data)  # twice as fast as json on float-heavy files
+    except orjson.JSONDecodeError:
+        pass
+    # orjson refuses NaN / Infinity; the standard parser reads them (so that the validator can name the
+    # non-finite coordinate) and gives the position of real syntax errors.
+    try:
+        return json.loads(data.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise EvalInputError(f"{path}: malformed file: not UTF-8 ({exc})") from None
     except json.JSONDecodeError as exc:
         raise EvalInputError(
             f"{path}: malformed file: invalid JSON at line {exc.lineno} column {exc.colno}"
