@@ -15,7 +15,7 @@ from rich.table import Table
 
 from model.conventions import HD_CLASSES
 from model.evaluation.constants import DEFAULT_THRESHOLDS
-from model.evaluation.evaluate import EvalResult, check_thresholds, evaluate_checked, threshold_key
+from model.evaluation.evaluator import EvalResult, check_thresholds, evaluate_checked, threshold_key
 from model.evaluation.io import load_samples, read_json, write_json
 from model.evaluation.samples import EvalInputError
 
