@@ -11,6 +11,7 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from model.conventions import HD_CLASSES
@@ -26,7 +27,8 @@ _stderr = Console(stderr=True)
 
 
 def _fail(message: str) -> typer.Exit:
-    _stderr.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    # escape(): messages quote user data (tokens, labels) that must not be read as rich markup.
+    _stderr.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     return typer.Exit(EXIT_BAD_INPUT)
 
 
