@@ -27,17 +27,20 @@ def _ids(labels):
 
 def reference_evaluate(gt: list[Sample], pred: list[Sample], thresholds=(0.5, 1.0, 1.5)) -> dict:
     by_token = {s.token: s for s in pred}
-    per_class = {c: {"scores": [], "tp": [], "num_gt": 0} for c in range(len(HD_CLASSES))}
+    scores_of: dict[int, list[float]] = {c: [] for c in range(len(HD_CLASSES))}
+    tp_of: dict[int, list[list[bool]]] = {c: [] for c in range(len(HD_CLASSES))}
+    num_gt_of = dict.fromkeys(range(len(HD_CLASSES)), 0)
     for g in gt:
         p = by_token[g.token]
         g_ids, p_ids = _ids(g.labels), _ids(p.labels)
         for c in range(len(HD_CLASSES)):
             gl = [_resample(pts, False) for lab, pts in zip(g_ids, g.points, strict=True) if lab == c]
             pairs = enumerate(zip(p_ids, p.points, strict=True))
-            rows = [(i, pts) for i, (lab, pts) in pairs if lab == c and len(pts) >= 2]
+            rows = [(i, np.asarray(pts)) for i, (lab, pts) in pairs if lab == c and len(np.asarray(pts)) >= 2]
+            given = list(p.scores if p.scores is not None else [])
             pl = [_resample(pts, True) for _, pts in rows]
-            sc = np.array([p.scores[i] for i, _ in rows], dtype=np.float64)
-            per_class[c]["num_gt"] += len(gl)
+            sc = np.array([given[i] for i, _ in rows], dtype=np.float64)
+            num_gt_of[c] += len(gl)
             tp = np.zeros((len(pl), len(thresholds)), dtype=bool)
             if gl and pl:
                 sim = np.full((len(pl), len(gl)), -100.0)
@@ -61,22 +64,22 @@ def reference_evaluate(gt: list[Sample], pred: list[Sample], thresholds=(0.5, 1.
                         if best[i] >= -thr and not taken[arg[i]]:
                             taken[arg[i]] = True
                             tp[i, t] = True
-            per_class[c]["scores"].extend(sc.tolist())
-            per_class[c]["tp"].extend(tp.tolist())
+            scores_of[c].extend(sc.tolist())
+            tp_of[c].extend(tp.tolist())
     out: dict = {"AP": {}, "AP_per_threshold": {repr(float(t)): {} for t in thresholds}}
     for c, name in enumerate(HD_CLASSES):
-        d = per_class[c]
-        scores = np.array(d["scores"])
-        tps = np.array(d["tp"], dtype=bool).reshape(-1, len(thresholds))
+        num_gt = num_gt_of[c]
+        scores = np.array(scores_of[c])
+        tps = np.array(tp_of[c], dtype=bool).reshape(-1, len(thresholds))
         aps = []
         for t, thr in enumerate(thresholds):
-            if d["num_gt"] == 0 or len(scores) == 0:
+            if num_gt == 0 or len(scores) == 0:
                 ap = 0.0
             else:
                 order = np.argsort(-scores, kind="stable")
                 hit = tps[order, t]
                 ctp, cfp = np.cumsum(hit), np.cumsum(~hit)
-                ap = voc_area_ap(ctp / d["num_gt"], ctp / (ctp + cfp))
+                ap = voc_area_ap(ctp / num_gt, ctp / (ctp + cfp))
             out["AP_per_threshold"][repr(float(thr))][name] = ap
             aps.append(ap)
         out["AP"][name] = float(np.mean(aps))

@@ -51,11 +51,12 @@ def _scene(seed: int, n_samples: int, noise: float, short: bool) -> tuple[list[S
 
 
 def _generic(gts: list[Sample], preds: list[Sample], thresholds=(0.5, 1.0, 1.5)) -> bool:
-    """No pair within rounding of a threshold, of a Chamfer tie, or of touching buffers."""
+    """No pair within rounding of a threshold, and no near-tie between a prediction's candidates."""
     by = {s.token: s for s in preds}
     for g in gts:
         p = by[g.token]
-        for pl, pp in zip(p.labels, p.points, strict=True):
+        for pl, raw in zip(p.labels, p.points, strict=True):
+            pp = np.asarray(raw, dtype=np.float64)
             if len(pp) < 2:
                 continue
             pr = pp if len(pp) == NUM_EVAL_POINTS else resample_polyline(pp, NUM_EVAL_POINTS)

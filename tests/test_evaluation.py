@@ -211,7 +211,7 @@ def test_custom_thresholds_and_keys():
             [Sample("a", ["divider"], [hline(0)])],
             "sample 'a' (samples[0]): predictions[0].score: missing",
         ),
-        ([gt("a")], [Sample("a", ["divider"], [hline(0)], [None])], "predictions[0].score: missing score"),
+        ([gt("a")], [Sample("a", ["divider"], [hline(0)], [None])], "predictions[0].score: missing score"),  # type: ignore[list-item]
         ([gt("a")], [pred("a", ("divider", hline(0), math.inf))], "predictions[0].score: non-finite"),
         ([gt("a"), gt("b")], [pred("a")], "sample token 'b' is in ground truth but not in predictions"),
         ([gt("a")], [pred("a"), pred("c")], "sample token 'c' is in predictions but not in ground truth"),
