@@ -41,7 +41,6 @@ class Elements:
     lo: F64  # (N, 2) bounding-box minimum
     hi: F64  # (N, 2) bounding-box maximum
     ends: F64  # (N, 2, 2) first and last point
-    interior: B  # (N, P): point farther than radius + margin from both of its own end points
     # (N,): GEOS buffers this element like a line or a simple ring; only such elements enter fast proofs.
     # A closed line is buffered as a ring, and for a degenerate (self-overlapping, zero-area) ring GEOS
     # can return a polygon that misses part of the line itself.
@@ -57,12 +56,9 @@ class Elements:
         x = np.ascontiguousarray(points[:, :, 0])
         y = np.ascontiguousarray(points[:, :, 1])
         ends = points[:, [0, -1], :]
-        far = BUFFER_RADIUS_M + FAST_BUFFER_MARGIN_M
-        d0 = np.hypot(x - ends[:, :1, 0], y - ends[:, :1, 1])
-        d1 = np.hypot(x - ends[:, 1:, 0], y - ends[:, 1:, 1])
         lo = np.stack([x.min(1), y.min(1)], axis=1) if len(x) else np.zeros((0, 2))
         hi = np.stack([x.max(1), y.max(1)], axis=1) if len(x) else np.zeros((0, 2))
-        return cls(x, y, lo, hi, ends, (d0 > far) & (d1 > far), trusted)
+        return cls(x, y, lo, hi, ends, trusted)
 
     def __len__(self) -> int:
         return len(self.x)
@@ -98,7 +94,7 @@ def prune_pairs(pred: Elements, gt: Elements, pi: I64, gi: I64, limit: float) ->
 
 
 def _far_from_ends(x: F64, y: F64, ends: F64) -> B:
-    """Points (k, P) farther than radius + margin from both end points (k, 2, 2) of the other element."""
+    """Points (k, P) farther than radius + margin from both end points (k, 2, 2) of an element."""
     far = BUFFER_RADIUS_M + FAST_BUFFER_MARGIN_M
     d0 = np.hypot(x - ends[:, :1, 0], y - ends[:, :1, 1])
     d1 = np.hypot(x - ends[:, 1:, 0], y - ends[:, 1:, 1])
@@ -136,11 +132,14 @@ def chamfer_pairs(pred: Elements, gt: Elements, pi: I64, gi: I64, limit: float) 
         if len(sel) == 0:
             continue
         ps, gs = p[sel], g[sel]
+        qx, qy, hx, hy = px[sel], py[sel], gx[sel], gy[sel]
+        ends_p, ends_g = pred.ends[ps], gt.ends[gs]
+        # A witness point must be near the other polyline and away from all four end points.
         via_pred = (
-            (to_gt[sel] <= near) & pred.interior[ps] & _far_from_ends(px[sel], py[sel], gt.ends[gs])
+            (to_gt[sel] <= near) & _far_from_ends(qx, qy, ends_p) & _far_from_ends(qx, qy, ends_g)
         ).any(axis=1)
         via_gt = (
-            (to_pred[sel] <= near) & gt.interior[gs] & _far_from_ends(gx[sel], gy[sel], pred.ends[ps])
+            (to_pred[sel] <= near) & _far_from_ends(hx, hy, ends_g) & _far_from_ends(hx, hy, ends_p)
         ).any(axis=1)
         proven[s + sel] = (via_pred | via_gt) & pred.trusted[ps] & gt.trusted[gs]
     return cd, proven
