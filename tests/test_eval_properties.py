@@ -153,8 +153,10 @@ def _adversarial_shape(rng: np.random.Generator, kind: int) -> np.ndarray:
     if kind == 2:  # small rings
         w, h = rng.uniform(0.2, 6, 2)
         return np.array([[0, 0], [w, 0], [w, h], [0, h], [0, 0]], dtype=float)
-    if kind == 3:  # out and back, closed (a degenerate ring) or open
+    if kind == 3:  # out and back: closed (a degenerate ring), open, or exactly retracing along the x axis
         tip = rng.normal(size=2) * rng.uniform(0.5, 6)
+        if rng.random() < 0.3:
+            return np.array([[0.0, 0.0], [abs(tip[0]) + 2, 0.0], [rng.uniform(0, 2), 0.0]])
         return np.array([[0.0, 0.0], tip, [0.0, 0.0] if rng.random() < 0.5 else [1e-3, 0.0]])
     if kind == 4:  # self-intersecting closed walks
         walk = np.cumsum(rng.normal(size=(int(rng.integers(3, 9)), 2)) * rng.uniform(0.3, 4), 0)
@@ -163,15 +165,25 @@ def _adversarial_shape(rng: np.random.Generator, kind: int) -> np.ndarray:
     return t * rng.normal(size=2) * rng.uniform(2, 30) + rng.normal(size=(20, 2)) * rng.uniform(0.01, 1)
 
 
-def test_degenerate_rings_are_kept_out_of_fast_proofs():
+def test_shapes_geos_buffers_oddly_are_kept_out_of_fast_proofs():
+    zigzag = [[0, 0], [3, 0.2], [0.5, 0.4], [3.5, 0.6]]  # sharp turns, but no exact reversal
     shapes = [
-        [[0, 0], [3, 0], [0, 0]],
-        [[0, 0], [4, 4], [4, 0], [0, 4], [0, 0]],
+        [[0, 0], [3, 0], [0, 0]],  # degenerate ring: GEOS's ring buffer misses part of the line
+        [[0, 0], [4, 4], [4, 0], [0, 4], [0, 0]],  # self-intersecting ring
+        [[-10, 0], [0, 0], [-5, 0]],  # exactly collinear reversal: flat bevel through the tip
         SQUARE_RING,
         [[0, 0], [3, 0]],
+        zigzag,
     ]
     trusted = Elements.build(np.stack([resample_polyline(s, NUM_EVAL_POINTS) for s in shapes])).trusted
-    assert trusted.tolist() == [False, False, True, True]
+    assert trusted.tolist() == [False, False, False, True, True, True]
+    # The reversal case: two collinear out-and-back lines whose tips face each other 0.3 m apart. Their
+    # buffers end flat at the tips and do not meet; a proof that ignored the bevel would claim they do.
+    p = Elements.build(resample_polyline([[-10.0, 0.0], [0.0, 0.0], [-5.0, 0.0]], NUM_EVAL_POINTS)[None])
+    g = Elements.build(resample_polyline([[10.3, 0.0], [0.3, 0.0], [5.3, 0.0]], NUM_EVAL_POINTS)[None])
+    one = np.arange(1)
+    assert not buffers_intersect(p, g, one, one)[0]
+    assert not chamfer_pairs(p, g, one, one, np.inf)[1][0]
 
 
 def test_fast_buffer_proof_never_contradicts_shapely():

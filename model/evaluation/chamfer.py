@@ -18,6 +18,7 @@ from model.evaluation.constants import (
     BUFFER_JOIN_STYLE,
     BUFFER_RADIUS_M,
     CHAMFER_BATCH_PAIRS,
+    COLLINEAR_REL_TOL,
     FAST_BUFFER_MARGIN_M,
 )
 
@@ -34,23 +35,37 @@ def chamfer_distance(pred: F64, gt: F64) -> float:
 
 @dataclass(frozen=True)
 class Elements:
-    """Resampled elements: coordinates, bounding boxes, and which points are far from the end points."""
+    """Resampled elements: coordinates, bounding boxes, end points, and which may enter fast proofs."""
 
     x: F64  # (N, P)
     y: F64  # (N, P)
     lo: F64  # (N, 2) bounding-box minimum
     hi: F64  # (N, 2) bounding-box maximum
     ends: F64  # (N, 2, 2) first and last point
-    # (N,): GEOS buffers this element like a line or a simple ring; only such elements enter fast proofs.
-    # A closed line is buffered as a ring, and for a degenerate (self-overlapping, zero-area) ring GEOS
-    # can return a polygon that misses part of the line itself.
+    # (N,): GEOS's buffer of this element is the textbook one (every point within the radius of an
+    # interior point of the line is inside), so it may enter fast proofs. Not so for
+    # - a closed line that is no valid ring: GEOS buffers closed lines as rings, and for a degenerate
+    #   (self-overlapping) ring it can return a polygon that misses part of the line itself;
+    # - a line that reverses direction along itself: at an exactly collinear reversal GEOS joins with a
+    #   flat bevel through the tip, even with mitre joins (any other sharp turn gets a mitre, limited
+    #   at 5 radii, which covers the round join);
+    # - a line with a repeated point (GEOS drops it and sees a turn this test did not).
     trusted: B
 
     @classmethod
     def build(cls, points: F64) -> Elements:
         """``points``: (N, P, 2)."""
-        closed = np.nonzero((points[:, 0] == points[:, -1]).all(axis=1))[0]
-        trusted = np.ones(len(points), dtype=bool)
+        seg = np.diff(points, axis=1)
+        a, b = seg[:, :-1], seg[:, 1:]
+        dot = (a * b).sum(axis=-1)
+        cross = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+        # Float rounding may blur exact collinearity; any reversal this close to 180 degrees is excluded.
+        reversal = (dot < 0.0) & (
+            np.abs(cross) <= COLLINEAR_REL_TOL * np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1)
+        )
+        repeated = (seg == 0.0).all(axis=-1)
+        trusted = ~(reversal.any(axis=1) | repeated.any(axis=1))
+        closed = np.nonzero((points[:, 0] == points[:, -1]).all(axis=1) & trusted)[0]
         if len(closed):
             trusted[closed] = shapely.is_valid(shapely.polygons(points[closed]))
         x = np.ascontiguousarray(points[:, :, 0])

@@ -33,6 +33,10 @@ PRUNE_SLACK_M: Final = 1e-6
 # a 2 m radius) and its near-collinear join shortcuts with room to spare.
 FAST_BUFFER_MARGIN_M: Final = 0.05
 
+# Turns closer to an exact reversal than this (|sin| of the turn angle) keep an element out of fast
+# proofs: GEOS joins exactly collinear reversals with a flat bevel. Far above float rounding (1e-16).
+COLLINEAR_REL_TOL: Final = 1e-9
+
 # Exact Chamfer blocks are computed this many pairs at a time (each pair is a 100x100 float64 block).
 CHAMFER_BATCH_PAIRS: Final = 64
 # Lower bounds are computed this many pairs at a time (each pair is 2 x 100 point-to-box distances).
