@@ -1,8 +1,8 @@
 """Seeded synthetic ground truth and predictions shaped like a nuScenes validation set (bench and tests).
 
 Per sample about 9 GT elements (ped crossings as closed rectangles, dividers and boundaries as gently
-curved polylines in the 60 m x 30 m window) and about 10 predictions: noisy 20-point copies of most GT
-elements, a few with the wrong class, plus false positives.
+curved polylines in the 60 m x 30 m window, a tenth of them short pieces) and about 10 predictions:
+noisy 20-point copies of most GT elements, a few with the wrong class, plus false positives.
 """
 
 from __future__ import annotations
@@ -21,6 +21,9 @@ GT_PER_CLASS = {PED_CROSSING: 2.0, DIVIDER: 4.0, BOUNDARY: 3.0}
 DETECT_RATE = 0.85
 WRONG_CLASS_RATE = 0.05
 FALSE_POSITIVES = 2.3
+# Share of lines that are short pieces (clipped at the window edge), where eligibility needs shapely.
+SHORT_LINE_RATE = 0.1
+SHORT_LINE_M = (1.0, 5.0)
 OFFSET_SIGMA_M = 0.35
 POINT_SIGMA_M = 0.15
 
@@ -38,7 +41,8 @@ def _ring(rng: np.random.Generator, window: Window) -> F64:
 
 def _line(rng: np.random.Generator, window: Window) -> F64:
     n = int(rng.integers(2, 7))
-    length = rng.uniform(8.0, 2 * window.range_x)
+    short = rng.random() < SHORT_LINE_RATE
+    length = rng.uniform(*SHORT_LINE_M) if short else rng.uniform(8.0, 2 * window.range_x)
     x = np.linspace(0.0, length, n) - length / 2 + rng.uniform(-10, 10)
     y = rng.uniform(-window.range_y, window.range_y) + np.cumsum(rng.normal(0.0, 0.8, n))
     pts = np.stack([x, y], axis=1)
