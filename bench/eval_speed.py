@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import gzip
 import json
+import os
 import statistics
 import tempfile
 import time
@@ -78,14 +79,17 @@ def main(
     maps = {round(r.map, 12) for _, _, r in rows}
     assert len(maps) == 1, f"variants disagree: {maps}"
     result = rows[0][2]
-    table = Table(
-        title=f"Chamfer-AP evaluator: {samples} samples, {n_gt} GT, {n_pred} predictions (seed {seed})"
-    )
+    table = Table(title="Chamfer-AP evaluator speed")
     table.add_column("variant")
     table.add_column(f"median of {repeat} (s)", justify="right")
     for name, seconds, _ in rows:
         table.add_row(name, f"{seconds:.2f}")
     console = Console(width=110)
+    console.print(
+        f"synthetic set: {samples} samples, {n_gt} GT, {n_pred} predictions (seed {seed}); "
+        f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at the end",
+        highlight=False,
+    )
     console.print(table)
     console.print(
         f"mAP {100 * result.map:.2f}; eligibility: {result.stats['fast_proofs']} pairs by the fast proof, "
