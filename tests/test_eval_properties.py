@@ -193,7 +193,11 @@ def test_fast_buffer_proof_never_contradicts_shapely():
     b = np.stack(
         [resample_polyline(_adversarial_shape(rng, int(rng.integers(6))), NUM_EVAL_POINTS) for _ in range(n)]
     )
-    b += rng.normal(size=(n, 1, 2)) * rng.uniform(0, 4, (n, 1, 1))  # offsets around the 4 m contact distance
+    # Bring a point of b (often an end point) next to a point of a (often an end point, where the flat
+    # caps decide), at distances from touching to beyond the 4 m contact distance.
+    for i in range(n):
+        anchor, target = a[i][rng.choice([0, -1, int(rng.integers(100))])], b[i][rng.choice([0, -1, 50])]
+        b[i] += anchor - target + rng.normal(size=2) * rng.choice([0.05, 0.5, 2.0, 4.0])
     pa, pb = Elements.build(a), Elements.build(b)
     idx = np.arange(n)
     _, proven = chamfer_pairs(pa, pb, idx, idx, np.inf)

@@ -108,27 +108,39 @@ def prune_pairs(pred: Elements, gt: Elements, pi: I64, gi: I64, limit: float) ->
     return keep
 
 
-def _far_from_ends(x: F64, y: F64, ends: F64) -> B:
-    """Points (k, P) farther than radius + margin from both end points (k, 2, 2) of an element."""
-    far = BUFFER_RADIUS_M + FAST_BUFFER_MARGIN_M
+def _far_from_ends(x: F64, y: F64, ends: F64, distance: F64 | float) -> B:
+    """Points (k, P) farther than ``distance`` (scalar or per point) from both end points (k, 2, 2)."""
     d0 = np.hypot(x - ends[:, :1, 0], y - ends[:, :1, 1])
     d1 = np.hypot(x - ends[:, 1:, 0], y - ends[:, 1:, 1])
-    return (d0 > far) & (d1 > far)
+    return (d0 > distance) & (d1 > distance)
+
+
+def _witnesses(own_x: F64, own_y: F64, own_ends: F64, to_other: F64, other_ends: F64) -> B:
+    """Pairs (k,) where some point of one polyline provably lies in both buffers.
+
+    A point x whose distance to a line L is d <= radius - margin, and whose distance to each end point of
+    L exceeds d + margin, has an interior nearest point on L (also on GEOS's slightly simplified L), so x
+    lies in L's rectangle or join: inside the buffer (docs/evaluation.md). A point of the line itself has
+    d = 0. ``to_other`` (the nearest resampled point of the other line) bounds d from above.
+    """
+    m = FAST_BUFFER_MARGIN_M
+    return (
+        (to_other <= BUFFER_RADIUS_M - m)
+        & _far_from_ends(own_x, own_y, own_ends, m)
+        & _far_from_ends(own_x, own_y, other_ends, to_other + m)
+    ).any(axis=1)
 
 
 def chamfer_pairs(pred: Elements, gt: Elements, pi: I64, gi: I64, limit: float) -> tuple[F64, B]:
     """Exact float64 Chamfer distance of each pair, and a proof flag that the pair's buffers intersect.
 
-    The proof is only attempted for pairs with distance <= ``limit`` (the only ones whose eligibility can
-    matter). A point of one polyline that is within ``radius - margin`` of the other polyline's points and
-    farther than ``radius + margin`` from all four end points lies in both flat-capped, mitre-joined
-    buffers (docs/evaluation.md), so the buffers intersect; ``False`` means "not proven", not "disjoint".
-    Pairs with an untrusted element (a degenerate ring) are never proven.
+    The proof (:func:`_witnesses`) is only attempted for pairs with distance <= ``limit`` (the only ones
+    whose eligibility can matter) and never for untrusted elements; ``False`` means "not proven", not
+    "disjoint".
     """
     n = len(pi)
     cd = np.empty(n)
     proven = np.zeros(n, dtype=bool)
-    near = BUFFER_RADIUS_M - FAST_BUFFER_MARGIN_M
     for s in range(0, n, CHAMFER_BATCH_PAIRS):
         p, g = pi[s : s + CHAMFER_BATCH_PAIRS], gi[s : s + CHAMFER_BATCH_PAIRS]
         px, py, gx, gy = pred.x[p], pred.y[p], gt.x[g], gt.y[g]
@@ -147,15 +159,9 @@ def chamfer_pairs(pred: Elements, gt: Elements, pi: I64, gi: I64, limit: float) 
         if len(sel) == 0:
             continue
         ps, gs = p[sel], g[sel]
-        qx, qy, hx, hy = px[sel], py[sel], gx[sel], gy[sel]
         ends_p, ends_g = pred.ends[ps], gt.ends[gs]
-        # A witness point must be near the other polyline and away from all four end points.
-        via_pred = (
-            (to_gt[sel] <= near) & _far_from_ends(qx, qy, ends_p) & _far_from_ends(qx, qy, ends_g)
-        ).any(axis=1)
-        via_gt = (
-            (to_pred[sel] <= near) & _far_from_ends(hx, hy, ends_g) & _far_from_ends(hx, hy, ends_p)
-        ).any(axis=1)
+        via_pred = _witnesses(px[sel], py[sel], ends_p, to_gt[sel], ends_g)
+        via_gt = _witnesses(gx[sel], gy[sel], ends_g, to_pred[sel], ends_p)
         proven[s + sel] = (via_pred | via_gt) & pred.trusted[ps] & gt.trusted[gs]
     return cd, proven
 

@@ -27,10 +27,10 @@ BUFFER_JOIN_STYLE: Final = "mitre"
 # The slack only absorbs float rounding between the bound and the exact value.
 PRUNE_SLACK_M: Final = 1e-6
 
-# Fast exact proof that two buffers intersect (docs/evaluation.md): a resampled point lying within
-# BUFFER_RADIUS_M - margin of the other polyline and farther than BUFFER_RADIUS_M + margin from both
-# polylines' end points lies in both buffers. The margin covers GEOS's 1 % input simplification (2 cm at
-# a 2 m radius) and its near-collinear join shortcuts with room to spare.
+# Fast exact proof that two buffers intersect (docs/evaluation.md): a resampled point of one polyline at
+# distance d <= BUFFER_RADIUS_M - margin from the other, farther than margin from its own end points and
+# farther than d + margin from the other's, lies in both buffers. The margin covers GEOS's 1 % input
+# simplification (2 cm at a 2 m radius) and its near-collinear join shortcuts with room to spare.
 FAST_BUFFER_MARGIN_M: Final = 0.05
 
 # Turns closer to an exact reversal than this (|sin| of the turn angle) keep an element out of fast
