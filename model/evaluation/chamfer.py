@@ -124,11 +124,12 @@ def _witnesses(own_x: F64, own_y: F64, own_ends: F64, to_other: F64, other_ends:
     d = 0. ``to_other`` (the nearest resampled point of the other line) bounds d from above.
     """
     m = FAST_BUFFER_MARGIN_M
-    return (
+    ok = (
         (to_other <= BUFFER_RADIUS_M - m)
         & _far_from_ends(own_x, own_y, own_ends, m)
         & _far_from_ends(own_x, own_y, other_ends, to_other + m)
-    ).any(axis=1)
+    )
+    return np.asarray(ok.any(axis=1), dtype=bool)
 
 
 def chamfer_pairs(pred: Elements, gt: Elements, pi: I64, gi: I64, limit: float) -> tuple[F64, B]:
