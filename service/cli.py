@@ -15,6 +15,7 @@ app = typer.Typer(
 
 def _register() -> None:
     """Attach every domain's commands (kept in their own modules)."""
+    from model.evaluation.cli import eval_command, plot_command
     from model.worlds.cli import app as world_app
     from service.cli_service import db_app, import_app, keys_app, serve
 
@@ -23,6 +24,8 @@ def _register() -> None:
     app.add_typer(keys_app, name="keys")
     app.add_typer(import_app, name="import")
     app.add_typer(world_app, name="world")
+    app.command("eval")(eval_command)
+    app.command("plot")(plot_command)
 
 
 _register()
