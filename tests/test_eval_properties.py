@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from eval_reference import reference_evaluate
+from tests.eval_reference import reference_evaluate
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
