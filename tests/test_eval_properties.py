@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from tests.eval_reference import reference_evaluate
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
@@ -14,6 +13,7 @@ from model.evaluation.chamfer import Elements, buffers_intersect, chamfer_distan
 from model.evaluation.constants import NUM_EVAL_POINTS
 from model.evaluation.synthetic import synthetic_set
 from model.geometry.resample import resample_polyline
+from tests.eval_reference import reference_evaluate
 
 CLASSES = ("ped_crossing", "divider", "boundary")
 SQUARE_RING = [[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0], [0.0, 0.0]]
