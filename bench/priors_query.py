@@ -6,6 +6,8 @@ Loads synthetic map-like HD elements (20-point lines of 15-40 m along a jittered
 puts ~40 elements in a 60x30 m window) through the store's import path, starts `priordrive serve`, then
 measures priors latency at 1 connection (sequential) and throughput at 8 concurrent connections for the
 default 60x30 m window, then ingest through POST /v1/uploads (realistic 40-element uploads, 8 connections).
+The load comes from wrk (Debian package `wrk`: a C load generator that leaves the CPU to the server) when it
+is installed, else from httpx in this process (which then competes with the server for the 2 cores).
 Prints a table, and as its last line one JSON object with the figures.
 """
 
@@ -16,12 +18,15 @@ import asyncio
 import json
 import math
 import os
+import re
+import shutil
 import socket
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from urllib.parse import urlencode
 
 import httpx
 import numpy as np
@@ -159,12 +164,60 @@ async def ingest(base: str, key: str, bodies: list[dict], conns: int) -> float: 
         return time.perf_counter() - t0
 
 
+_WRK_QUERY = """
+local lines = {}
+for l in io.lines(os.getenv("PD_QUERIES")) do lines[#lines + 1] = l end
+local i = 0
+local key = os.getenv("PD_KEY")
+request = function()
+  i = i + 1
+  return wrk.format("GET", lines[(i % #lines) + 1], {["Authorization"] = "Bearer " .. key})
+end
+"""
+
+_WRK_UPLOAD = """
+local bodies = {}
+for l in io.lines(os.getenv("PD_BODIES")) do bodies[#bodies + 1] = l end
+local i, tid = 0, 0
+local key = os.getenv("PD_KEY")
+local counter = 1
+setup = function(thread) thread:set("tid", counter); counter = counter + 1 end
+init = function(args) tid = tonumber(wrk.thread:get("tid")) or 0 end
+request = function()
+  i = i + 1
+  local body = bodies[(i % #bodies) + 1]:gsub("__ID__", string.format("t%d-%09d", tid, i), 1)
+  return wrk.format("POST", "/v1/uploads", {["Authorization"] = "Bearer " .. key,
+                    ["Content-Type"] = "application/json"}, body)
+end
+"""
+
+
+def _ms(text: str) -> float:
+    value = float(re.sub(r"[a-z]+$", "", text))
+    unit = re.sub(r"^[0-9.]+", "", text)
+    return value * {"us": 1e-3, "ms": 1.0, "s": 1000.0, "m": 60000.0}[unit]
+
+
+def run_wrk(base: str, script: str, env: dict[str, str], conns: int, seconds: float) -> dict[str, float]:
+    """wrk (C, a few % of a core) drives the load so that the client does not eat the server's CPU."""
+    threads = min(2, conns)
+    out = subprocess.run(
+        ["wrk", f"-t{threads}", f"-c{conns}", f"-d{int(seconds)}s", "--latency", "-s", script, base],
+        capture_output=True, text=True, env={**os.environ, **env}, timeout=seconds + 60, check=True,
+    ).stdout  # fmt: skip
+    if "Non-2xx" in out or "Socket errors" in out:
+        raise RuntimeError(f"wrk saw failed requests:\n{out}")
+    pct = dict(re.findall(r"^\s+(50|99)%\s+(\S+)$", out, re.M))
+    rps = float(re.search(r"Requests/sec:\s+([0-9.]+)", out).group(1))  # type: ignore[union-attr]
+    return {"p50_ms": _ms(pct["50"]), "p99_ms": _ms(pct["99"]), "rps": rps}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--db", default=None, help="SQLAlchemy URL (default: a temporary SQLite file)")
     ap.add_argument("--elements", type=int, default=1_000_000)
     ap.add_argument("--queries", type=int, default=2000, help="sequential queries at 1 connection")
-    ap.add_argument("--seconds", type=float, default=15.0, help="duration of the 8-connection phase")
+    ap.add_argument("--seconds", type=float, default=15.0, help="duration of each wrk / 8-connection phase")
     ap.add_argument("--uploads", type=int, default=1500, help="uploads in the ingest phase")
     ap.add_argument("--per-upload", type=int, default=40, help="elements per upload")
     ap.add_argument("--workers", type=int, default=2, help="uvicorn worker processes")
@@ -213,24 +266,43 @@ def main() -> None:
                 raise RuntimeError("server did not start")
             time.sleep(0.2)
         lat1, rps1, per_resp = sequential(base, key, side, args.queries, rng)
-        lat8, rps8 = asyncio.run(concurrent(base, key, side, 8, args.seconds, args.seed + 1))
-        bodies = upload_bodies(args.uploads, args.per_upload, side, rng, tag)
-        ingest_s = asyncio.run(ingest(base, vkey, bodies, 8))
+        if shutil.which("wrk"):
+            generator = "wrk"
+            qfile, bfile = Path(tmp) / "queries.txt", Path(tmp) / "bodies.jsonl"
+            qfile.write_text("\n".join("/v1/priors?" + urlencode(query_params(rng, side)) for _ in range(5000)))
+            bodies = upload_bodies(500, args.per_upload, side, rng, "__ID__")
+            bfile.write_bytes(b"\n".join(orjson.dumps({**b, "upload_id": "__ID__"}) for b in bodies))
+            (Path(tmp) / "q.lua").write_text(_WRK_QUERY)
+            (Path(tmp) / "u.lua").write_text(_WRK_UPLOAD)
+            w1 = run_wrk(base, str(Path(tmp) / "q.lua"), {"PD_QUERIES": str(qfile), "PD_KEY": key}, 1, args.seconds)
+            w8 = run_wrk(base, str(Path(tmp) / "q.lua"), {"PD_QUERIES": str(qfile), "PD_KEY": key}, 8, args.seconds)
+            wu = run_wrk(base, str(Path(tmp) / "u.lua"), {"PD_BODIES": str(bfile), "PD_KEY": vkey}, 8, args.seconds)
+            p50_1, p99_1, rps1 = w1["p50_ms"], w1["p99_ms"], w1["rps"]
+            lat8_p50, lat8_p99, rps8 = w8["p50_ms"], w8["p99_ms"], w8["rps"]
+            uploads_per_s = wu["rps"]
+        else:
+            generator = "httpx"
+            p50_1, p99_1 = percentile(lat1, 50), percentile(lat1, 99)
+            lat8, rps8 = asyncio.run(concurrent(base, key, side, 8, args.seconds, args.seed + 1))
+            lat8_p50, lat8_p99 = percentile(lat8, 50), percentile(lat8, 99)
+            bodies = upload_bodies(args.uploads, args.per_upload, side, rng, tag)
+            uploads_per_s = args.uploads / asyncio.run(ingest(base, vkey, bodies, 8))
     finally:
         server.terminate()
         server.wait(20)
-    ingest_eps = args.uploads * args.per_upload / ingest_s
+    ingest_eps = uploads_per_s * args.per_upload
     backend = "sqlite" if is_sqlite(db) else "postgis"
     figures = {
         "backend": backend, "elements": args.elements, "status": result.status, "load_s": round(load_s, 1),
         "generate_s": round(gen_s, 1), "hd_elements_per_response": per_resp,
-        "p50_ms": round(percentile(lat1, 50), 2), "p99_ms": round(percentile(lat1, 99), 2), "rps_1": round(rps1, 1),
-        "p50_ms_8": round(percentile(lat8, 50), 2), "p99_ms_8": round(percentile(lat8, 99), 2), "rps_8": round(rps8, 1),
-        "ingest_elements_per_s": round(ingest_eps), "ingest_uploads_per_s": round(args.uploads / ingest_s, 1),
-        "workers": args.workers,
+        "p50_ms": round(p50_1, 2), "p99_ms": round(p99_1, 2), "rps_1": round(rps1, 1),
+        "p50_ms_8": round(lat8_p50, 2), "p99_ms_8": round(lat8_p99, 2), "rps_8": round(rps8, 1),
+        "ingest_elements_per_s": round(ingest_eps), "ingest_uploads_per_s": round(uploads_per_s, 1),
+        "workers": args.workers, "load_generator": generator,
     }  # fmt: skip
     rows = [
         ("backend / elements", f"{backend} / {args.elements:,} ({result.status}, load {load_s:.1f} s)"),
+        ("load generator", f"{generator} (1-conn sequential check with httpx: {percentile(lat1, 50):.2f} ms p50)"),
         ("hd elements per response", f"{per_resp}"),
         ("GET /v1/priors 1 conn  p50 / p99", f"{figures['p50_ms']} ms / {figures['p99_ms']} ms"),
         ("GET /v1/priors 1 conn  throughput", f"{figures['rps_1']} req/s"),
