@@ -9,6 +9,7 @@ from typing import Any
 import orjson
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
+from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
 
@@ -114,6 +115,12 @@ def install(app: FastAPI) -> None:
         detail = exc.detail if isinstance(exc.detail, str) else title
         return problem_response(exc.status_code, title, detail, title.lower().replace(" ", "-"),
                                 instance=request.url.path, headers=getattr(exc, "headers", None))  # fmt: skip
+
+    @app.exception_handler(OperationalError)
+    async def _db_down(request: Request, exc: OperationalError) -> Response:
+        logging.getLogger("priordrive").error("database unavailable on %s: %s", request.url.path, exc.orig)
+        return problem_response(503, "Service unavailable", "the database is unreachable; retry later",
+                                "unavailable", instance=request.url.path, headers={"Retry-After": "5"})  # fmt: skip
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> Response:
