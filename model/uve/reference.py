@@ -1,0 +1,42 @@
+"""Dense-mask reference of the UVE (how the official code runs it), for tests and the speed benchmark.
+
+Same weights and maths as :class:`model.uve.model.UVE`, but every layer runs on the whole (B, T, D) sequence
+with a dense additive (T x T) mask: block-diagonal (same vector) for the intra layers, key padding for the inter
+layers. Quadratic in T for all layers, which is exactly what the efficient encoder avoids.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from model.uve.model import UVE, UVEOutput
+from model.uve.packing import PriorBatch
+
+
+def dense_masks(vec_mask: Tensor, tokens_per_vector: int) -> tuple[Tensor, Tensor]:
+    """Additive float masks (B, 1, T, T): (intra block-diagonal, inter key padding)."""
+    b, v = vec_mask.shape
+    slot = torch.arange(v, device=vec_mask.device).repeat_interleave(tokens_per_vector)  # (T,)
+    neg = torch.finfo(torch.float32).min
+    zero = torch.zeros((), device=vec_mask.device)
+    intra = torch.where(slot[:, None] == slot[None, :], zero, neg)  # (T, T)
+    intra = intra.expand(b, 1, -1, -1)  # (B, 1, T, T)
+    keys = vec_mask | ~vec_mask.any(dim=1, keepdim=True)  # empty samples see their padding (no NaN rows)
+    keys = keys.repeat_interleave(tokens_per_vector, dim=1)  # (B, T)
+    inter = torch.where(keys, zero, neg)[:, None, None, :].expand(-1, 1, slot.numel(), -1)  # (B, 1, T, T)
+    return intra.contiguous(), inter.contiguous()
+
+
+def dense_forward(model: UVE, batch: PriorBatch) -> UVEOutput:
+    b, v, p = batch.shape
+    x = model.embed(batch)  # (B, V, P+1, D)
+    _, _, n, d = x.shape  # n = P+1
+    intra, inter = dense_masks(batch.vec_mask, n)
+    x = x.reshape(b, v * n, d)  # (B, T, D)
+    for blk in model.intra:
+        x = blk(x, intra)
+    for blk in model.inter:
+        x = blk(x, inter)
+    x = model.ln_f(x).view(b, v, n, d) * batch.vec_mask[:, :, None, None].to(x.dtype)
+    return UVEOutput(instance=x[:, :, 0], points=x[:, :, 1:], mask=batch.vec_mask)
