@@ -21,6 +21,7 @@ from model.uve.pretrain import (
     WEIGHTS_FILE,
     UVEPretrainer,
     corrupt,
+    epoch_batches,
     evaluate,
     load_encoder,
     rmse_loss,
@@ -184,5 +185,21 @@ def test_cli_pretrain(tmp_path: Path) -> None:
     r = CliRunner().invoke(app, args)
     assert r.exit_code == 0, r.output
     assert "identity" in r.output and (tmp_path / WEIGHTS_FILE).exists()
+    r = CliRunner().invoke(app, [*args, "--eval-only", "--mode", "noise"])
+    assert r.exit_code == 0, r.output
+    assert "noised" in r.output and "masked" not in r.output
     r = CliRunner().invoke(app, [*args[:-1], "--mode", "blur"])
     assert r.exit_code != 0
+    r = CliRunner().invoke(app, [*args[:4], str(tmp_path / "none"), "--eval-only"])
+    assert r.exit_code != 0
+
+
+def test_epoch_batches_cover_every_patch_once_with_little_padding() -> None:
+    sizes = [int(s) for s in np.random.default_rng(0).integers(1, 30, 100)]
+    pcfg = PretrainConfig(batch_size=8, bucket_batches=4)
+    batches = epoch_batches(sizes, pcfg, torch.Generator().manual_seed(0))
+    assert sorted(i for b in batches for i in b) == list(range(100)) and max(len(b) for b in batches) <= 8
+    pad = sum(len(b) * max(sizes[i] for i in b) for b in batches)
+    plain = PretrainConfig(batch_size=8, bucket_batches=0)
+    pad_plain = sum(len(b) * max(sizes[i] for i in b) for b in epoch_batches(sizes, plain, torch.Generator()))
+    assert pad < pad_plain

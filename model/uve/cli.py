@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import typer
@@ -29,13 +30,14 @@ def pretrain(
     inter_layers: int = typer.Option(_U.inter_layers, help="N inter-vector layers"),
     threads: int = typer.Option(0, help="torch CPU threads (0 = torch's default)"),
     resume: bool = typer.Option(False, help="continue the checkpoint in --out up to --epochs"),
+    eval_only: bool = typer.Option(False, help="only evaluate the checkpoint in --out (held-out tail, --mode)"),
     progress: bool = typer.Option(True, help="show a progress bar"),
 ) -> None:
     """Pre-train the UVE (noise / mask position modelling) and report held-out RMSE against identity."""
     import torch
 
     from model.uve.data import open_source
-    from model.uve.pretrain import train
+    from model.uve.pretrain import evaluate_checkpoint, train
 
     if mode not in CORRUPTION_MODES:
         raise typer.BadParameter(f"--mode must be one of {CORRUPTION_MODES}")
@@ -53,19 +55,29 @@ def pretrain(
     )
     console = Console()
     source = open_source(data)
-    console.print(f"pre-training UVE on {len(source)} patches from {data!r}, mode {mode}, {epochs} epochs")
     try:
-        meta = train(source, out, ucfg, pcfg, resume=resume, progress=progress, log=console.print)
-    except ValueError as e:
+        if eval_only:
+            last = evaluate_checkpoint(out, source, mode)
+            title = f"held-out reconstruction RMSE (m), {last['num_val']} patches, mode {mode}, epoch {last['epoch']}"
+        else:
+            msg = f"pre-training UVE on {len(source)} patches from {data!r}, mode {mode}, {epochs} epochs"
+            console.print(msg, soft_wrap=True)
+            meta = train(source, out, ucfg, pcfg, resume=resume, progress=progress, log=_soft(console))
+            last = meta["history"][-1] if meta["history"] else {}
+            title = f"held-out reconstruction RMSE (m), {meta['num_val']} patches, epoch {last.get('epoch')}"
+    except (ValueError, FileNotFoundError) as e:
         raise typer.BadParameter(str(e)) from e
-    last = meta["history"][-1] if meta["history"] else {}
     if "rmse_model_all" in last:
-        table = Table(title=f"held-out reconstruction RMSE (m), {meta['num_val']} patches, epoch {last['epoch']}")
+        table = Table(title=title)
         table.add_column("points")
         table.add_column("UVE", justify="right")
         table.add_column("identity", justify="right")
-        for sub in ("corrupted", "noised", "masked", "all"):
+        for sub in ("corrupted", "noised", "masked", "clean", "all"):
             if f"rmse_model_{sub}" in last:
                 table.add_row(sub, f"{last[f'rmse_model_{sub}']:.3f}", f"{last[f'rmse_identity_{sub}']:.3f}")
         console.print(table)
     console.print(f"checkpoint: {out}")
+
+
+def _soft(console: Console) -> Callable[[str], None]:
+    return lambda s: console.print(s, soft_wrap=True)

@@ -94,6 +94,9 @@ class PretrainConfig:
     warmup_steps: int = 100
     lr_min_ratio: float = 0.05  # cosine decay from lr to lr * lr_min_ratio over all steps
     grad_clip: float = 1.0
+    # Batches are drawn from groups of bucket_batches * batch_size shuffled patches sorted by vector count, so
+    # that a batch pads little (same maths, about half the tokens on the synthetic source); 0 or 1 = off.
+    bucket_batches: int = 16
     val_fraction: float = 0.1  # the last fraction of the patches is held out for evaluation
     eval_seed: int = 12345  # corruption seed of the held-out evaluation (same corruptions every time)
     seed: int = 0

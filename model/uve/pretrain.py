@@ -119,7 +119,7 @@ def evaluate(
 ) -> dict[str, float]:
     """Reconstruction RMSE (metres) on ``maps`` under a fixed corruption (``pcfg.eval_seed``), for the model and
     for the identity baseline (the corrupted input returned as is): over all points, corrupted points, and the
-    noised / masked subsets."""
+    noised / masked / clean (uncorrupted) subsets."""
     cfg = model.cfg
     was_training = model.training
     model.eval()
@@ -131,7 +131,13 @@ def evaluate(
         batch = collate(maps[i : i + bs])
         c = corrupt(batch, cfg, pcfg, g)
         real = batch.vec_mask[:, :, None].expand(c.noised.shape)
-        subsets = {"all": real, "corrupted": c.corrupted, "noised": c.noised, "masked": c.masked}
+        subsets = {
+            "all": real,
+            "corrupted": c.corrupted,
+            "noised": c.noised,
+            "masked": c.masked,
+            "clean": real & ~c.corrupted,
+        }
         for name, pred in (("model", model(c.batch)), ("identity", c.batch.xy)):
             err = squared_error_m(pred, batch.xy, cfg)
             for sub, sel in subsets.items():
@@ -165,6 +171,18 @@ def _epoch_seed(seed: int, epoch: int) -> int:
     # Every epoch reseeds data order, corruption and dropout, so a run resumed at an epoch boundary is
     # bit-identical to an uninterrupted one.
     return seed * 1_000_003 + epoch
+
+
+def epoch_batches(sizes: Sequence[int], pcfg: PretrainConfig, g: torch.Generator) -> list[list[int]]:
+    """Shuffled batches of indices; within buckets of ``bucket_batches`` batches, patches of similar vector
+    count go together (less padding)."""
+    order = torch.randperm(len(sizes), generator=g).tolist()
+    bs, span = pcfg.batch_size, pcfg.batch_size * max(1, pcfg.bucket_batches)
+    batches: list[list[int]] = []
+    for i in range(0, len(order), span):
+        chunk = sorted(order[i : i + span], key=lambda j: sizes[j])  # stable: ties keep the shuffled order
+        batches += [chunk[k : k + bs] for k in range(0, len(chunk), bs)]
+    return [batches[i] for i in torch.randperm(len(batches), generator=g).tolist()]
 
 
 def split_holdout(n: int, val_fraction: float) -> tuple[range, range]:
@@ -221,6 +239,20 @@ def load_encoder(out: str | Path) -> UVE:
     return load_pretrainer(out)[0].encoder
 
 
+def evaluate_checkpoint(out: str | Path, source: PatchSource, mode: str | None = None) -> dict[str, Any]:
+    """Held-out metrics of a checkpoint on ``source`` (its held-out tail, as in training), optionally under
+    another corruption ``mode`` than it was trained with."""
+    model, meta = load_pretrainer(out)
+    pcfg = PretrainConfig.from_dict(meta["pretrain"])
+    if mode is not None:
+        pcfg = PretrainConfig.from_dict({**pcfg.to_dict(), "mode": mode})
+    _, val_idx = split_holdout(len(source), pcfg.val_fraction)
+    if not len(val_idx):
+        raise ValueError("no held-out patches (val_fraction is 0 or the source has one patch)")
+    metrics = evaluate(model, [pack_map(source[i], model.cfg) for i in val_idx], pcfg)
+    return {"epoch": meta["epoch"], "mode": pcfg.mode, "num_val": len(val_idx), **metrics}
+
+
 def _progress(enabled: bool) -> Progress:
     return Progress(
         TextColumn("[bold]epoch {task.fields[epoch]}"),
@@ -274,8 +306,8 @@ def train(
         _load_optimizer(opt, out / OPTIM_FILE)
         meta.update(epoch=saved["epoch"], step=saved["step"], history=saved["history"])
         log(f"resuming from epoch {saved['epoch']} (step {saved['step']}) in {out}")
-    bs = pcfg.batch_size
-    steps_per_epoch = math.ceil(len(train_maps) / bs)
+    sizes = [m.num_vectors for m in train_maps]
+    steps_per_epoch = len(epoch_batches(sizes, pcfg, torch.Generator().manual_seed(0)))
     total = pcfg.epochs * steps_per_epoch
     step = int(meta["step"])
     model.train()
@@ -284,11 +316,11 @@ def train(
             es = _epoch_seed(pcfg.seed, epoch)
             torch.manual_seed(es)  # dropout
             g = torch.Generator().manual_seed(es)  # order + corruption
-            order = torch.randperm(len(train_maps), generator=g).tolist()
+            batches = epoch_batches(sizes, pcfg, g)
             task = bar.add_task("train", total=steps_per_epoch, epoch=epoch + 1, loss=float("nan"))
             run_loss = 0.0
-            for k in range(steps_per_epoch):
-                batch = collate([train_maps[i] for i in order[k * bs : (k + 1) * bs]])
+            for k, idx in enumerate(batches):
+                batch = collate([train_maps[i] for i in idx])
                 c = corrupt(batch, ucfg, pcfg, g)
                 loss = rmse_loss(model(c.batch), batch.xy, batch.vec_mask, ucfg)
                 for group in opt.param_groups:
