@@ -1,9 +1,12 @@
 """UVE inference speed: efficient encoder vs the dense-mask version of the same maths (same weights).
 
 128 vectors x 20 points, batch 1 and 16, ``torch.set_num_threads(2)``, CPU, eval mode, ``torch.inference_mode``.
-Median of many timed runs after warm-up. Prints a table, then as the very last line one JSON object.
+Medians of many timed runs after warm-up; the versions are timed in alternating rounds (at batch 1: 10 efficient
+runs, 4 dense-mask runs, 2 runs of the dense version with explicit BERT-style attention) so that all see the same
+load on a shared machine. ``speedup`` is dense-mask (SDPA with a dense mask) over efficient. Prints a table, then as the very last
+line one JSON object.
 
-    PYTHONPATH=. python bench/uve_speed.py [--runs 50] [--dense-runs 15] [--batch16-runs 10]
+    PYTHONPATH=. python bench/uve_speed.py [--rounds 5] [--rounds16 3] [--no-dense-batch16]
 """
 
 from __future__ import annotations
@@ -44,22 +47,39 @@ def make_batch(cfg: UVEConfig, batch: int, seed: int = 0) -> PriorBatch:
     return pack_priors(maps, cfg)
 
 
+def _time_ms(fn: Callable[[], object]) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return (time.perf_counter() - t0) * 1e3
+
+
 def median_ms(fn: Callable[[], object], runs: int, warmup: int = WARMUP) -> float:
     for _ in range(warmup):
         fn()
-    times = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
+    return statistics.median(_time_ms(fn) for _ in range(runs))
+
+
+def rounds_ms(fns: dict[str, tuple[Callable[[], object], int]], rounds: int) -> dict[str, list[float]]:
+    """Alternating rounds: each round times every function its number of times, in order, so that all versions
+    see the same load (the machine is shared). The first function also gets one untimed call per round: right
+    after a dense call its caches are cold."""
+    first = next(iter(fns.values()))[0]
+    for _ in range(WARMUP):
+        first()
+    for fn, _ in fns.values():
         fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1e3
+    out: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(rounds):
+        first()
+        for name, (fn, runs) in fns.items():
+            out[name] += [_time_ms(fn) for _ in range(runs)]
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=50, help="timed runs of the efficient encoder at batch 1")
-    ap.add_argument("--dense-runs", type=int, default=15, help="timed runs of the dense version at batch 1")
-    ap.add_argument("--batch16-runs", type=int, default=10, help="timed runs at batch 16 (each version)")
+    ap.add_argument("--rounds", type=int, default=5, help="rounds at batch 1 (10 efficient, 4 + 2 dense runs each)")
+    ap.add_argument("--rounds16", type=int, default=3, help="rounds at batch 16 (3 efficient + 2 dense runs each)")
     ap.add_argument("--no-dense-batch16", action="store_true", help="skip the dense batch-16 run (~2 GB)")
     args = ap.parse_args()
 
@@ -67,7 +87,7 @@ def main() -> None:
     torch.manual_seed(0)
     cfg = UVEConfig()
     model = build(cfg).eval()
-    rows: list[tuple[str, int, float]] = []
+    rows: list[tuple[str, int, float, int]] = []
     res: dict[str, object] = {}
     with torch.inference_mode():
         for b in BATCHES:
@@ -75,17 +95,30 @@ def main() -> None:
             eff: UVEOutput = model(batch)
             dense_wanted = b == 1 or not args.no_dense_batch16
             if dense_wanted:
-                ref = dense_forward(model, batch)
+                refs = [dense_forward(model, batch)] + ([dense_forward(model, batch, explicit=True)] if b == 1 else [])
                 err = max(
-                    (eff.instance - ref.instance).abs().max().item(), (eff.points - ref.points).abs().max().item()
+                    max((eff.instance - r.instance).abs().max().item(), (eff.points - r.points).abs().max().item())
+                    for r in refs
                 )
                 assert err < 1e-4, f"efficient and dense outputs differ by {err}"
                 res[f"max_abs_diff_batch{b}"] = err
-            runs = args.runs if b == 1 else args.batch16_runs
-            dense_runs = args.dense_runs if b == 1 else max(3, args.batch16_runs // 3)
-            t_eff = median_ms(partial(model, batch), runs)
-            rows.append(("efficient", b, t_eff))
-            res[f"batch{b}_ms"] = round(t_eff, 2)
+            fns: dict[str, tuple[Callable[[], object], int]] = {
+                "efficient": (partial(model, batch), 10 if b == 1 else 3)
+            }
+            if dense_wanted:
+                fns["dense-mask"] = (partial(dense_forward, model, batch), 4 if b == 1 else 2)
+            if b == 1:  # the classic BERT attention (explicit softmax), for context only
+                fns["dense-explicit"] = (partial(dense_forward, model, batch, explicit=True), 2)
+            times = rounds_ms(fns, args.rounds if b == 1 else args.rounds16)
+            med = {name: statistics.median(t) for name, t in times.items()}
+            for name, ts in times.items():
+                rows.append((name, b, med[name], len(ts)))
+            res[f"batch{b}_ms"] = round(med["efficient"], 2)
+            if dense_wanted:
+                res[f"dense_batch{b}_ms"] = round(med["dense-mask"], 2)
+                res[f"speedup_batch{b}"] = round(med["dense-mask"] / med["efficient"], 2)
+            if "dense-explicit" in med:
+                res[f"dense_explicit_batch{b}_ms"] = round(med["dense-explicit"], 2)
             if b == 1:  # where the time goes
                 x = model.embed(batch)
                 stages = {
@@ -94,14 +127,9 @@ def main() -> None:
                     "inter (N layers)": partial(model.encode_inter, x, batch.vec_mask),
                 }
                 for name, fn in stages.items():
-                    t = median_ms(fn, max(5, runs // 2))
-                    rows.append((f"  {name}", b, t))
+                    t = median_ms(fn, 30)
+                    rows.append((f"  {name}", b, t, 30))
                     res[f"stage_{name.split()[0]}_ms"] = round(t, 2)
-            if dense_wanted:
-                t_dense = median_ms(partial(dense_forward, model, batch), dense_runs, warmup=2)
-                rows.append(("dense-mask", b, t_dense))
-                res[f"dense_batch{b}_ms"] = round(t_dense, 2)
-                res[f"speedup_batch{b}"] = round(t_dense / t_eff, 2)
     res["speedup"] = res["speedup_batch1"]
     res.update(
         vectors=NUM_VECTORS,
@@ -117,9 +145,9 @@ def main() -> None:
         f"UVE speed, {NUM_VECTORS} vectors x {cfg.num_points} points, D={cfg.dim}, "
         f"M={cfg.intra_layers}, N={cfg.inter_layers}, {THREADS} threads, torch {torch.__version__}"
     )
-    print(f"{'encoder':<18} {'batch':>5} {'median ms':>10} {'ms/sample':>10}")
-    for name, b, t in rows:
-        print(f"{name:<18} {b:>5} {t:>10.2f} {t / b:>10.2f}")
+    print(f"{'encoder':<18} {'batch':>5} {'median ms':>10} {'ms/sample':>10} {'runs':>5}")
+    for name, b, t, n in rows:
+        print(f"{name:<18} {b:>5} {t:>10.2f} {t / b:>10.2f} {n:>5}")
     print(
         f"speedup (dense / efficient): batch 1 {res['speedup_batch1']}x"
         + (f", batch 16 {res['speedup_batch16']}x" if "speedup_batch16" in res else "")

@@ -138,11 +138,12 @@ def test_intra_layers_isolate_vectors() -> None:
     assert not torch.allclose(full.points[0, 1:], full_moved.points[0, 1:])  # the inter layers do mix
 
 
-def test_matches_dense_reference() -> None:
+@pytest.mark.parametrize("explicit", [False, True], ids=["sdpa", "explicit"])
+def test_matches_dense_reference(explicit: bool) -> None:
     model = model_of(TINY)
     batch = batch_of(TINY, [6, 0, 2, 16])
     with torch.no_grad():
-        a, b = model(batch), dense_forward(model, batch)
+        a, b = model(batch), dense_forward(model, batch, explicit=explicit)
     assert torch.allclose(a.points, b.points, atol=1e-5) and torch.allclose(a.instance, b.instance, atol=1e-5)
 
 

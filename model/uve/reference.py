@@ -3,14 +3,20 @@
 Same weights and maths as :class:`model.uve.model.UVE`, but every layer runs on the whole (B, T, D) sequence
 with a dense additive (T x T) mask: block-diagonal (same vector) for the intra layers, key padding for the inter
 layers. Quadratic in T for all layers, which is exactly what the efficient encoder avoids.
+
+``explicit=True`` computes attention the classic BERT way (scores = QK^T / sqrt(d) + mask, softmax, times V)
+instead of through SDPA: slower still, shown by the benchmark for context only.
 """
 
 from __future__ import annotations
 
+import math
+from typing import cast
+
 import torch
 from torch import Tensor
 
-from model.uve.model import UVE, UVEOutput
+from model.uve.model import UVE, Block, UVEOutput
 from model.uve.packing import PriorBatch
 
 
@@ -28,15 +34,25 @@ def dense_masks(vec_mask: Tensor, tokens_per_vector: int) -> tuple[Tensor, Tenso
     return intra.contiguous(), inter.contiguous()
 
 
-def dense_forward(model: UVE, batch: PriorBatch) -> UVEOutput:
+def _explicit_block(blk: Block, x: Tensor, mask: Tensor) -> Tensor:
+    att = blk.attn
+    h = blk.ln1(x)
+    n, t, d = h.shape
+    q, k, v = att.qkv(h).view(n, t, 3, att.heads, d // att.heads).permute(2, 0, 3, 1, 4)  # 3 x (B, H, T, hd)
+    scores = q @ k.transpose(-1, -2) / math.sqrt(d // att.heads) + mask  # (B, H, T, T)
+    y = scores.softmax(dim=-1) @ v  # (B, H, T, hd)
+    x = x + att.resid_drop(att.proj(y.transpose(1, 2).reshape(n, t, d)))
+    return x + blk.mlp(blk.ln2(x))
+
+
+def dense_forward(model: UVE, batch: PriorBatch, explicit: bool = False) -> UVEOutput:
     b, v, p = batch.shape
     x = model.embed(batch)  # (B, V, P+1, D)
     _, _, n, d = x.shape  # n = P+1
     intra, inter = dense_masks(batch.vec_mask, n)
     x = x.reshape(b, v * n, d)  # (B, T, D)
-    for blk in model.intra:
-        x = blk(x, intra)
-    for blk in model.inter:
-        x = blk(x, inter)
+    for blocks, mask in ((model.intra, intra), (model.inter, inter)):
+        for blk in blocks:
+            x = _explicit_block(cast(Block, blk), x, mask) if explicit else blk(x, mask)
     x = model.ln_f(x).view(b, v, n, d) * batch.vec_mask[:, :, None, None].to(x.dtype)
     return UVEOutput(instance=x[:, :, 0], points=x[:, :, 1:], mask=batch.vec_mask)
