@@ -203,3 +203,28 @@ def test_epoch_batches_cover_every_patch_once_with_little_padding() -> None:
     plain = PretrainConfig(batch_size=8, bucket_batches=0)
     pad_plain = sum(len(b) * max(sizes[i] for i in b) for b in epoch_batches(sizes, plain, torch.Generator()))
     assert pad < pad_plain
+
+
+def test_world_patches_from_real_osm() -> None:
+    from tests.conftest import DATA_DIR
+
+    path = DATA_DIR / "osm" / "helsinki.osm.pbf"
+    src = open_source(f"world:12:4:{path}")
+    assert len(src) == 12
+    patches = [src[i] for i in range(len(src))]
+    layers = {v.layer for p in patches for v in p}
+    assert {"sd", "hd", "local"} <= layers
+    for patch in patches:
+        for v in patch:
+            pts = np.asarray(v.points)
+            assert np.all(np.abs(pts[:, 0]) <= DEFAULT_WINDOW.range_x + 1e-6)
+            assert np.all(np.abs(pts[:, 1]) <= DEFAULT_WINDOW.range_y + 1e-6)
+    again = open_source(f"world:12:4:{path}")[3]
+    assert [np.asarray(v.points).tolist() for v in again] == [np.asarray(v.points).tolist() for v in patches[3]]
+    packed = pack_priors(patches[:4], UVEConfig())
+    assert packed.vec_mask.any()
+    for bad in ("world:", "world:x:path", "world:0:" + str(path), "world:3:"):
+        with pytest.raises(ValueError):
+            open_source(bad)
+    with pytest.raises(FileNotFoundError):
+        open_source("world:3:/nonexistent/map.osm.pbf")

@@ -1,7 +1,8 @@
 """Sources of vector-map patches for UVE pre-training.
 
 A source is anything with ``len()`` and ``[i] -> PriorMap`` (:class:`PatchSource`); the map-worlds data can plug
-in by implementing it. Built in: procedurally generated road patches (``synthetic:N[:SEED]``) and files.
+in by implementing it. Built in: procedurally generated road patches (``synthetic:N[:SEED]``), patches cut from
+real map files (``world:N[:SEED]:PATHS``) and files.
 
 File formats (both hold a list of patches; a patch is a list of vectors, ego frame, metres):
 
@@ -31,6 +32,7 @@ from model.conventions import (
     CLASS_IDS,
     DEFAULT_WINDOW,
     DIVIDER,
+    HD_CLASSES,
     LAYER_HD,
     LAYER_LOCAL,
     LAYER_SD,
@@ -40,10 +42,15 @@ from model.conventions import (
 )
 from model.geometry.clip import clip_elements
 from model.uve.packing import PriorMap, PriorVector
+from model.worlds.gt import frame_gt
+from model.worlds.loader import detect_format
+from model.worlds.poses import sample_poses
+from model.worlds.world import MapWorld
 
 FILE_FORMAT = "priordrive-uve-patches"
 FILE_VERSION = 1
 SYNTHETIC_PREFIX = "synthetic:"
+WORLD_PREFIX = "world:"
 
 
 @runtime_checkable
@@ -138,6 +145,23 @@ def _cut(lines: list[np.ndarray], polygon: shapely.Geometry) -> list[np.ndarray]
     return out
 
 
+def _as_prior(cls: str, piece: np.ndarray, rng: np.random.Generator, p: RoadParams) -> PriorVector:
+    """SD centerlines stay SD; an HD element is sometimes relabelled as an online local-map element (with a
+    score and an age in days), so that pre-training sees every source layer."""
+    if cls == CENTERLINE:
+        return PriorVector(piece, cls, layer=LAYER_SD)
+    if rng.random() < p.p_local:
+        return PriorVector(
+            piece,
+            cls,
+            layer=LAYER_LOCAL,
+            local_index=int(rng.integers(LOCAL_MAX_MAPS)),
+            score=float(rng.uniform(0.3, 1.0)),
+            age=float(rng.exponential(30.0)),
+        )
+    return PriorVector(piece, cls, layer=LAYER_HD, age=float(rng.exponential(365.0)))
+
+
 def _synthetic_patch(rng: np.random.Generator, window: Window, p: RoadParams) -> list[PriorVector]:
     main = _road(
         rng,
@@ -168,26 +192,46 @@ def _synthetic_patch(rng: np.random.Generator, window: Window, p: RoadParams) ->
         sd = road["center"] + rng.normal(0.0, p.sd_offset_std, 2)
         elems.append((CENTERLINE, sd[:: max(1, int(rng.integers(3, 8)))]))  # SD lines are sparse
     parts = clip_elements([e[1] for e in elems], [e[0] == PED_CROSSING for e in elems], window)
-    vectors: list[PriorVector] = []
-    for (cls, _), pieces in zip(elems, parts, strict=True):
-        for piece in pieces:
-            if cls == CENTERLINE:
-                vectors.append(PriorVector(piece, cls, layer=LAYER_SD))
-            elif rng.random() < p.p_local:
-                vectors.append(
-                    PriorVector(
-                        piece,
-                        cls,
-                        layer=LAYER_LOCAL,
-                        local_index=int(rng.integers(LOCAL_MAX_MAPS)),
-                        score=float(rng.uniform(0.3, 1.0)),
-                        age=float(rng.exponential(30.0)),
-                    )
-                )
-            else:
-                vectors.append(PriorVector(piece, cls, layer=LAYER_HD, age=float(rng.exponential(365.0))))
+    vectors = [_as_prior(cls, piece, rng, p) for (cls, _), pieces in zip(elems, parts, strict=True) for piece in pieces]
     order = rng.permutation(len(vectors))
     return [vectors[i] for i in order]
+
+
+class WorldPatches:
+    """Patches cut from real map worlds (``model.worlds``) at poses along their lane centerlines: the HD layer
+    as the frame's ground truth (MapTR vectorization), the SD layer clipped to the window, HD elements
+    relabelled as local-map elements as in the generated source. Patch ``i`` depends only on (seed, i).
+
+    Only train-split places belong here (the OSM worlds): pre-training on the test maps would be training on
+    the test split."""
+
+    def __init__(self, worlds: Sequence[MapWorld], n: int, seed: int = 0, window: Window = DEFAULT_WINDOW,
+                 params: RoadParams | None = None):  # fmt: skip
+        if not worlds:
+            raise ValueError("no worlds to cut patches from")
+        self.worlds, self.n, self.seed, self.window = list(worlds), n, seed, window
+        self.params = params or RoadParams()
+        self._poses = [sample_poses(w, n, seed=seed + k) for k, w in enumerate(self.worlds)]
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __getitem__(self, index: int) -> PriorMap:
+        if not 0 <= index < self.n:
+            raise IndexError(index)
+        k = index % len(self.worlds)  # interleave worlds so that a held-out tail has all of them
+        world, pose = self.worlds[k], self._poses[k][index]
+        rng = np.random.default_rng([self.seed, index])
+        gt = frame_gt(world, pose, self.window)
+        elems = [(HD_CLASSES[int(label)], line) for label, line in zip(gt.labels, gt.polylines, strict=True)]
+        x0, y0, yaw = world.pose_to_world(pose)
+        c, s = np.cos(yaw), np.sin(yaw)
+        rot = np.array([[c, -s], [s, c]])  # ego = (world - origin) @ rot
+        reach = float(np.hypot(self.window.range_x, self.window.range_y))
+        sd = [(e.xy - (x0, y0)) @ rot for e in world.near(pose, reach, layer=LAYER_SD)]
+        elems += [(CENTERLINE, piece) for parts in clip_elements(sd, [False] * len(sd), self.window) for piece in parts]
+        vectors = [_as_prior(cls, np.asarray(line), rng, self.params) for cls, line in elems]
+        return [vectors[i] for i in rng.permutation(len(vectors))]
 
 
 class ListSource:
@@ -288,7 +332,8 @@ def load_patches(path: str | Path) -> ListSource:
 
 
 def open_source(spec: str, window: Window = DEFAULT_WINDOW) -> PatchSource:
-    """``synthetic:N`` / ``synthetic:N:SEED`` (generated) or a path to a ``.json`` / ``.npz`` patch file."""
+    """``synthetic:N[:SEED]`` (generated), ``world:N[:SEED]:PATH[,PATH...]`` (cut from map files; OpenStreetMap
+    files get their synthesized HD layer) or a path to a ``.json`` / ``.npz`` patch file."""
     if spec.startswith(SYNTHETIC_PREFIX):
         parts = spec[len(SYNTHETIC_PREFIX) :].split(":")
         try:
@@ -298,7 +343,28 @@ def open_source(spec: str, window: Window = DEFAULT_WINDOW) -> PatchSource:
         if n <= 0 or len(parts) > 2:
             raise ValueError(f"bad synthetic source {spec!r}")
         return SyntheticPatches(n, seed, window)
+    if spec.startswith(WORLD_PREFIX):
+        return _open_worlds(spec, window)
     path = Path(spec)
     if not path.exists():
         raise FileNotFoundError(f"no patch file {path}")
     return load_patches(path)
+
+
+def _open_worlds(spec: str, window: Window) -> WorldPatches:
+    from model.worlds.loader import load_world
+
+    parts = spec[len(WORLD_PREFIX) :].split(":", 2)
+    try:
+        n = int(parts[0])
+        seed = int(parts[1]) if len(parts) == 3 else 0
+        paths = parts[-1].split(",")
+    except ValueError as e:
+        raise ValueError(f"bad world source {spec!r}; expected world:N[:SEED]:PATH[,PATH...]") from e
+    if n <= 0 or len(parts) < 2 or not all(paths):
+        raise ValueError(f"bad world source {spec!r}; expected world:N[:SEED]:PATH[,PATH...]")
+    for path in paths:
+        if not Path(path).exists():
+            raise FileNotFoundError(f"no map file {path}")
+    worlds = [load_world(path, synthesize_hd=detect_format(Path(path)) == "osm") for path in paths]
+    return WorldPatches(worlds, n, seed, window)
