@@ -1,0 +1,98 @@
+"""Configuration of the prior-aware online mapper (MapTR-style decoder over a LiDAR BEV).
+
+Every default of the mapper lives here (or in ``model.conventions`` / ``model.uve.config``). Sizes are chosen
+for CPU training on 2 cores (see docs/mapper.md): a 0.5 m pillar grid, a small CNN to a 1 m BEV, 64-wide
+queries (E = 128), 3 decoder layers, 30 instance queries x 20 points.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from model.conventions import DEFAULT_WINDOW, HD_CLASSES, LAYERS, NUM_POINTS
+from model.uve.config import HPQUERY_MODES, UVEConfig
+
+PRIOR_ENCODERS: tuple[str, ...] = ("uve", "mlp")  # mlp = the "without UVE" ablation: one MLP per prior layer
+
+
+@dataclass(frozen=True)
+class MapperConfig:
+    name: str = "baseline"
+    # Window (half-ranges, metres) and the pillar grid over it. Grid rows run along x (forward), columns along y.
+    range_x: float = DEFAULT_WINDOW.range_x
+    range_y: float = DEFAULT_WINDOW.range_y
+    cell_m: float = 0.5
+    z_min: float = -2.5  # sensor frame is the ego frame at ground level; returns outside [z_min, z_max] dropped
+    z_max: float = 1.5
+    # BEV encoder: a stem at the pillar resolution, then stride-2 stages; features leave at 1 / out_stride.
+    bev_channels: tuple[int, ...] = (16, 32, 64)
+    out_stride: int = 2
+    # Decoder.
+    dim: int = 64  # C; the hierarchical query embedding is E = 2C ([positional | content], as MapTR)
+    heads: int = 4
+    decoder_layers: int = 3
+    ffn_dim: int = 128
+    dropout: float = 0.1
+    num_queries: int = 30  # learnable instance queries (a 60 x 30 m frame holds 5-30 elements)
+    num_points: int = NUM_POINTS
+    sample_points: int = 4  # deformable attention: sampling points per head and query point
+    num_classes: int = len(HD_CLASSES)
+    topk: int = 50  # post-processing: top-k over query x class, as MapTR
+    # Priors. An empty tuple is the baseline (no priors).
+    priors: tuple[str, ...] = ()
+    hpquery: str = "concat"
+    prior_encoder: str = "uve"
+    uve: UVEConfig = field(default_factory=UVEConfig)
+    uve_weights: str | None = None  # pre-trained UVE checkpoint folder; None = random init
+    # Losses (MapTRv2's weights) and matching costs.
+    focal_alpha: float = 0.25
+    focal_gamma: float = 2.0
+    w_cls: float = 2.0
+    w_pts: float = 5.0
+    w_dir: float = 0.005
+    w_seg: float = 1.0  # auxiliary BEV segmentation of the GT lines; 0 = off
+    seg_line_width_m: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.dim % self.heads:
+            raise ValueError("dim must be divisible by heads")
+        if self.hpquery not in HPQUERY_MODES:
+            raise ValueError(f"hpquery must be one of {HPQUERY_MODES}, got {self.hpquery!r}")
+        if self.prior_encoder not in PRIOR_ENCODERS:
+            raise ValueError(f"prior_encoder must be one of {PRIOR_ENCODERS}, got {self.prior_encoder!r}")
+        bad = set(self.priors) - set(LAYERS)
+        if bad:
+            raise ValueError(f"unknown prior layers {sorted(bad)}; expected a subset of {LAYERS}")
+        for r in (self.range_x, self.range_y):
+            if abs(r / (self.cell_m * self.out_stride) - round(r / (self.cell_m * self.out_stride))) > 1e-9:
+                raise ValueError("window half-ranges must be multiples of cell_m * out_stride")
+
+    @property
+    def grid_hw(self) -> tuple[int, int]:
+        """Pillar grid (H along x, W along y)."""
+        return round(2 * self.range_x / self.cell_m), round(2 * self.range_y / self.cell_m)
+
+    @property
+    def bev_hw(self) -> tuple[int, int]:
+        h, w = self.grid_hw
+        return h // self.out_stride, w // self.out_stride
+
+    @property
+    def uses_priors(self) -> bool:
+        return bool(self.priors)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> MapperConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        kw = {k: v for k, v in d.items() if k in names}
+        if isinstance(kw.get("uve"), dict):
+            kw["uve"] = UVEConfig.from_dict(kw["uve"])
+        for k in ("bev_channels", "priors"):
+            if k in kw:
+                kw[k] = tuple(kw[k])
+        return cls(**kw)

@@ -1,0 +1,259 @@
+"""The prior-aware online mapper: LiDAR BEV + MapTR-style hierarchical-query decoder + PriorDrive priors.
+
+    sweeps -> pillarize (B, 6, H, W) -> BEVEncoder (B, C, h, w)          (or precomputed BEV features)
+    priors -> UVE (or per-layer MLPs) -> HPQuery with q_ins (N, 2C), q_pt (P, 2C) -> queries (B, Q, P, 2C)
+    queries = [positional | content]; reference points = sigmoid(Linear(positional))       # (B, Q, P, 2)
+    L x decoder layer:
+        inter-instance self-attention (B*P, Q, C), intra-instance self-attention (B*Q, P, C),
+        deformable cross-attention to the BEV (grid_sample at reference points + learned offsets),
+        FFN, point refinement ref = sigmoid(logit(ref) + delta), class logits from the mean over points.
+    outputs per layer: logits (B, Q, K), points (B, Q, P, 2) in [0, 1] window coordinates.
+
+Normalised coordinates: u = (x + range_x) / (2 range_x) along the grid rows, v = (y + range_y) / (2 range_y).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from model.mapper.bev import BEVEncoder, pillarize
+from model.mapper.config import MapperConfig
+from model.uve.config import HPQueryConfig, source_id
+from model.uve.hpquery import HPQuery
+from model.uve.model import UVE, UVEOutput
+from model.uve.model import build as build_uve
+from model.uve.packing import PriorBatch
+
+EPS = 1e-5
+
+
+def inverse_sigmoid(x: Tensor) -> Tensor:
+    x = x.clamp(EPS, 1 - EPS)
+    return torch.log(x / (1 - x))
+
+
+def to_unit(points_m: Tensor, cfg: MapperConfig) -> Tensor:
+    """Ego metres (..., 2) -> window coordinates in [0, 1]."""
+    scale = points_m.new_tensor([2 * cfg.range_x, 2 * cfg.range_y])
+    offset = points_m.new_tensor([cfg.range_x, cfg.range_y])
+    return (points_m + offset) / scale
+
+
+def to_metres(points_unit: Tensor, cfg: MapperConfig) -> Tensor:
+    scale = points_unit.new_tensor([2 * cfg.range_x, 2 * cfg.range_y])
+    offset = points_unit.new_tensor([cfg.range_x, cfg.range_y])
+    return points_unit * scale - offset
+
+
+@dataclass
+class MapperOutput:
+    logits: list[Tensor]  # per decoder layer (B, Q, K)
+    points: list[Tensor]  # per decoder layer (B, Q, P, 2) in [0, 1]
+    query_mask: Tensor  # (B, Q) bool
+    seg: Tensor | None  # (B, K, h, w) auxiliary BEV segmentation logits
+
+
+class PriorMLP(nn.Module):
+    """The "without UVE" ablation: one MLP per prior layer (sd / hd / local) over each vector's flattened
+    points, giving instance features, and a shared point MLP giving point features; no attention at all."""
+
+    def __init__(self, cfg: MapperConfig) -> None:
+        super().__init__()
+        u = cfg.uve
+        d, p = u.dim, u.num_points
+        self.per_layer = nn.ModuleList(
+            nn.Sequential(nn.Linear(p * 4 + u.num_types, 2 * d), nn.ReLU(), nn.Linear(2 * d, d)) for _ in range(3)
+        )
+        self.point = nn.Sequential(nn.Linear(4 + d, d), nn.ReLU(), nn.Linear(d, d))
+        self.num_types, self.dim = u.num_types, d
+        self.local_base = source_id("local", 0)
+
+    def forward(self, batch: PriorBatch) -> UVEOutput:
+        b, v, p = batch.shape
+        pts = torch.cat([batch.xy, batch.dirs], dim=-1)  # (B, V, P, 4)
+        flat = torch.cat([pts.flatten(2), F.one_hot(batch.cls, self.num_types).float()], dim=-1)
+        layer = batch.source.clamp(max=self.local_base)  # sd 0, hd 1, every local map 2
+        inst = flat.new_zeros(b, v, self.dim)
+        for k, mlp in enumerate(self.per_layer):
+            inst = torch.where((layer == k)[..., None], mlp(flat), inst)  # (B, V, D)
+        point = self.point(torch.cat([pts, inst[:, :, None].expand(b, v, p, -1)], dim=-1))  # (B, V, P, D)
+        keep = batch.vec_mask[..., None].to(inst.dtype)
+        return UVEOutput(instance=inst * keep, points=point * keep[..., None], mask=batch.vec_mask)
+
+
+class DeformableCrossAttention(nn.Module):
+    """Each query point samples the BEV at its reference point plus ``sample_points`` learned offsets per head
+    (bilinear, grid_sample) and sums them with learned softmax weights (Deformable DETR, single level)."""
+
+    def __init__(self, cfg: MapperConfig) -> None:
+        super().__init__()
+        self.heads, self.k = cfg.heads, cfg.sample_points
+        c = cfg.dim
+        self.value = nn.Linear(c, c)
+        self.offsets = nn.Linear(c, self.heads * self.k * 2)
+        self.weights = nn.Linear(c, self.heads * self.k)
+        self.out = nn.Linear(c, c)
+        h, w = cfg.bev_hw
+        self.offset_scale = 1.0 / max(h, w)  # offsets are learned in cells, roughly
+        nn.init.zeros_(self.offsets.weight)
+        with torch.no_grad():  # initial offsets on a small ring around the reference point, as Deformable DETR
+            ang = torch.arange(self.heads * self.k, dtype=torch.float32) * (2 * math.pi / (self.heads * self.k))
+            self.offsets.bias.copy_(torch.stack([ang.cos(), ang.sin()], -1).flatten() * 2.0)
+        nn.init.zeros_(self.weights.weight)
+        nn.init.zeros_(self.weights.bias)
+
+    def forward(self, query: Tensor, ref: Tensor, bev: Tensor) -> Tensor:
+        """query (B, N, C), ref (B, N, 2) in [0, 1] (u along H, v along W), bev (B, C, H, W) -> (B, N, C)."""
+        b, n, c = query.shape
+        hh, k = self.heads, self.k
+        _, _, h, w = bev.shape
+        value = self.value(bev.flatten(2).transpose(1, 2))  # (B, H*W, C)
+        value = value.transpose(1, 2).reshape(b * hh, c // hh, h, w)  # (B*heads, C/heads, H, W)
+        off = self.offsets(query).view(b, n, hh, k, 2) * self.offset_scale  # (B, N, heads, K, 2)
+        attn = self.weights(query).view(b, n, hh, k).softmax(-1)  # (B, N, heads, K)
+        loc = ref[:, :, None, None, :] + off  # (B, N, heads, K, 2) as (u, v)
+        grid = torch.stack([loc[..., 1], loc[..., 0]], dim=-1) * 2 - 1  # grid_sample wants (x=W, y=H) in [-1, 1]
+        grid = grid.permute(0, 2, 1, 3, 4).reshape(b * hh, n, k, 2)  # (B*heads, N, K, 2)
+        sampled = F.grid_sample(value, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+        # sampled: (B*heads, C/heads, N, K)
+        attn = attn.permute(0, 2, 1, 3).reshape(b * hh, 1, n, k)
+        out = (sampled * attn).sum(-1)  # (B*heads, C/heads, N)
+        out = out.view(b, hh, c // hh, n).permute(0, 3, 1, 2).reshape(b, n, c)
+        return self.out(out)
+
+
+class DecoderLayer(nn.Module):
+    def __init__(self, cfg: MapperConfig) -> None:
+        super().__init__()
+        c = cfg.dim
+        self.inter = nn.MultiheadAttention(c, cfg.heads, dropout=cfg.dropout, batch_first=True)
+        self.intra = nn.MultiheadAttention(c, cfg.heads, dropout=cfg.dropout, batch_first=True)
+        self.cross = DeformableCrossAttention(cfg)
+        self.ffn = nn.Sequential(nn.Linear(c, cfg.ffn_dim), nn.ReLU(), nn.Dropout(cfg.dropout), nn.Linear(cfg.ffn_dim, c))
+        self.norms = nn.ModuleList(nn.LayerNorm(c) for _ in range(4))
+        self.drop = nn.Dropout(cfg.dropout)
+
+    def forward(self, x: Tensor, pos: Tensor, ref: Tensor, bev: Tensor, key_pad: Tensor | None) -> Tensor:
+        """x, pos (B, Q, P, C); ref (B, Q, P, 2); key_pad (B, Q) True = ignore (post-LN, as DETR)."""
+        b, q, p, c = x.shape
+        # across instances, for every point index j
+        t = (x + pos).transpose(1, 2).reshape(b * p, q, c)  # (B*P, Q, C)
+        v = x.transpose(1, 2).reshape(b * p, q, c)
+        mask = None if key_pad is None else key_pad[:, None].expand(b, p, q).reshape(b * p, q)
+        y, _ = self.inter(t, t, v, key_padding_mask=mask, need_weights=False)
+        x = self.norms[0](x + self.drop(y.view(b, p, q, c).transpose(1, 2)))
+        # within an instance
+        t = (x + pos).reshape(b * q, p, c)  # (B*Q, P, C)
+        y, _ = self.intra(t, t, x.reshape(b * q, p, c), need_weights=False)
+        x = self.norms[1](x + self.drop(y.view(b, q, p, c)))
+        # to the BEV
+        y = self.cross((x + pos).reshape(b, q * p, c), ref.reshape(b, q * p, 2), bev)
+        x = self.norms[2](x + self.drop(y.view(b, q, p, c)))
+        return self.norms[3](x + self.drop(self.ffn(x)))
+
+
+class Mapper(nn.Module):
+    def __init__(self, cfg: MapperConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        c = cfg.dim
+        self.bev = BEVEncoder(cfg)
+        self.q_ins = nn.Parameter(torch.randn(cfg.num_queries, 2 * c) * 0.02)  # (N_ins, 2C)
+        self.q_pt = nn.Parameter(torch.randn(cfg.num_points, 2 * c) * 0.02)  # (P, 2C)
+        self.prior_encoder: nn.Module | None = None
+        self.hpquery: HPQuery | None = None
+        if cfg.uses_priors:
+            self.prior_encoder = build_uve(cfg.uve) if cfg.prior_encoder == "uve" else PriorMLP(cfg)
+            self.hpquery = HPQuery(
+                HPQueryConfig(mode=cfg.hpquery, prior_dim=cfg.uve.dim, query_dim=2 * c, num_points=cfg.num_points)
+            )
+        self.ref_point = nn.Linear(c, 2)
+        self.layers = nn.ModuleList(DecoderLayer(cfg) for _ in range(cfg.decoder_layers))
+        cls_heads = [nn.Linear(c, cfg.num_classes) for _ in range(cfg.decoder_layers)]
+        reg_last = [nn.Linear(c, 2) for _ in range(cfg.decoder_layers)]
+        self.cls_heads = nn.ModuleList(cls_heads)
+        self.reg_heads = nn.ModuleList(nn.Sequential(nn.Linear(c, c), nn.ReLU(), last) for last in reg_last)
+        self.seg_head = nn.Conv2d(c, cfg.num_classes, 1) if cfg.w_seg > 0 else None
+        prior_prob = 0.01  # focal-loss bias init (RetinaNet): every query starts as background
+        for head in cls_heads:
+            nn.init.constant_(head.bias, -math.log((1 - prior_prob) / prior_prob))
+        for last in reg_last:  # refinement starts as the identity
+            nn.init.zeros_(last.weight)
+            nn.init.zeros_(last.bias)
+
+    def queries(self, priors: PriorBatch | None, b: int) -> tuple[Tensor, Tensor]:
+        """(B, Q, P, 2C) hierarchical queries and (B, Q) validity."""
+        if self.hpquery is None or self.prior_encoder is None or priors is None:
+            q = (self.q_ins[:, None, :] + self.q_pt[None, :, :]).expand(b, -1, -1, -1)
+            return q, torch.ones(b, q.shape[1], dtype=torch.bool, device=q.device)
+        out = self.hpquery(self.q_ins, self.q_pt, self.prior_encoder(priors))
+        return out.queries, out.query_mask
+
+    def forward(
+        self, sweeps: list[Tensor] | None = None, priors: PriorBatch | None = None, bev: Tensor | None = None
+    ) -> MapperOutput:
+        """Either ``sweeps`` (per sample (N, 4)) or precomputed ``bev`` (B, C, h, w) features."""
+        cfg = self.cfg
+        if bev is None:
+            if sweeps is None:
+                raise ValueError("give sweeps or bev features")
+            bev = self.bev(pillarize(sweeps, cfg).to(self.q_ins.device))  # (B, C, h, w)
+        b = bev.shape[0]
+        if self.hpquery is not None and priors is None:
+            raise ValueError(f"this mapper uses priors {cfg.priors}: give a PriorBatch (it may hold zero vectors)")
+        q, qmask = self.queries(priors, b)  # (B, Q, P, 2C), (B, Q)
+        pos, x = q[..., : cfg.dim], q[..., cfg.dim :]  # (B, Q, P, C) each
+        ref = self.ref_point(pos).sigmoid()  # (B, Q, P, 2)
+        key_pad = None if bool(qmask.all()) else ~qmask
+        logits, points = [], []
+        for layer, cls_head, reg_head in zip(self.layers, self.cls_heads, self.reg_heads, strict=True):
+            x = layer(x, pos, ref, bev, key_pad)  # (B, Q, P, C)
+            new_ref = (inverse_sigmoid(ref) + reg_head(x)).sigmoid()  # (B, Q, P, 2)
+            logits.append(cls_head(x.mean(dim=2)))  # (B, Q, K)
+            points.append(new_ref)
+            ref = new_ref.detach()  # as Deformable DETR / MapTR: no gradient through the next layer's sampling
+        seg = self.seg_head(bev) if self.seg_head is not None else None
+        return MapperOutput(logits, points, qmask, seg)
+
+
+@dataclass
+class Detections:
+    """Post-processed output of one sample: top-k over query x class."""
+
+    labels: Tensor  # (k,) long
+    scores: Tensor  # (k,)
+    points: Tensor  # (k, P, 2) metres, ego frame
+
+
+def postprocess(out: MapperOutput, cfg: MapperConfig) -> list[Detections]:
+    logits = out.logits[-1].float()  # (B, Q, K)
+    scores = logits.sigmoid().masked_fill(~out.query_mask[..., None], 0.0)
+    b, q, k = scores.shape
+    top = min(cfg.topk, q * k)
+    result = []
+    for i in range(b):
+        s, idx = scores[i].flatten().topk(top)
+        qi, ci = idx // k, idx % k
+        keep = s > 0
+        result.append(Detections(ci[keep], s[keep], to_metres(out.points[-1][i, qi[keep]].float(), cfg)))
+    return result
+
+
+def build(cfg: MapperConfig | None = None) -> Mapper:
+    """The mapper for ``cfg``; a pre-trained UVE is loaded when ``cfg.uve_weights`` names a checkpoint."""
+    cfg = cfg or MapperConfig()
+    model = Mapper(cfg)
+    if cfg.uses_priors and cfg.prior_encoder == "uve" and cfg.uve_weights:
+        from model.uve.pretrain import load_encoder
+
+        encoder = load_encoder(cfg.uve_weights)
+        if encoder.cfg != cfg.uve:
+            raise ValueError(f"pre-trained UVE in {cfg.uve_weights} has another configuration than the mapper's")
+        assert isinstance(model.prior_encoder, UVE)
+        model.prior_encoder.load_state_dict(encoder.state_dict())
+    return model

@@ -1,0 +1,205 @@
+"""Mapper smoke tests on a tiny configuration: shapes, gradients, matching edge cases, overfitting,
+checkpoint round trip, every HPQuery mode and the MLP prior encoder (timm-style parametrized)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from model.mapper.checkpoint import load_mapper, save_mapper
+from model.mapper.config import MapperConfig
+from model.mapper.criterion import Targets, criterion, match, seg_targets, targets_from_gt
+from model.mapper.model import build, postprocess, to_metres, to_unit
+from model.uve.config import UVEConfig
+from model.uve.packing import PriorVector, pack_priors
+
+TINY_UVE = UVEConfig(dim=16, heads=2, intra_layers=1, inter_layers=1, max_vectors=16)
+
+
+def tiny(**kw: object) -> MapperConfig:
+    base: dict[str, object] = dict(
+        range_x=8.0, range_y=4.0, cell_m=0.5, bev_channels=(8, 16), out_stride=2, dim=16, heads=2,
+        decoder_layers=2, ffn_dim=32, num_queries=6, num_points=5, sample_points=2, topk=10, dropout=0.0,
+        uve=TINY_UVE,
+    )  # fmt: skip
+    base.update(kw)
+    return MapperConfig(**base)  # type: ignore[arg-type]
+
+
+def sweep(cfg: MapperConfig, n: int, seed: int) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    xy = (torch.rand(n, 2, generator=g) * 2 - 1) * torch.tensor([cfg.range_x, cfg.range_y]) * 1.2
+    return torch.cat([xy, torch.randn(n, 1, generator=g) * 0.05, torch.rand(n, 1, generator=g)], 1)
+
+
+def line_targets(cfg: MapperConfig, lines_m: list[np.ndarray], labels: list[int]) -> Targets:
+    if not lines_m:
+        return targets_from_gt(np.zeros(0), np.zeros((0, 2, cfg.num_points, 2)), np.zeros((0, 2), bool), cfg)
+    pts = np.stack(lines_m)  # (G, P, 2)
+    orders = np.stack([pts, pts[:, ::-1]], axis=1)  # (G, 2, P, 2)
+    return targets_from_gt(np.array(labels), orders, np.ones((len(labels), 2), bool), cfg)
+
+
+def straight(cfg: MapperConfig, y: float) -> np.ndarray:
+    return np.stack([np.linspace(-6, 6, cfg.num_points), np.full(cfg.num_points, y)], axis=1)
+
+
+def priors_for(cfg: MapperConfig, b: int, counts: list[int]) -> object:
+    rng = np.random.default_rng(0)
+    maps = [
+        [PriorVector(rng.uniform(-4, 4, (7, 2)), ["divider", "centerline", "boundary"][i % 3],
+                     layer=["hd", "sd", "local"][i % 3], score=0.5 if i % 3 == 2 else None) for i in range(n)]
+        for n in counts[:b]
+    ]  # fmt: skip
+    return pack_priors(maps, cfg.uve)
+
+
+MODES = [
+    dict(),
+    dict(priors=("sd", "hd", "local"), hpquery="concat"),
+    dict(priors=("sd", "hd", "local"), hpquery="add"),
+    dict(priors=("sd", "hd", "local"), hpquery="replace"),
+    dict(priors=("sd", "hd", "local"), hpquery="concat", prior_encoder="mlp"),
+]
+
+
+@pytest.mark.parametrize("kw", MODES, ids=["baseline", "concat", "add", "replace", "mlp"])
+def test_forward_backward_every_parameter(kw: dict[str, object]) -> None:
+    torch.manual_seed(0)
+    cfg = tiny(**kw)
+    model = build(cfg)
+    priors = priors_for(cfg, 2, [4, 0]) if cfg.uses_priors else None  # one sample without any prior
+    out = model([sweep(cfg, 500, 0), sweep(cfg, 300, 1)], priors)  # type: ignore[arg-type]
+    q = cfg.num_queries + (4 if cfg.uses_priors and cfg.hpquery == "concat" else 0)
+    assert out.logits[-1].shape == (2, q, cfg.num_classes)
+    assert out.points[-1].shape == (2, q, cfg.num_points, 2)
+    assert len(out.logits) == cfg.decoder_layers
+    tg = [line_targets(cfg, [straight(cfg, 1.0), straight(cfg, -2.0)], [1, 2]), line_targets(cfg, [], [])]
+    losses = criterion(out, tg, cfg)
+    assert all(torch.isfinite(v) for v in losses.values())
+    losses["total"].backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()]
+    # A "replace"/"add" mapper has no concat rows; the sample without priors still trains every other part.
+    assert missing == [], missing
+
+
+def test_points_stay_in_window_and_postprocess_in_metres() -> None:
+    cfg = tiny()
+    model = build(cfg).eval()
+    with torch.no_grad():
+        out = model([sweep(cfg, 400, 2)])
+    assert float(out.points[-1].min()) >= 0 and float(out.points[-1].max()) <= 1
+    det = postprocess(out, cfg)[0]
+    assert len(det.scores) == cfg.topk and bool((det.scores[:-1] >= det.scores[1:]).all())
+    assert det.points.shape == (cfg.topk, cfg.num_points, 2)
+    assert float(det.points[..., 0].abs().max()) <= cfg.range_x + 1e-4
+    m = torch.tensor([[cfg.range_x, -cfg.range_y], [0.0, 0.0]])
+    assert torch.allclose(to_metres(to_unit(m, cfg), cfg), m)
+
+
+def test_precomputed_bev_and_missing_priors() -> None:
+    cfg = tiny()
+    model = build(cfg)
+    h, w = cfg.bev_hw
+    out = model(bev=torch.randn(3, cfg.dim, h, w))
+    assert out.logits[-1].shape[0] == 3
+    with pytest.raises(ValueError):
+        model()
+    pcfg = tiny(priors=("hd",))
+    with pytest.raises(ValueError, match="PriorBatch"):
+        build(pcfg)([sweep(pcfg, 10, 0)])
+
+
+def test_matcher_edge_cases() -> None:
+    cfg = tiny()
+    logits = torch.randn(cfg.num_queries, cfg.num_classes)
+    points = torch.rand(cfg.num_queries, cfg.num_points, 2)
+    valid = torch.ones(cfg.num_queries, dtype=torch.bool)
+    qi, gi = match(logits, points, valid, line_targets(cfg, [], []), cfg)
+    assert len(qi) == len(gi) == 0
+    many = [straight(cfg, y) for y in np.linspace(-3.5, 3.5, cfg.num_queries + 3)]  # more GT than queries
+    qi, gi = match(logits, points, valid, line_targets(cfg, many, [1] * len(many)), cfg)
+    assert len(qi) == cfg.num_queries and len(set(qi.tolist())) == cfg.num_queries
+    assert len(set(gi.tolist())) == cfg.num_queries
+    valid[:4] = False  # invalid queries are never matched
+    qi, _ = match(logits, points, valid, line_targets(cfg, many[:2], [1, 1]), cfg)
+    assert set(qi.tolist()) <= set(range(4, cfg.num_queries))
+    # the matcher prefers the query whose points lie on the GT, in either direction
+    pts = points.clone()
+    pts[5] = to_unit(torch.as_tensor(straight(cfg, 1.0)[::-1].copy(), dtype=torch.float32), cfg)
+    qi, gi = match(torch.zeros_like(logits), pts, torch.ones_like(valid), line_targets(cfg, [straight(cfg, 1.0)], [1]), cfg)
+    assert qi.tolist() == [5] and gi.tolist() == [0]
+
+
+def test_loss_decreases_on_overfit_batch() -> None:
+    torch.manual_seed(0)
+    cfg = tiny(priors=("hd",), w_seg=0.5)
+    model = build(cfg)
+    sweeps = [sweep(cfg, 400, 3), sweep(cfg, 400, 4)]
+    priors = priors_for(cfg, 2, [3, 2])
+    tg = [line_targets(cfg, [straight(cfg, 1.0), straight(cfg, -2.5)], [1, 2]),
+          line_targets(cfg, [straight(cfg, 0.0)], [0])]  # fmt: skip
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+    first = last = 0.0
+    for step in range(60):
+        loss = criterion(model(sweeps, priors), tg, cfg)["total"]  # type: ignore[arg-type]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        first = loss.item() if step == 0 else first
+        last = loss.item()
+    assert last < 0.5 * first, (first, last)
+
+
+def test_checkpoint_round_trip(tmp_path: Path) -> None:
+    torch.manual_seed(1)
+    cfg = tiny(priors=("sd", "hd"), hpquery="concat")
+    model = build(cfg).eval()
+    priors = priors_for(cfg, 1, [5])
+    sw = [sweep(cfg, 300, 5)]
+    with torch.no_grad():
+        a = model(sw, priors)  # type: ignore[arg-type]
+    save_mapper(tmp_path / "ck", model, {"note": "test"})
+    back, meta = load_mapper(tmp_path / "ck")
+    with torch.no_grad():
+        b = back(sw, priors)  # type: ignore[arg-type]
+    assert meta == {"note": "test"} and back.cfg == model.cfg
+    assert torch.equal(a.logits[-1], b.logits[-1]) and torch.equal(a.points[-1], b.points[-1])
+    with pytest.raises(FileNotFoundError, match="no mapper checkpoint"):
+        load_mapper(tmp_path / "nothing")
+
+
+@pytest.mark.parametrize("mode", ["add", "replace", "concat"])
+def test_hpquery_modes_train_without_nan(mode: str) -> None:
+    torch.manual_seed(2)
+    cfg = tiny(priors=("sd", "hd", "local"), hpquery=mode)
+    model = build(cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    priors = priors_for(cfg, 2, [9, 1])
+    tg = [line_targets(cfg, [straight(cfg, 1.0)], [1]), line_targets(cfg, [straight(cfg, -1.0)], [2])]
+    for _ in range(4):
+        loss = criterion(model([sweep(cfg, 200, 6), sweep(cfg, 200, 7)], priors), tg, cfg)["total"]  # type: ignore[arg-type]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        assert torch.isfinite(loss)
+    assert all(torch.isfinite(p).all() for p in model.parameters())
+
+
+def test_seg_targets_mark_the_line() -> None:
+    cfg = tiny()
+    t = line_targets(cfg, [straight(cfg, 0.0)], [1])
+    seg = seg_targets([t], cfg, cfg.bev_hw)
+    h, w = cfg.bev_hw
+    assert seg.shape == (1, cfg.num_classes, h, w)
+    assert seg[0, 1, :, w // 2].sum() > 0 and seg[0, 0].sum() == 0 and seg[0, 1, :, 0].sum() == 0
+
+
+def test_config_rejects_bad_values() -> None:
+    for kw in (dict(hpquery="mix"), dict(prior_encoder="cnn"), dict(priors=("osm",)), dict(dim=30, heads=4)):
+        with pytest.raises(ValueError):
+            tiny(**kw)
+    assert MapperConfig.from_dict(tiny(priors=("sd",)).to_dict()) == tiny(priors=("sd",))
