@@ -16,6 +16,7 @@ app = typer.Typer(
 def _register() -> None:
     """Attach every domain's commands (kept in their own modules)."""
     from model.evaluation.cli import eval_command, plot_command
+    from model.mapper.cli import predict_command, train_command
     from model.uve.cli import pretrain
     from model.worlds.cli import app as world_app
     from service.cli_service import db_app, import_app, keys_app, serve
@@ -28,6 +29,8 @@ def _register() -> None:
     app.command("eval")(eval_command)
     app.command("plot")(plot_command)
     app.command("pretrain")(pretrain)
+    app.command("train")(train_command)
+    app.command("predict")(predict_command)
 
 
 _register()

@@ -186,27 +186,35 @@ class Mapper(nn.Module):
             nn.init.zeros_(last.weight)
             nn.init.zeros_(last.bias)
 
-    def queries(self, priors: PriorBatch | None, b: int) -> tuple[Tensor, Tensor]:
+    def encode_priors(self, priors: PriorBatch | None) -> UVEOutput | None:
+        if self.prior_encoder is None:
+            return None
+        if priors is None:
+            raise ValueError(f"this mapper uses priors {self.cfg.priors}: give a PriorBatch (it may hold zero vectors)")
+        out: UVEOutput = self.prior_encoder(priors)
+        return out
+
+    def queries(self, prior: UVEOutput | None, b: int) -> tuple[Tensor, Tensor]:
         """(B, Q, P, 2C) hierarchical queries and (B, Q) validity."""
-        if self.hpquery is None or self.prior_encoder is None or priors is None:
+        if self.hpquery is None or prior is None:
             q = (self.q_ins[:, None, :] + self.q_pt[None, :, :]).expand(b, -1, -1, -1)
             return q, torch.ones(b, q.shape[1], dtype=torch.bool, device=q.device)
-        out = self.hpquery(self.q_ins, self.q_pt, self.prior_encoder(priors))
+        out = self.hpquery(self.q_ins, self.q_pt, prior)
         return out.queries, out.query_mask
 
     def forward(
         self, sweeps: list[Tensor] | None = None, priors: PriorBatch | None = None, bev: Tensor | None = None
     ) -> MapperOutput:
         """Either ``sweeps`` (per sample (N, 4)) or precomputed ``bev`` (B, C, h, w) features."""
-        cfg = self.cfg
         if bev is None:
             if sweeps is None:
                 raise ValueError("give sweeps or bev features")
-            bev = self.bev(pillarize(sweeps, cfg).to(self.q_ins.device))  # (B, C, h, w)
-        b = bev.shape[0]
-        if self.hpquery is not None and priors is None:
-            raise ValueError(f"this mapper uses priors {cfg.priors}: give a PriorBatch (it may hold zero vectors)")
-        q, qmask = self.queries(priors, b)  # (B, Q, P, 2C), (B, Q)
+            bev = self.bev(pillarize(sweeps, self.cfg).to(self.q_ins.device))  # (B, C, h, w)
+        return self.decode(bev, self.encode_priors(priors))
+
+    def decode(self, bev: Tensor, prior: UVEOutput | None) -> MapperOutput:
+        cfg = self.cfg
+        q, qmask = self.queries(prior, bev.shape[0])  # (B, Q, P, 2C), (B, Q)
         pos, x = q[..., : cfg.dim], q[..., cfg.dim :]  # (B, Q, P, C) each
         ref = self.ref_point(pos).sigmoid()  # (B, Q, P, 2)
         key_pad = None if bool(qmask.all()) else ~qmask
@@ -217,7 +225,7 @@ class Mapper(nn.Module):
             logits.append(cls_head(x.mean(dim=2)))  # (B, Q, K)
             points.append(new_ref)
             ref = new_ref.detach()  # as Deformable DETR / MapTR: no gradient through the next layer's sampling
-        seg = self.seg_head(bev) if self.seg_head is not None else None
+        seg = self.seg_head(bev) if self.seg_head is not None and self.training else None
         return MapperOutput(logits, points, qmask, seg)
 
 

@@ -54,8 +54,8 @@ def pretrain(
         val_fraction=val_fraction,
     )
     console = Console()
-    source = open_source(data)
     try:
+        source = open_source(data)
         if eval_only:
             last = evaluate_checkpoint(out, source, mode)
             title = f"held-out reconstruction RMSE (m), {last['num_val']} patches, mode {mode}, epoch {last['epoch']}"

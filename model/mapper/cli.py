@@ -1,0 +1,103 @@
+"""``priordrive train`` and ``priordrive predict`` (registered by service/cli.py; torch loads only when they run).
+
+Bad input (unknown experiment, a folder that is no dataset, an unknown split, priors a model cannot take)
+prints one ``error: ...`` line and exits with 2.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+
+EXIT_BAD_INPUT = 2
+_stderr = Console(stderr=True)
+
+
+def _fail(message: str) -> typer.Exit:
+    _stderr.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+    return typer.Exit(EXIT_BAD_INPUT)
+
+
+def train_command(
+    config: str = typer.Option(..., "--config", help="experiment name (model/mapper/experiments.py)"),
+    data: Path = typer.Option(..., help="a built PriorBench dataset folder (priordrive bench build)"),
+    out: Path = typer.Option(..., help="run folder: checkpoint, log.jsonl, experiment.json"),
+    seed: int = typer.Option(0),
+    threads: int = typer.Option(2, help="torch CPU threads"),
+    resume: bool = typer.Option(False, help="continue the checkpoint in --out"),
+    progress: bool = typer.Option(True, help="show a progress bar"),
+) -> None:
+    """Train a mapper experiment on the train split; validation mAP on the val split."""
+    import torch
+
+    from model.mapper.experiments import get
+    from model.mapper.train import train
+    from model.priorbench.loader import BenchDataError
+
+    try:
+        exp = get(config)
+    except KeyError as e:
+        raise _fail(f"--config: {e.args[0]}") from None
+    torch.set_num_threads(max(1, threads))
+    try:
+        state = train(exp, data, out, seed=seed, resume=resume, progress=progress, console=Console(stderr=True))
+    except (BenchDataError, ValueError, FileNotFoundError) as e:
+        raise _fail(str(e)) from None
+    last = state["history"][-1] if state["history"] else {}
+    print(json.dumps({"experiment": exp.name, "seed": seed, "out": str(out), **last}))
+
+
+def predict_command(
+    weights: str = typer.Option(..., help="a checkpoint folder or the name of a shipped model under weights/"),
+    data: Path = typer.Option(..., help="a built PriorBench dataset folder"),
+    split: str = typer.Option(..., help="split to predict (train / val / test or a --split name)"),
+    out: Path = typer.Option(..., help="predictions in the evaluator's format (.json or .json.gz)"),
+    priors: str | None = typer.Option(None, help="comma-separated subset of the model's prior layers"),
+    no_priors: bool = typer.Option(False, "--no-priors", help="feed no prior at all"),
+    threads: int = typer.Option(2, help="torch CPU threads"),
+    batch_size: int = typer.Option(8, min=1),
+) -> None:
+    """Run a mapper over a split and write PRED.json (tokens as ``priordrive bench export-gt``)."""
+    import torch
+
+    from model.conventions import HD_CLASSES
+    from model.evaluation.io import write_json
+    from model.mapper.checkpoint import load_mapper
+    from model.mapper.data import PRIOR_ORDER
+    from model.mapper.train import predict
+    from model.priorbench.loader import BenchDataError
+    from model.priorbench.torch_data import PriorBenchDataset
+
+    torch.set_num_threads(max(1, threads))
+    try:
+        model, meta = load_mapper(weights)
+    except (FileNotFoundError, ValueError, KeyError) as e:
+        raise _fail(f"--weights: {e}") from None
+    cfg = model.cfg
+    if priors is not None and no_priors:
+        raise _fail("--priors and --no-priors exclude each other")
+    layers = list(cfg.priors)
+    if no_priors:
+        layers = []
+    elif priors is not None:
+        layers = [p.strip() for p in priors.split(",") if p.strip()]
+        bad = [p for p in layers if p not in cfg.priors]
+        if bad:
+            raise _fail(f"--priors: {', '.join(bad)} not among this model's prior layers ({', '.join(cfg.priors) or 'none'})")
+    layers = [layer for layer in PRIOR_ORDER if layer in layers]
+    hd_mode = meta.get("hd_mode", "paper")
+    try:
+        ds = PriorBenchDataset(data, split, layers=layers, hd_mode=hd_mode)
+    except BenchDataError as e:
+        raise _fail(str(e)) from None
+    samples = predict(model, ds, batch_size)
+    write_json(out, {"samples": [
+        {"token": s.token, "predictions": [
+            {"label": HD_CLASSES[int(lab)], "points": [[round(float(x), 3), round(float(y), 3)] for x, y in pts], "score": round(float(sc), 5)}
+            for lab, pts, sc in zip(s.labels, s.points, s.scores, strict=True)]}  # type: ignore[arg-type]
+        for s in samples]})  # fmt: skip
+    _stderr.print(f"{len(samples)} frames of {split!r} -> {out}", soft_wrap=True)

@@ -1,0 +1,101 @@
+"""Named experiments: one mapper configuration, one training schedule and the dataset options each.
+
+``priordrive train --config NAME``. The full schedule is the headline comparison's; ``short`` variants share
+one shorter schedule so that every row of an ablation table is trained the same way (docs/results.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from model.conventions import LOCAL_MAX_MAPS, LOCAL_SEARCH_RADIUS_M
+from model.mapper.config import MapperConfig
+from model.priorbench.build import HDEX_OUTDATED, HDEX_PAPER
+
+PRETRAINED_UVE = "weights/uve"  # shipped pre-trained UVE (model card beside it)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 12
+    batch_size: int = 8
+    lr: float = 6e-4  # MapTRv2's AdamW settings
+    weight_decay: float = 0.01
+    warmup_steps: int = 200
+    lr_min_ratio: float = 0.01
+    grad_clip: float = 35.0
+    val_every: int = 2  # epochs
+    val_frames: int = 400  # the first frames of the val split, in order (a fixed subset)
+    max_frames: int | None = None  # cap on training frames per epoch (None = all)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    hd_mode: str = HDEX_PAPER
+    max_local_maps: int = LOCAL_MAX_MAPS
+    search_radius_m: float = LOCAL_SEARCH_RADIUS_M  # recorded; the dataset's retrieval keys were built with it
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    name: str
+    model: MapperConfig
+    train: TrainConfig = field(default_factory=TrainConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"name": self.name, "model": self.model.to_dict(), "train": self.train.to_dict(),
+                "data": self.data.to_dict()}  # fmt: skip
+
+
+ALL_PRIORS = ("sd", "hd", "local")
+SHORT = TrainConfig(epochs=4, val_every=2)
+
+
+def _exp(name: str, train: TrainConfig, data: DataConfig | None = None, **model: Any) -> Experiment:
+    return Experiment(name, MapperConfig(name=name, **model), train, data or DataConfig())
+
+
+def _registry() -> dict[str, Experiment]:
+    full = TrainConfig()
+    pd = dict(priors=ALL_PRIORS, hpquery="concat", uve_weights=PRETRAINED_UVE)
+    exps = [
+        _exp("baseline", full),
+        _exp("priordrive", full, **pd),
+        # ablations (short schedule, every row the same)
+        _exp("baseline-short", SHORT),
+        _exp("priordrive-short", SHORT, **pd),
+        _exp("no-uve-short", SHORT, **{**pd, "prior_encoder": "mlp", "uve_weights": None}),
+        _exp("no-pretrain-short", SHORT, **{**pd, "uve_weights": None}),
+        _exp("no-sd-short", SHORT, **{**pd, "priors": ("hd", "local")}),
+        _exp("no-local-short", SHORT, **{**pd, "priors": ("sd", "hd")}),
+        _exp("no-hd-short", SHORT, **{**pd, "priors": ("sd", "local")}),
+        _exp("replace-short", SHORT, **{**pd, "hpquery": "replace"}),
+        _exp("add-short", SHORT, **{**pd, "hpquery": "add"}),
+        _exp("local1-short", SHORT, DataConfig(max_local_maps=1), **pd),
+        _exp("local2-short", SHORT, DataConfig(max_local_maps=2), **pd),
+        _exp("outdated-short", SHORT, DataConfig(hd_mode=HDEX_OUTDATED), **pd),
+    ]
+    return {e.name: e for e in exps}
+
+
+EXPERIMENTS: dict[str, Experiment] = _registry()
+
+
+def get(name: str) -> Experiment:
+    if name not in EXPERIMENTS:
+        raise KeyError(f"unknown experiment {name!r}; known: {', '.join(EXPERIMENTS)}")
+    return EXPERIMENTS[name]

@@ -1,0 +1,226 @@
+"""Training and inference over a built PriorBench dataset.
+
+``train``: AdamW, linear warm-up then cosine decay, gradient clipping, a rich progress bar (loss, frames/s),
+validation mAP with the project's evaluator every ``val_every`` epochs on a fixed subset of the val split, a
+checkpoint after every epoch (``mapper.safetensors``, ``optimizer.safetensors``, ``state.json`` written last),
+resumable at epoch boundaries, deterministic by seed (data order, dropout and initialisation derive from
+(seed, epoch)). ``predict``: a model over a split -> evaluator samples (tokens as ``bench export-gt``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from safetensors.torch import load_file, save_file
+from torch.utils.data import DataLoader, Subset
+
+from model.evaluation.evaluator import EvalResult, evaluate
+from model.evaluation.samples import Sample
+from model.mapper.checkpoint import CONFIG_FILE, WEIGHTS_FILE, load_mapper, save_mapper
+from model.mapper.criterion import criterion
+from model.mapper.data import PRIOR_ORDER, priors_of, sweeps_of, targets_of
+from model.mapper.experiments import Experiment
+from model.mapper.model import Mapper, build, postprocess
+from model.priorbench.loader import BenchReader
+from model.priorbench.torch_data import PriorBenchDataset, collate
+
+OPTIM_FILE = "optimizer.safetensors"
+STATE_FILE = "state.json"
+LOG_FILE = "log.jsonl"
+
+
+def lr_at(step: int, total: int, lr: float, warmup: int, min_ratio: float) -> float:
+    if step < warmup:
+        return lr * (step + 1) / warmup
+    t = (step - warmup) / max(1, total - warmup)
+    return lr * (min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * min(1.0, t))))
+
+
+def dataset_for(exp: Experiment, data: str | Path, split: str) -> PriorBenchDataset:
+    layers = [layer for layer in PRIOR_ORDER if layer in exp.model.priors]
+    return PriorBenchDataset(data, split, layers=layers, hd_mode=exp.data.hd_mode,
+                             max_local_maps=exp.data.max_local_maps)  # fmt: skip
+
+
+def _loader(ds: Any, batch_size: int, shuffle_seed: int | None) -> DataLoader[Any]:
+    g = None
+    if shuffle_seed is not None:
+        g = torch.Generator().manual_seed(shuffle_seed)
+    return DataLoader(ds, batch_size=batch_size, shuffle=g is not None, generator=g, collate_fn=collate, num_workers=0)
+
+
+def forward_batch(model: Mapper, batch: dict[str, Any]) -> Any:
+    priors = priors_of(batch, model.cfg) if model.cfg.uses_priors else None
+    return model(sweeps_of(batch), priors)
+
+
+@torch.no_grad()
+def predict(model: Mapper, ds: Any, batch_size: int = 8, on_batch: Callable[[int], None] | None = None) -> list[Sample]:
+    """Predictions for every frame of ``ds`` in the evaluator's form (metres, ego frame, sigmoid scores)."""
+    model.eval()
+    out: list[Sample] = []
+    for batch in _loader(ds, batch_size, None):
+        dets = postprocess(forward_batch(model, batch), model.cfg)
+        for token, det in zip(batch["token"], dets, strict=True):
+            pts = det.points.double().numpy()
+            out.append(Sample(token, det.labels.numpy(), list(pts), det.scores.double().numpy()))
+        if on_batch:
+            on_batch(len(batch["token"]))
+    return out
+
+
+def gt_samples(reader: BenchReader, frame_ids: Sequence[int]) -> list[Sample]:
+    """The evaluator's GT (the clipped lines, before resampling) of some frames."""
+    samples = []
+    for fid in frame_ids:
+        f = reader.frame(int(fid))
+        samples.append(Sample(f.token, f.gt_labels, [ln.astype(np.float64) for ln in f.gt_lines]))
+    return samples
+
+
+def validate(model: Mapper, exp: Experiment, data: str | Path, frames: int) -> EvalResult:
+    ds = dataset_for(exp, data, "val")
+    sub = Subset(ds, range(min(frames, len(ds))))
+    pred = predict(model, sub, exp.train.batch_size)
+    gt = gt_samples(ds.reader, [int(ds.ids[i]) for i in range(len(sub))])
+    return evaluate(gt, pred)
+
+
+def _progress(console: Console, enabled: bool) -> Progress:
+    return Progress(
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
+        TimeElapsedColumn(), TimeRemainingColumn(), console=console, disable=not enabled,
+    )  # fmt: skip
+
+
+def _save(out: Path, model: Mapper, opt: torch.optim.Optimizer, state: dict[str, Any]) -> None:
+    save_mapper(out, model, {"experiment": state["experiment"]["name"], "epoch": state["epoch"]})
+    tensors: dict[str, torch.Tensor] = {}
+    for i, st in opt.state_dict()["state"].items():
+        for k, v in st.items():
+            tensors[f"{i}.{k}"] = torch.as_tensor(v).clone()
+    save_file(tensors, str(out / OPTIM_FILE))
+    tmp = out / (STATE_FILE + ".tmp")
+    tmp.write_text(json.dumps(state, indent=2) + "\n")
+    tmp.replace(out / STATE_FILE)  # last: marks a complete checkpoint
+
+
+def _load_optimizer(opt: torch.optim.Optimizer, path: Path) -> None:
+    tensors = load_file(str(path))
+    sd = opt.state_dict()
+    state: dict[int, dict[str, torch.Tensor]] = {}
+    for key, v in tensors.items():
+        i, name = key.split(".", 1)
+        state.setdefault(int(i), {})[name] = v
+    sd["state"] = state
+    opt.load_state_dict(sd)
+
+
+def _batches(loader: DataLoader[Any], limit: int | None) -> Iterator[dict[str, Any]]:
+    for i, batch in enumerate(loader):
+        if limit is not None and i >= limit:
+            return
+        yield batch
+
+
+def train(
+    exp: Experiment,
+    data: str | Path,
+    out: str | Path,
+    seed: int = 0,
+    resume: bool = False,
+    progress: bool = True,
+    console: Console | None = None,
+) -> dict[str, Any]:
+    """Train ``exp`` on the train split of ``data``; returns the final state (history of losses and val mAP)."""
+    console = console or Console(stderr=True)
+    out = Path(out)
+    tc = exp.train
+    torch.manual_seed(seed)
+    model = build(exp.model)
+    decay = [p for n, p in model.named_parameters() if p.ndim > 1 and "q_" not in n]
+    no_decay = [p for n, p in model.named_parameters() if not (p.ndim > 1 and "q_" not in n)]
+    opt = torch.optim.AdamW([{"params": decay, "weight_decay": tc.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
+                            lr=tc.lr)  # fmt: skip
+    train_ds = dataset_for(exp, data, "train")
+    n_frames = len(train_ds) if tc.max_frames is None else min(tc.max_frames, len(train_ds))
+    if n_frames == 0:
+        raise ValueError(f"{data}: the train split has no frames")
+    steps_per_epoch = math.ceil(n_frames / tc.batch_size)
+    total = steps_per_epoch * tc.epochs
+    state: dict[str, Any] = {"experiment": exp.to_dict(), "seed": seed, "epoch": 0, "step": 0, "history": [],
+                             "data": str(data)}  # fmt: skip
+    if resume:
+        if not (out / STATE_FILE).exists():
+            raise FileNotFoundError(f"--resume: no checkpoint in {out}")
+        prev = json.loads((out / STATE_FILE).read_text())
+        if prev["experiment"]["model"] != exp.to_dict()["model"] or prev["seed"] != seed:
+            raise ValueError(f"--resume: the checkpoint in {out} was trained with another configuration or seed")
+        loaded, _ = load_mapper(out)
+        model.load_state_dict(loaded.state_dict())
+        _load_optimizer(opt, out / OPTIM_FILE)
+        state = {**prev, "experiment": exp.to_dict()}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
+    log = (out / LOG_FILE).open("a")
+    console.print(f"training {exp.name}: {n_frames} frames x {tc.epochs} epochs, batch {tc.batch_size}, "
+                  f"{total} steps, {sum(p.numel() for p in model.parameters()) / 1e6:.2f} M parameters")  # fmt: skip
+    with _progress(console, progress) as bar:
+        task = bar.add_task(exp.name, total=total, completed=state["step"], info="")
+        for epoch in range(state["epoch"], tc.epochs):
+            torch.manual_seed(seed * 1000 + epoch)  # dropout of this epoch
+            model.train()
+            order = torch.randperm(len(train_ds), generator=torch.Generator().manual_seed(seed * 1000 + epoch))
+            loader = _loader(Subset(train_ds, order[:n_frames].tolist()), tc.batch_size, None)
+            t0, seen, sums = time.perf_counter(), 0, {}
+            for batch in _batches(loader, None):
+                step = state["step"]
+                for group in opt.param_groups:
+                    group["lr"] = lr_at(step, total, tc.lr, tc.warmup_steps, tc.lr_min_ratio)
+                losses = criterion(forward_batch(model, batch), targets_of(batch, model.cfg), model.cfg)
+                opt.zero_grad(set_to_none=True)
+                losses["total"].backward()
+                torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
+                opt.step()
+                state["step"] = step + 1
+                seen += len(batch["token"])
+                for k, v in losses.items():
+                    sums[k] = sums.get(k, 0.0) + float(v.detach())
+                n_b = state["step"] - epoch * steps_per_epoch
+                rate = seen / (time.perf_counter() - t0)
+                bar.update(task, advance=1, info=f"ep {epoch + 1} loss {sums['total'] / n_b:.3f} {rate:.1f} fr/s")
+            n_b = max(1, state["step"] - epoch * steps_per_epoch)
+            rec: dict[str, Any] = {"epoch": epoch + 1, "step": state["step"], "seconds": round(time.perf_counter() - t0, 1),
+                                   **{f"loss_{k}": round(v / n_b, 4) for k, v in sums.items()}}  # fmt: skip
+            if (epoch + 1) % tc.val_every == 0 or epoch + 1 == tc.epochs:
+                res = validate(model, exp, data, tc.val_frames)
+                rec["val_mAP"] = round(100 * res.map, 2)
+                rec["val_AP"] = {k: round(100 * v, 2) for k, v in res.ap.items()}
+            state["epoch"] = epoch + 1
+            state["history"].append(rec)
+            log.write(json.dumps(rec) + "\n")
+            log.flush()
+            _save(out, model, opt, state)
+            console.print(_epoch_line(rec))
+    log.close()
+    return state
+
+
+def _epoch_line(rec: dict[str, Any]) -> str:
+    line = f"epoch {rec['epoch']}: loss {rec['loss_total']:.3f} ({rec['seconds']:.0f} s)"
+    if "val_mAP" in rec:
+        aps = " ".join(f"{k} {v:.1f}" for k, v in rec["val_AP"].items())
+        line += f" | val mAP {rec['val_mAP']:.2f} ({aps})"
+    return line
+
+
+__all__ = ["CONFIG_FILE", "WEIGHTS_FILE", "gt_samples", "lr_at", "predict", "train", "validate"]
