@@ -181,17 +181,31 @@ def _long_enough(polylines: list[F64], labels: list[int]) -> tuple[list[F64], li
     ]
 
 
+def _window_chunks(
+    world: MapWorld, frame: tuple[float, float, float], window: Window, keys: list[str]
+) -> NDArray:
+    x0, y0, yaw = frame
+    c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
+    ex = c * window.range_x + s * window.range_y
+    ey = s * window.range_x + c * window.range_y
+    return world.query_chunks((x0 - ex, y0 - ey, x0 + ex, y0 + ey), keys)
+
+
+def frame_lines(
+    world: MapWorld, pose: Pose, layer: str, cls: str, window: Window = DEFAULT_WINDOW
+) -> list[F64]:
+    """Ego-frame pieces of one open-line class of any layer (e.g. SD centerlines) inside the window, before
+    resampling: the same clip and chunk merge as the GT dividers."""
+    frame = world.pose_to_world(pose)
+    return _lines(world, _window_chunks(world, frame, window, [f"{layer}/{cls}"]), frame, window)
+
+
 def frame_gt(
     world: MapWorld, pose: Pose, window: Window = DEFAULT_WINDOW, num_points: int = NUM_POINTS
 ) -> FrameGT:
     """MapTR-style ground truth of the HD layer around ``pose`` (see the module docstring)."""
     frame = world.pose_to_world(pose)
-    x0, y0, yaw = frame
-    c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
-    ex = c * window.range_x + s * window.range_y
-    ey = s * window.range_x + c * window.range_y
-    keys = [f"{LAYER_HD}/{cls}" for cls in HD_CLASSES]
-    hits = world.query_chunks((x0 - ex, y0 - ey, x0 + ex, y0 + ey), keys)
+    hits = _window_chunks(world, frame, window, [f"{LAYER_HD}/{cls}" for cls in HD_CLASSES])
     key_of = world.chunk_key[hits]
     shrunk = Window(window.range_x - BOUNDARY_SHRINK_M, window.range_y - BOUNDARY_SHRINK_M)
     per_class = {
