@@ -14,6 +14,7 @@ from model.conventions import LAYER_HD, LAYER_LOCAL, LAYER_SD, RING_CLASSES, Win
 from model.geometry import Pose, clip_elements, lonlat_bbox_of_window, wgs84_to_ego
 from model.geometry.frames import metres_to_degrees_lat, metres_to_degrees_lon
 from model.geometry.resample import resample_polylines
+from model.priorbench import retrieval
 from service.store import BBox, Store, UploadRow
 from service.store.geometry import decode_lines
 
@@ -41,26 +42,26 @@ def _to_ego(pose: Pose, lonlats: list[np.ndarray]) -> list[np.ndarray]:
     return np.split(np.stack([x, y], axis=1), np.cumsum([len(a) for a in lonlats])[:-1])
 
 
-
-
 def rank_local(
     pose: Pose, others: list[UploadRow], same: list[UploadRow], radius_m: float, max_local: int
 ) -> list[tuple[UploadRow, float]]:
-    """The paper's retrieval: other trips nearest first, then the same trip latest first, within the radius."""
+    """The paper's retrieval (``model.priorbench.retrieval.rank_local``, the one implementation): other trips
+    nearest first, then the same trip latest first, within the radius; ties by primary key."""
     cands = others + same
     if not cands:
         return []
     x, y = wgs84_to_ego(pose, [u.lon for u in cands], [u.lat for u in cands])
-    dist = np.hypot(x, y)
-    o = sorted(
-        ((u, float(d)) for u, d in zip(others, dist[: len(others)], strict=True) if d <= radius_m),
-        key=lambda t: (t[1], t[0].pk),
+    ranked = retrieval.rank_local(
+        (0.0, 0.0),
+        same[0].trip_id if same else None,
+        np.stack([x, y], axis=1),
+        [u.trip_id for u in cands],
+        [u.ts.timestamp() for u in cands],
+        radius_m=radius_m,
+        max_maps=max_local,
+        tiebreak=[u.pk for u in cands],
     )
-    s = sorted(
-        ((u, float(d)) for u, d in zip(same, dist[len(others) :], strict=True) if d <= radius_m),
-        key=lambda t: (-t[0].ts.timestamp(), -t[0].pk),
-    )
-    return (o + s)[:max_local]
+    return [(cands[i], float(d)) for i, d in zip(ranked.index, ranked.distance, strict=True)]
 
 
 def fused_priors(conn: Connection, store: Store, q: PriorQuery) -> dict[str, Any]:
