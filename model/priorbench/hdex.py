@@ -40,16 +40,16 @@ class HdExConfig:
     mode: str = "paper"  # "paper" | "outdated"
     seed: int = 0
     offset_std_m: float = 1.0  # per-element translation, x and y each (the paper's N(0, 1 m))
-    # outdated: today's elements missing from the old map (AV2 pair: crossings 1/11, dividers 1/34, kerbs 0/12)
-    missing_crossing: float = 0.10
-    missing_divider: float = 0.05
-    missing_boundary: float = 0.02
-    # outdated: old-map elements that no longer exist (the same AV2 differences, read the other way round)
-    ghost_crossing: float = 0.10
+    # outdated. Which AV2 version is older is unknown, so an element found in one version only counts both as
+    # missing and as a ghost: pooled over both directions, crossings 1/11, dividers 1/34, kerbs 0/12.
+    missing_crossing: float = 0.09  # today's elements missing from the old map (new construction)
+    missing_divider: float = 0.03
+    missing_boundary: float = 0.02  # not seen in the AV2 pair; a small floor for kerb works
+    ghost_crossing: float = 0.09  # old-map elements that no longer exist
     ghost_divider: float = 0.03
-    ghost_boundary: float = 0.02
+    ghost_boundary: float = 0.02  # not seen in the AV2 pair
     restripe_fraction: float = 0.15  # dividers with dashed <-> solid swapped (AV2 pair: 5/33)
-    shift_fraction: float = 0.05  # dividers moved sideways (AV2 pair: none; road works elsewhere)
+    shift_fraction: float = 0.03  # dividers moved sideways (not seen in the AV2 pair: geometry equal to 5 cm)
     shift_lanes: tuple[float, float] = (0.25, 0.5)  # shift = U(range) x lane_width_m, either side
     lane_width_m: float = 3.5
     ghost_divider_offset_m: tuple[float, float] = (0.5, 1.5)  # an old divider beside today's
@@ -114,7 +114,7 @@ def _piece(xy: F64, rng: np.random.Generator, max_len: float) -> F64:
 
 
 def _ghost_lines(
-    source: list[tuple[int, MapElement]], n: int, rng: np.random.Generator, cfg: HdExConfig, offset: tuple
+    source: list[tuple[int, MapElement]], n: int, rng: np.random.Generator, cfg: HdExConfig, offset: tuple[float, float]
 ) -> list[tuple[int, F64]]:
     """Old lines beside today's: pieces of length-weighted random elements, moved sideways."""
     if not source or n == 0:
@@ -184,18 +184,18 @@ def hdex_world(world: MapWorld, config: HdExConfig | None = None) -> MapWorld:
         attrs["hdex"] = state
         items.append((i, e.cls, xy, attrs))
     if cfg.mode == "outdated":
-        for cls, offsets in ((DIVIDER, cfg.ghost_divider_offset_m), (BOUNDARY, cfg.ghost_boundary_offset_m)):
+        for cls, side in ((DIVIDER, cfg.ghost_divider_offset_m), (BOUNDARY, cfg.ghost_boundary_offset_m)):
             n = int(ghost_rng.binomial(n_today[cls], cfg.ghosts(cls))) if n_today[cls] else 0
-            src = [(i, e) for i, e in enumerate(world.elements) if e.layer == LAYER_HD and e.cls == cls]
-            for _, xy in _ghost_lines(src, n, ghost_rng, cfg, offsets):
+            pool = [(i, e) for i, e in enumerate(world.elements) if e.layer == LAYER_HD and e.cls == cls]
+            for _, xy in _ghost_lines(pool, n, ghost_rng, cfg, side):
                 attrs = {"hdex": GHOST} if cls == BOUNDARY else {"hdex": GHOST, "mark_type": "SOLID_WHITE"}
                 items.append((-1, cls, xy, attrs))
         n = int(ghost_rng.binomial(n_today[PED_CROSSING], cfg.ghost_crossing)) if n_today[PED_CROSSING] else 0
         items.extend((-1, PED_CROSSING, ring, {"hdex": GHOST}) for ring in _ghost_crossings(world, n, ghost_rng, cfg))
     # The paper's offset, one per element of the old map (ghosts and shifted ones included), drawn last.
-    offsets = rng_for(cfg.seed, "hdex", cfg.mode, name, "offset").normal(0.0, cfg.offset_std_m, (len(items), 2))
+    shifts = rng_for(cfg.seed, "hdex", cfg.mode, name, "offset").normal(0.0, cfg.offset_std_m, (len(items), 2))
     out = []
-    for (src, cls, xy, attrs), off in zip(items, offsets, strict=True):
+    for (src, cls, xy, attrs), off in zip(items, shifts, strict=True):
         attrs = {**attrs, "hdex_source": src, "hdex_offset_m": [round(float(off[0]), 4), round(float(off[1]), 4)]}
         out.append((LAYER_HD, cls, xy + off, attrs))
     meta = replace(world.meta, version=f"{world.meta.version}+hdex-{cfg.mode}-s{cfg.seed}")

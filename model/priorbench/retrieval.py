@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -38,7 +37,8 @@ class RetrievalConfig:
     causal: bool = False  # True: other trips' maps too must be strictly older than the query
 
 
-class Ranked(NamedTuple):
+@dataclass(frozen=True)
+class Ranked:
     index: NDArray[np.intp]  # candidate indices, in retrieval order
     distance: F64  # their distances from the query (metres)
 
