@@ -1,0 +1,1 @@
+"""PriorBench: sensor input, priors, trips and datasets for prior-aware online mapping (issue 6)."""
