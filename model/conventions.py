@@ -32,6 +32,7 @@ LAYER_SD: Final = "sd"
 LAYER_HD: Final = "hd"
 LAYER_LOCAL: Final = "local"
 LAYERS: Final[tuple[str, ...]] = (LAYER_SD, LAYER_HD, LAYER_LOCAL)
+LAYER_IDS: Final[dict[str, int]] = {name: i for i, name in enumerate(LAYERS)}  # layer ids of packed priors
 
 # Points per element after arc-length resampling (MapTR's and PriorDrive's 20).
 NUM_POINTS: Final = 20

@@ -16,6 +16,7 @@ app = typer.Typer(
 def _register() -> None:
     """Attach every domain's commands (kept in their own modules)."""
     from model.evaluation.cli import eval_command, plot_command
+    from model.priorbench.cli import app as bench_app
     from model.worlds.cli import app as world_app
     from service.cli_service import db_app, import_app, keys_app, serve
 
@@ -26,6 +27,7 @@ def _register() -> None:
     app.add_typer(world_app, name="world")
     app.command("eval")(eval_command)
     app.command("plot")(plot_command)
+    app.add_typer(bench_app, name="bench")
 
 
 _register()

@@ -69,6 +69,14 @@ def _as_arrays(a: ArrayLike, b: ArrayLike) -> tuple[F64, F64]:
     return np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
 
 
+def wgs84_to_ecef(lon: ArrayLike, lat: ArrayLike) -> F64:
+    """Longitudes/latitudes (degrees, (N,)) of height-0 points -> ECEF (N, 3) metres (one metric frame for
+    places in different worlds: nearest-neighbour searches across worlds)."""
+    lon_a, lat_a = _as_arrays(lon, lat)
+    ex, ey, ez = _geodetic_to_ecef().transform(lon_a, lat_a, np.zeros_like(lon_a))
+    return np.stack([np.asarray(ex), np.asarray(ey), np.asarray(ez)], axis=-1)
+
+
 def wgs84_to_ego(pose: Pose, lon: ArrayLike, lat: ArrayLike) -> tuple[F64, F64]:
     """Longitudes/latitudes (degrees, any shape) -> ego x, y (metres, same shape)."""
     lon_a, lat_a = _as_arrays(lon, lat)

@@ -1,0 +1,157 @@
+"""``priordrive bench ...``: build a PriorBench dataset, export its GT, draw a frame (registered by service/cli.py).
+
+Bad input prints one ``error: ...`` line naming the option and exits with 2 (no traceback).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+
+EXIT_BAD_INPUT = 2
+
+app = typer.Typer(help="PriorBench: datasets of trips through real maps with priors and LiDAR.", no_args_is_help=True)
+_err = Console(stderr=True)
+
+
+def _fail(message: str) -> typer.Exit:
+    _err.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+    return typer.Exit(EXIT_BAD_INPUT)
+
+
+@app.command("build")
+def build_command(
+    out: Path = typer.Option(..., "--out", help="Folder to write (shards + manifest.json)."),
+    size: str = typer.Option("small", "--size", help="small (seconds, for tests) or full (all maps)."),
+    seed: int = typer.Option(0, "--seed", help="Build seed: the same seed gives byte-identical shards."),
+    source: list[str] = typer.Option(
+        [], "--source", help="KIND:PATH (av2:DIR, lanelet2:FILE, osm:FILE), repeatable: build from these maps."
+    ),
+    split: str = typer.Option("", "--split", help="With --source: the one split all frames go to."),
+) -> None:
+    """Build a dataset: the standard --size preset, or every frame of the --source maps in one --split."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from model.priorbench.build import BenchBuildError, build, preset, sources_config
+    from model.worlds.errors import WorldSourceError
+
+    try:
+        if source:
+            cfg = sources_config(source, split, seed)
+        elif split:
+            raise BenchBuildError("--split: only with --source (the presets have geographic splits)")
+        else:
+            cfg = preset(size, seed)
+        if out.exists() and not out.is_dir():
+            raise BenchBuildError(f"--out: {out} exists and is not a folder")
+    except BenchBuildError as exc:
+        raise _fail(str(exc)) from None
+    t0 = time.perf_counter()
+    columns = (TextColumn("frames"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=_err, transient=False) as bar:
+        task = bar.add_task("frames", total=None)
+
+        def progress(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        try:
+            result = build(cfg, out, progress=progress)
+        except (BenchBuildError, WorldSourceError) as exc:
+            raise _fail(str(exc)) from None
+        except OSError as exc:
+            raise _fail(f"--out: cannot write {out} ({exc})") from None
+    c = result.manifest["counts"]
+    per_split = ", ".join(f"{k} {v['frames']}" for k, v in result.manifest["splits"].items())
+    _err.print(
+        f"wrote {out}: {c['frames']} frames ({per_split}), {c['trips']} trips, {c['bytes'] / 1e6:.1f} MB "
+        f"in {time.perf_counter() - t0:.1f} s",
+        highlight=False,
+    )
+
+
+@app.command("export-gt")
+def export_gt_command(
+    root: Path = typer.Argument(..., help="A built dataset folder."),
+    split: str = typer.Option(..., "--split", help="Split to export (train, val, test or a --source split)."),
+    out: Path = typer.Option(..., "--out", help="GT JSON to write (.json.gz: gzipped), as priordrive eval reads."),
+    pred_out: Path | None = typer.Option(
+        None, "--pred-out", help="Also write the frames' stand-in predictions in the prediction format."
+    ),
+) -> None:
+    """Write the evaluator's GT format for a split (tokens = frame tokens, f0000042)."""
+    from model.evaluation.io import write_json
+    from model.priorbench.loader import BenchDataError, BenchReader, gt_document, prediction_document
+
+    try:
+        reader = BenchReader(root)
+        doc = gt_document(reader, split)
+        pred = prediction_document(reader, split) if pred_out is not None else None
+    except BenchDataError as exc:
+        raise _fail(str(exc)) from None
+    try:
+        write_json(out, doc)
+        if pred_out is not None:
+            write_json(pred_out, pred)
+    except OSError as exc:
+        raise _fail(f"--out: cannot write ({exc})") from None
+    _err.print(f"wrote {out}: {len(doc['samples'])} samples", highlight=False)
+
+
+@app.command("frame")
+def frame_command(
+    root: Path = typer.Argument(..., help="A built dataset folder."),
+    token: str = typer.Option(..., "--token", help="Frame token (f0000042)."),
+    out_dir: Path = typer.Option(..., "--out-dir", help="Folder for gt.json, pred.json, priors.json, sweep.npy."),
+    hd_mode: str = typer.Option("paper", "--hd-mode", help="HD-EX mode of the hd layer: paper or outdated."),
+    plot: Path | None = typer.Option(None, "--plot", help="Also draw it (as priordrive plot) into this PNG."),
+) -> None:
+    """Write one frame as the files ``priordrive plot`` reads (GT, stand-in prediction, priors, sweep)."""
+    import numpy as np
+
+    from model.evaluation.io import write_json
+    from model.priorbench.loader import HD_MODES, BenchDataError, BenchReader, frame_token, priors_document
+
+    if hd_mode not in HD_MODES:
+        raise _fail(f"--hd-mode: expected one of {', '.join(HD_MODES)}, got {hd_mode!r}")
+    try:
+        reader = BenchReader(root)
+        f = reader.frame(reader.token_id(token))
+        gt = {"samples": [{"token": f.token, "elements": [
+            {"label": _hd(int(c)), "points": line.astype(float).round(4).tolist()}
+            for c, line in zip(f.gt_labels, f.gt_lines, strict=True)]}]}  # fmt: skip
+        pred = {"samples": [{"token": frame_token(f.frame_id), "predictions": [
+            {"label": _hd(int(c)), "points": p.astype(float).round(4).tolist(), "score": float(s)}
+            for p, c, s in zip(f.pred_points, f.pred_labels, f.pred_scores, strict=True)]}]}  # fmt: skip
+        priors = priors_document(reader, f, hd_mode)
+    except BenchDataError as exc:
+        raise _fail(str(exc)) from None
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_json(out_dir / "gt.json", gt)
+        write_json(out_dir / "pred.json", pred)
+        (out_dir / "priors.json").write_text(json.dumps(priors))
+        np.save(out_dir / "sweep.npy", f.sweep)
+    except OSError as exc:
+        raise _fail(f"--out-dir: cannot write {out_dir} ({exc})") from None
+    _err.print(f"wrote {out_dir}: gt.json, pred.json, priors.json, sweep.npy ({f.trip_id} #{f.seq})", highlight=False)
+    if plot is not None:
+        from model.evaluation.io import parse_samples
+        from model.evaluation.plot import PLOT_MIN_SCORE, parse_priors, plot_frame
+
+        gs, ps = parse_samples(gt, False)[0], parse_samples(pred, True)[0]
+        try:
+            plot_frame(gs, ps, plot, parse_priors(priors), f.sweep[:, :2].astype(float), PLOT_MIN_SCORE)
+        except OSError as exc:
+            raise _fail(f"--plot: cannot write {plot} ({exc})") from None
+        _err.print(f"wrote {plot}", highlight=False)
+
+
+def _hd(class_id: int) -> str:
+    from model.conventions import HD_CLASSES
+
+    return HD_CLASSES[class_id]

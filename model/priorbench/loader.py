@@ -1,0 +1,321 @@
+"""Read a PriorBench dataset: frames, GT export, and a torch Dataset + collate for training (docs/priorbench.md).
+
+:class:`BenchReader` (numpy only) opens a built folder and reads any frame by id; :class:`PriorBenchDataset`
+(torch) turns frames of one split into training items: the sweep, GT targets (with MapTR's target orders) and
+the packed priors: per frame a flat list of prior vectors (points resampled to ``NUM_POINTS``, class ids of
+``CLASS_IDS``, layer ids of ``LAYER_IDS``, the local map index, score and age), which :func:`collate` pads
+with masks. The online local priors are assembled here from the retrieval keys: the maps predicted at the
+key frames, carried from their ego frame into this frame's (through WGS84, as the service does), clipped to
+the window and resampled. The packing is independent of the UVE encoder's own (it takes these lists as is).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from model.conventions import (
+    CENTERLINE,
+    CLASS_IDS,
+    DEFAULT_WINDOW,
+    HD_CLASSES,
+    LABEL_IDS,
+    LAYER_HD,
+    LAYER_IDS,
+    LAYER_LOCAL,
+    LAYER_SD,
+    LAYERS,
+    NUM_POINTS,
+    PED_CROSSING,
+    Window,
+)
+from model.geometry.clip import clip_elements
+from model.geometry.frames import Pose
+from model.geometry.resample import resample_polylines
+from model.priorbench.build import FORMAT, HDEX_OUTDATED, HDEX_PAPER, MANIFEST, SECONDS_PER_DAY
+from model.priorbench.retrieval import to_query_frame_wgs84
+from model.priorbench.shards import decode_sweep, frame_key
+
+HD_MODES = (HDEX_PAPER, HDEX_OUTDATED)
+_HD_FIELD = {HDEX_PAPER: "hdp", HDEX_OUTDATED: "hdo"}
+
+
+class BenchDataError(ValueError):
+    """A folder that is not a PriorBench dataset, or an unknown split / token / mode."""
+
+
+def frame_token(frame_id: int) -> str:
+    return f"f{frame_id:07d}"
+
+
+@dataclass
+class Frame:
+    """One frame as stored (ego frame arrays)."""
+
+    frame_id: int
+    token: str
+    split: str
+    trip_id: str
+    world: str
+    seq: int
+    t_ns: int
+    pose: Pose
+    sweep: NDArray[np.float32]  # (N, 4) x, y, z, intensity
+    gt_points: NDArray[np.float32]  # (K, P, 2)
+    gt_labels: NDArray[np.int64]
+    gt_lines: list[NDArray[np.float32]]  # clipped lines before resampling (the evaluator's GT)
+    sd_points: NDArray[np.float32]
+    hd: dict[str, tuple[NDArray[np.float32], NDArray[np.int64]]]  # mode -> (points, labels)
+    pred_points: NDArray[np.float32]  # the map predicted at this frame (stand-in predictor)
+    pred_labels: NDArray[np.int64]
+    pred_scores: NDArray[np.float32]
+    local_keys: NDArray[np.int64]  # frame ids of the retrieved maps, in order
+
+
+class BenchReader:
+    """A built dataset folder; frames by id or token. Shard files open lazily (per process)."""
+
+    def __init__(self, root: Path | str) -> None:
+        self.root = Path(root)
+        path = self.root / MANIFEST
+        try:
+            self.manifest: dict[str, Any] = json.loads(path.read_text())
+        except FileNotFoundError:
+            raise BenchDataError(f"{self.root}: not a PriorBench dataset (no {MANIFEST})") from None
+        except (OSError, json.JSONDecodeError) as exc:
+            raise BenchDataError(f"{path}: unreadable manifest ({exc})") from None
+        if self.manifest.get("format") != FORMAT:
+            raise BenchDataError(f"{path}: not a PriorBench manifest (format {self.manifest.get('format')!r})")
+        shards = self.manifest["shards"]
+        self._first = np.array([s["first_frame"] for s in shards], dtype=np.int64)
+        self._count = np.array([s["frames"] for s in shards], dtype=np.int64)
+        self._open: dict[int, Any] = {}
+        self._meta: dict[int, dict[str, np.ndarray]] = {}
+        self._pid = os.getpid()
+
+    @property
+    def splits(self) -> list[str]:
+        return list(self.manifest["splits"])
+
+    def frame_ids(self, split: str) -> NDArray[np.int64]:
+        if split not in self.manifest["splits"]:
+            raise BenchDataError(f"--split: {split!r} is not a split of {self.root} (splits: {', '.join(self.splits)})")
+        idx = [i for i, s in enumerate(self.manifest["shards"]) if s["split"] == split]
+        if not idx:
+            return np.zeros(0, dtype=np.int64)
+        return np.concatenate([np.arange(self._first[i], self._first[i] + self._count[i]) for i in idx])
+
+    def locate(self, frame_id: int) -> tuple[int, int]:
+        s = int(np.searchsorted(self._first, frame_id, side="right")) - 1
+        if s < 0 or frame_id >= self._first[s] + self._count[s]:
+            raise BenchDataError(f"{self.root}: no frame {frame_id}")
+        return s, int(frame_id - self._first[s])
+
+    def _shard(self, s: int) -> Any:
+        if os.getpid() != self._pid:  # a forked DataLoader worker: its own file handles
+            self._open, self._meta, self._pid = {}, {}, os.getpid()
+        if s not in self._open:
+            self._open[s] = np.load(self.root / self.manifest["shards"][s]["file"], allow_pickle=False)
+            self._meta[s] = {k: self._open[s][k] for k in ("frame_id", "trip", "seq", "t_ns", "pose", "local_keys")}
+        return self._open[s]
+
+    def meta(self, frame_id: int) -> tuple[Pose, int, int]:
+        """Pose, time (ns) and trip index of a frame, without reading its arrays."""
+        s, row = self.locate(frame_id)
+        self._shard(s)
+        m = self._meta[s]
+        lat, lon, yaw = (float(v) for v in m["pose"][row])
+        return Pose(lat, lon, yaw), int(m["t_ns"][row]), int(m["trip"][row])
+
+    def predicted(self, frame_id: int) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32]]:
+        s, row = self.locate(frame_id)
+        z = self._shard(s)
+        return (z[frame_key(row, "pred_pts")], z[frame_key(row, "pred_lab")].astype(np.int64),
+                z[frame_key(row, "pred_score")])  # fmt: skip
+
+    def frame(self, frame_id: int) -> Frame:
+        s, row = self.locate(frame_id)
+        z = self._shard(s)
+        m = self._meta[s]
+        trip = self.manifest["trips"][int(m["trip"][row])]
+
+        def get(field: str) -> np.ndarray:
+            return z[frame_key(row, field)]
+
+        lens = get("gt_len")
+        lines = np.split(get("gt_line"), np.cumsum(lens)[:-1]) if len(lens) else []
+        lat, lon, yaw = (float(v) for v in m["pose"][row])
+        keys = m["local_keys"][row]
+        return Frame(
+            frame_id=int(frame_id),
+            token=frame_token(int(frame_id)),
+            split=self.manifest["shards"][s]["split"],
+            trip_id=trip["id"],
+            world=trip["world"],
+            seq=int(m["seq"][row]),
+            t_ns=int(m["t_ns"][row]),
+            pose=Pose(lat, lon, yaw),
+            sweep=decode_sweep(get("sweep_xyz"), get("sweep_i")),
+            gt_points=get("gt_pts"),
+            gt_labels=get("gt_lab").astype(np.int64),
+            gt_lines=list(lines),
+            sd_points=get("sd_pts"),
+            hd={mode: (get(f"{f}_pts"), get(f"{f}_lab").astype(np.int64)) for mode, f in _HD_FIELD.items()},
+            pred_points=get("pred_pts"),
+            pred_labels=get("pred_lab").astype(np.int64),
+            pred_scores=get("pred_score"),
+            local_keys=keys[keys >= 0].astype(np.int64),
+        )
+
+    def token_id(self, token: str) -> int:
+        if not (token.startswith("f") and token[1:].isdigit()):
+            raise BenchDataError(f"--token: expected a frame token like f0000042, got {token!r}")
+        fid = int(token[1:])
+        self.locate(fid)
+        return fid
+
+    # ---------------------------------------------------------------------------------------- priors
+    def local_maps(self, frame: Frame, max_maps: int | None = None, window: Window = DEFAULT_WINDOW) -> list[LocalMap]:
+        """The frame's online local priors: each retrieved map in this frame's ego frame, clipped, resampled."""
+        keys = frame.local_keys if max_maps is None else frame.local_keys[:max_maps]
+        out = []
+        for k, fid in enumerate(keys):
+            pts, labels, scores = self.predicted(int(fid))
+            src, t_ns, _ = self.meta(int(fid))
+            moved = to_query_frame_wgs84(pts.astype(np.float64), src, frame.pose) if len(pts) else pts
+            p, lab, sc = clip_and_resample(moved, labels, scores, window)
+            out.append(LocalMap(k, int(fid), p, lab, sc, (frame.t_ns - t_ns) / 1e9 / SECONDS_PER_DAY))
+        return out
+
+
+@dataclass
+class LocalMap:
+    index: int  # retrieval rank (0 = first retrieved)
+    frame_id: int
+    points: NDArray[np.float32]
+    labels: NDArray[np.int64]
+    scores: NDArray[np.float32]
+    age_days: float  # query time - the map's time (negative: predicted later, on another trip)
+
+
+def clip_and_resample(
+    points: np.ndarray, labels: NDArray[np.int64], scores: np.ndarray, window: Window = DEFAULT_WINDOW
+) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32]]:
+    """Elements (K, P, 2) carried into a frame: clipped to its window (rings stay closed), parts resampled."""
+    if not len(points):
+        return np.zeros((0, NUM_POINTS, 2), np.float32), np.zeros(0, np.int64), np.zeros(0, np.float32)
+    rings = [int(lab) == LABEL_IDS[PED_CROSSING] for lab in labels]
+    parts = clip_elements([np.asarray(p, dtype=np.float64) for p in points], rings, window)
+    owner = np.array([i for i, ps in enumerate(parts) for _ in ps], dtype=np.int64)
+    flat = [p for ps in parts for p in ps]
+    if not flat:
+        return np.zeros((0, NUM_POINTS, 2), np.float32), np.zeros(0, np.int64), np.zeros(0, np.float32)
+    res = resample_polylines(flat, NUM_POINTS).astype(np.float32)
+    return res, np.asarray(labels)[owner].astype(np.int64), np.asarray(scores, dtype=np.float32)[owner]
+
+
+@dataclass
+class PackedPriors:
+    """A frame's priors as one flat list of vectors (M of them), in layer order."""
+
+    points: NDArray[np.float32]  # (M, P, 2) ego frame metres
+    cls: NDArray[np.int64]  # CLASS_IDS
+    layer: NDArray[np.int64]  # LAYER_IDS
+    local_index: NDArray[np.int64]  # retrieval rank of its local map, -1 for sd / hd
+    score: NDArray[np.float32]  # predicted score (local), 1 for maps
+    age_days: NDArray[np.float32]  # local: query time - map time; 0 for sd / hd
+    age_valid: NDArray[np.bool_]
+
+
+def pack_priors(
+    reader: BenchReader,
+    frame: Frame,
+    layers: Sequence[str] = LAYERS,
+    hd_mode: str = HDEX_PAPER,
+    max_local_maps: int | None = None,
+    window: Window = DEFAULT_WINDOW,
+) -> PackedPriors:
+    pts: list[np.ndarray] = []
+    cls: list[np.ndarray] = []
+    lay: list[np.ndarray] = []
+    loc: list[np.ndarray] = []
+    score: list[np.ndarray] = []
+    age: list[np.ndarray] = []
+    valid: list[np.ndarray] = []
+
+    def add(p: np.ndarray, c: np.ndarray, layer: str, li: int, s: np.ndarray, a: float, ok: bool) -> None:
+        n = len(p)
+        pts.append(np.asarray(p, np.float32).reshape(n, NUM_POINTS, 2))
+        cls.append(np.asarray(c, np.int64).reshape(n))
+        lay.append(np.full(n, LAYER_IDS[layer], np.int64))
+        loc.append(np.full(n, li, np.int64))
+        score.append(np.asarray(s, np.float32).reshape(n))
+        age.append(np.full(n, a, np.float32))
+        valid.append(np.full(n, ok, bool))
+
+    for layer in layers:
+        if layer == LAYER_SD:
+            n = len(frame.sd_points)
+            add(frame.sd_points, np.full(n, CLASS_IDS[CENTERLINE]), layer, -1, np.ones(n), 0.0, False)
+        elif layer == LAYER_HD:
+            p, lab = frame.hd[hd_mode]
+            add(p, lab, layer, -1, np.ones(len(p)), 0.0, False)
+        elif layer == LAYER_LOCAL:
+            for m in reader.local_maps(frame, max_local_maps, window):
+                add(m.points, m.labels, layer, m.index, m.scores, m.age_days, True)
+        else:
+            raise BenchDataError(f"unknown prior layer {layer!r} (expected one of {', '.join(LAYERS)})")
+    if not pts:
+        z = np.zeros(0)
+        return PackedPriors(np.zeros((0, NUM_POINTS, 2), np.float32), z.astype(np.int64), z.astype(np.int64),
+                            z.astype(np.int64), z.astype(np.float32), z.astype(np.float32), z.astype(bool))  # fmt: skip
+    return PackedPriors(np.concatenate(pts), np.concatenate(cls), np.concatenate(lay), np.concatenate(loc),
+                        np.concatenate(score), np.concatenate(age), np.concatenate(valid))  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------------------ GT export
+def gt_document(reader: BenchReader, split: str) -> dict[str, Any]:
+    """The evaluator's GT format (docs/evaluation.md) for every frame of a split: the clipped GT lines."""
+    samples = []
+    for fid in reader.frame_ids(split):
+        f = reader.frame(int(fid))
+        elements = [{"label": HD_CLASSES[int(lab)], "points": np.round(line.astype(np.float64), 4).tolist()}
+                    for lab, line in zip(f.gt_labels, f.gt_lines, strict=True)]  # fmt: skip
+        samples.append({"token": f.token, "elements": elements})
+    return {"samples": samples}
+
+
+def prediction_document(reader: BenchReader, split: str) -> dict[str, Any]:
+    """The frames' own stand-in predictions in the evaluator's prediction format (a baseline / smoke test)."""
+    samples = []
+    for fid in reader.frame_ids(split):
+        pts, lab, sc = reader.predicted(int(fid))
+        preds = [{"label": HD_CLASSES[int(c)], "points": np.round(p.astype(np.float64), 4).tolist(), "score": float(s)}
+                 for p, c, s in zip(pts, lab, sc, strict=True)]  # fmt: skip
+        samples.append({"token": frame_token(int(fid)), "predictions": preds})
+    return {"samples": samples}
+
+
+def priors_document(reader: BenchReader, frame: Frame, hd_mode: str = HDEX_PAPER) -> dict[str, Any]:
+    """A frame's priors in the prior service's response shape (what ``priordrive plot --priors`` reads)."""
+
+    def items(p: np.ndarray, lab: Sequence[int]) -> list[dict[str, Any]]:
+        return [{"class": _class_name(int(c)), "points": np.asarray(q, np.float64).round(4).tolist()}
+                for q, c in zip(p, lab, strict=True)]  # fmt: skip
+
+    hd_p, hd_l = frame.hd[hd_mode]
+    local = [{"frame": frame_token(m.frame_id), "elements": items(m.points, m.labels.tolist())}
+             for m in reader.local_maps(frame)]  # fmt: skip
+    return {"layers": {LAYER_SD: items(frame.sd_points, [CLASS_IDS[CENTERLINE]] * len(frame.sd_points)),
+                       LAYER_HD: items(hd_p, hd_l.tolist()), LAYER_LOCAL: local}}  # fmt: skip
+
+
+def _class_name(class_id: int) -> str:
+    return next(name for name, i in CLASS_IDS.items() if i == class_id)

@@ -1,0 +1,60 @@
+"""PriorBench shard files: deterministic ``.npz`` archives and the compact sweep encoding (docs/priorbench.md).
+
+A shard is a zip of ``.npy`` members, readable by ``numpy.load``. Shard-level arrays (one row per frame) are
+named plainly (``frame_id``, ``pose``, ...); per-frame arrays are ``"{row:04d}.{field}"``, so ``numpy.load``
+decompresses only the frame asked for. :func:`write_npz` fixes every zip header field (time stamp,
+permissions, member order), so the same arrays give byte-identical files.
+
+Sweeps are stored quantised: x, y, z as int16 in units of ``SWEEP_XYZ_SCALE_M`` (2.5 mm; +-81.9 m covers the
+simulator's 80 m range; the quantisation error, at most 1.25 mm, is well below the 2 cm range noise) and
+intensity as uint8 in units of 1/255.
+"""
+
+from __future__ import annotations
+
+import io
+import zipfile
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+SWEEP_XYZ_SCALE_M = 0.0025
+SWEEP_INTENSITY_LEVELS = 255
+COMPRESS_LEVEL = 6
+_EPOCH = (1980, 1, 1, 0, 0, 0)  # zip's earliest date: a fixed time stamp for every member
+_INT16_MAX = np.iinfo(np.int16).max
+
+
+def encode_sweep(points: NDArray[np.float32]) -> tuple[NDArray[np.int16], NDArray[np.uint8]]:
+    """(N, 4) x, y, z, intensity -> (N, 3) int16 coordinates and (N,) uint8 intensity (clipped to range)."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 4)
+    xyz = np.clip(np.rint(p[:, :3] / SWEEP_XYZ_SCALE_M), -_INT16_MAX, _INT16_MAX).astype(np.int16)
+    inten = np.clip(np.rint(p[:, 3] * SWEEP_INTENSITY_LEVELS), 0, SWEEP_INTENSITY_LEVELS).astype(np.uint8)
+    return xyz, inten
+
+
+def decode_sweep(xyz: NDArray[np.int16], intensity: NDArray[np.uint8]) -> NDArray[np.float32]:
+    """The inverse of :func:`encode_sweep`: (N, 4) float32."""
+    out = np.empty((len(xyz), 4), dtype=np.float32)
+    out[:, :3] = xyz.astype(np.float32) * np.float32(SWEEP_XYZ_SCALE_M)
+    out[:, 3] = intensity.astype(np.float32) / np.float32(SWEEP_INTENSITY_LEVELS)
+    return out
+
+
+def frame_key(row: int, field: str) -> str:
+    return f"{row:04d}.{field}"
+
+
+def write_npz(path: Path | str, arrays: Mapping[str, np.ndarray]) -> None:
+    """Write ``arrays`` (in the mapping's order) as a deflated npz with fixed zip metadata."""
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED, compresslevel=COMPRESS_LEVEL) as zf:
+        for name, arr in arrays.items():
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.ascontiguousarray(arr), allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=_EPOCH)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o644 << 16
+            info.create_system = 3  # unix, whatever the building machine is
+            zf.writestr(info, buf.getvalue(), compresslevel=COMPRESS_LEVEL)
