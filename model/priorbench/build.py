@@ -156,11 +156,12 @@ def parse_source(text: str, split: str) -> WorldSpec:
 
 
 def sources_config(sources: list[str], split: str, seed: int = 0) -> BuildConfig:
-    if not split or not all(c.isalnum() or c in "-_" for c in split):
-        raise BenchBuildError(f"--split: a name of letters, digits, '-' and '_' is required, got {split!r}")
     if not sources:
         raise BenchBuildError("--source: give at least one KIND:PATH")
-    return BuildConfig("custom", seed, tuple(parse_source(s, split) for s in sources)).seeded()
+    specs = tuple(parse_source(s, split) for s in sources)
+    if not split or not all(c.isalnum() or c in "-_" for c in split):
+        raise BenchBuildError(f"--split: a name of letters, digits, '-' and '_' is required, got {split!r}")
+    return BuildConfig("custom", seed, specs).seeded()
 
 
 # ------------------------------------------------------------------------------------------------ worlds

@@ -1,0 +1,224 @@
+"""PriorBench datasets: the small build through the CLI, its manifest, splits, loader, GT export, plot, errors
+and byte-identical rebuilds."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+from scipy.spatial import cKDTree
+from typer.testing import CliRunner
+
+from model.conventions import CLASS_IDS, LAYER_IDS, NUM_POINTS
+from model.data_paths import data_dir
+from model.evaluation.io import load_samples
+from model.geometry.frames import wgs84_to_ecef
+from model.priorbench.build import MANIFEST, BuildConfig, WorldSpec, build
+from model.priorbench.loader import BenchReader, clip_and_resample, pack_priors
+from model.priorbench.retrieval import to_query_frame_wgs84
+from model.priorbench.shards import SWEEP_XYZ_SCALE_M, decode_sweep, encode_sweep
+from model.priorbench.splits import WorldSplit
+from model.worlds.gt import PAD_VALUE
+from service.cli import app
+from tests.priorbench_helpers import AV2_A, real_world
+
+runner = CliRunner()
+
+
+def _cli(*args: str) -> tuple[int, str]:
+    r = runner.invoke(app, list(args))
+    return r.exit_code, r.output
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    real_world(AV2_A)  # skips without the data folder
+    out = tmp_path_factory.mktemp("bench") / "small"
+    code, text = _cli("bench", "build", "--out", str(out), "--size", "small", "--seed", "0")
+    assert code == 0, text
+    return out
+
+
+def test_manifest_counts_splits_and_data_card(small: Path) -> None:
+    m = json.loads((small / MANIFEST).read_text())
+    assert set(m["splits"]) == {"train", "val", "test"}
+    assert sum(s["frames"] for s in m["splits"].values()) == m["counts"]["frames"] > 300
+    assert m["splits"]["test"]["worlds"] == ["mapping_example", "adcf7d18-0510-35b0-a2fa-b4cea13a6d76"]
+    assert "finland-test" in m["splits"]["train"]["worlds"] and "adcf7d18" not in str(m["splits"]["train"])
+    assert m["counts"]["bytes"] == sum((small / s["file"]).stat().st_size for s in m["shards"])
+    assert m["predictor"]["stand_in"] and "STAND-IN" in m["predictor"]["note"]
+    card = m["data_card"]
+    assert any("STAND-IN" in s for s in card["synthesized"]) and any("derived" in s for s in card["derived"])
+    assert {s["source"] for s in card["sources"]} == {"osm", "lanelet2", "av2"}
+    assert all(s["licence"] for s in card["sources"])
+    assert any(t["source"] == "replayed log" for t in m["trips"])
+    sd = {w["name"]: w["sd_provenance"] for w in m["worlds"]}
+    assert sd["finland-test"] == "OpenStreetMap" and sd["mapping_example"] == "derived from HD lanes"
+
+
+def test_no_location_in_two_splits(small: Path) -> None:
+    r = BenchReader(small)
+    ecef = {}
+    for split in r.splits:
+        poses = np.array([_latlon(r, int(f)) for f in r.frame_ids(split)])
+        ecef[split] = wgs84_to_ecef(poses[:, 1], poses[:, 0])
+    for a in ecef:
+        for b in ecef:
+            if a < b:
+                d, _ = cKDTree(ecef[b]).query(ecef[a])
+                assert d.min() >= 100.0, (a, b, d.min())
+
+
+def _latlon(r: BenchReader, fid: int) -> tuple[float, float]:
+    p = r.meta(fid)[0]
+    return p.lat, p.lon
+
+
+def test_frames_hold_everything(small: Path) -> None:
+    r = BenchReader(small)
+    fid = int(r.frame_ids("test")[-40])  # an AV2 frame
+    f = r.frame(fid)
+    assert f.sweep.dtype == np.float32 and f.sweep.shape[1] == 4 and len(f.sweep) > 10_000
+    assert np.abs(f.sweep[:, :2]).max() <= 82.0 and f.sweep[:, 3].min() >= 0 and f.sweep[:, 3].max() <= 1
+    assert f.gt_points.shape[1:] == (NUM_POINTS, 2) and len(f.gt_lines) == len(f.gt_labels) > 0
+    assert f.sd_points.shape[1:] == (NUM_POINTS, 2)
+    for mode in ("paper", "outdated"):
+        pts, lab = f.hd[mode]
+        assert pts.shape[1:] == (NUM_POINTS, 2) and set(lab.tolist()) <= {0, 1, 2}
+    assert len(f.pred_points) == len(f.pred_scores) and 0 < len(f.local_keys) <= 5
+    # Retrieval keys: within 5 m, other trips first, own trip only earlier.
+    for k in f.local_keys:
+        p, t_ns, trip = r.meta(int(k))
+        d = np.hypot(*(wgs84_to_ecef([p.lon], [p.lat]) - wgs84_to_ecef([f.pose.lon], [f.pose.lat]))[0][:2])
+        assert d <= 5.01
+        if r.manifest["trips"][trip]["id"] == f.trip_id:
+            assert t_ns < f.t_ns
+
+
+def test_local_priors_land_on_this_frames_map(small: Path) -> None:
+    """Maps of the key frames, carried into this frame, lie on this frame's GT: their GT exactly (the frame
+    transform), their stand-in predictions within the stand-in's noise."""
+    r = BenchReader(small)
+    exact, noisy = [], []
+    for fid in r.frame_ids("train")[::25]:
+        f = r.frame(int(fid))
+        if not len(f.gt_lines):
+            continue
+        gt = shapely.MultiLineString([line.astype(float) for line in f.gt_lines])
+        for m in r.local_maps(f):
+            noisy.append(shapely.distance(shapely.points(m.points.reshape(-1, 2)), gt))
+            g = r.frame(m.frame_id)
+            moved = to_query_frame_wgs84(g.gt_points.astype(float), g.pose, f.pose)
+            p, _, _ = clip_and_resample(moved, g.gt_labels, np.ones(len(moved)))
+            exact.append(shapely.distance(shapely.points(p.reshape(-1, 2)), gt))
+    assert len(exact) > 10
+    assert np.median(np.concatenate(exact)) < 0.01 and np.percentile(np.concatenate(exact), 90) < 0.3
+    assert np.median(np.concatenate(noisy)) < 0.6
+
+
+def test_torch_loader_and_collate(small: Path) -> None:
+    from model.priorbench.torch_data import PriorBenchDataset, collate
+
+    ds = PriorBenchDataset(small, "train", hd_mode="outdated")
+    items = [ds[i] for i in (0, 5, 17)]
+    b = collate(items)
+    n = max(len(it["sweep"]) for it in items)
+    assert b["sweep"].shape == (3, n, 4) and b["sweep_mask"].sum(1).tolist() == [len(it["sweep"]) for it in items]
+    k = max(len(it["gt_labels"]) for it in items)
+    assert b["gt_points"].shape == (3, k, NUM_POINTS, 2) and b["gt_orders"].shape[:3] == (3, k, 38)
+    assert (b["gt_labels"][~b["gt_mask"]] == -1).all() and (b["gt_orders"][~b["gt_mask"]] == PAD_VALUE).all()
+    m = b["prior_mask"]
+    assert b["prior_points"].shape[:2] == m.shape and (b["prior_cls"][~m] == -1).all()
+    layers = set(b["prior_layer"][m].tolist())
+    assert layers <= set(LAYER_IDS.values()) and LAYER_IDS["local"] in layers
+    sd = b["prior_layer"] == LAYER_IDS["sd"]
+    assert (b["prior_cls"][sd] == CLASS_IDS["centerline"]).all()
+    local = b["prior_layer"] == LAYER_IDS["local"]
+    assert (b["prior_local_index"][local] >= 0).all() and (b["prior_local_index"][m & ~local] == -1).all()
+    assert b["prior_age_valid"][local].all()
+    only_hd = pack_priors(ds.reader, ds.reader.frame(int(ds.ids[0])), layers=("hd",))
+    assert set(only_hd.layer.tolist()) <= {LAYER_IDS["hd"]}
+
+
+def test_export_gt_eval_and_plot(small: Path, tmp_path: Path) -> None:
+    gt, pred = tmp_path / "gt.json.gz", tmp_path / "pred.json"
+    code, text = _cli("bench", "export-gt", str(small), "--split", "test", "--out", str(gt), "--pred-out", str(pred))
+    assert code == 0, text
+    samples = load_samples(gt, is_pred=False)
+    assert len(samples) == json.loads((small / MANIFEST).read_text())["splits"]["test"]["frames"]
+    code, text = _cli("eval", "--gt", str(gt), "--pred", str(pred), "--workers", "1", "--out", str(tmp_path / "r.json"))
+    assert code == 0, text
+    res = json.loads((tmp_path / "r.json").read_text())
+    assert 0.1 < res["mAP"] < 0.9  # the stand-in: a weak mapper, not the GT
+    token = samples[3].token
+    code, text = _cli("bench", "frame", str(small), "--token", token, "--out-dir", str(tmp_path / "f"))
+    assert code == 0, text
+    f = tmp_path / "f"
+    code, text = _cli("plot", "--gt", str(f / "gt.json"), "--pred", str(f / "pred.json"), "--token", token,
+                      "--out", str(tmp_path / "p.png"), "--priors", str(f / "priors.json"),
+                      "--points", str(f / "sweep.npy"))  # fmt: skip
+    assert code == 0, text
+    assert (tmp_path / "p.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["bench", "build", "--out", "{tmp}/x", "--size", "huge"], "--size"),
+        (["bench", "build", "--out", "{tmp}/x", "--source", "shp:/nope"], "--source"),
+        (["bench", "build", "--out", "{tmp}/x", "--source", "av2:{tmp}/missing", "--split", "mine"], "--source"),
+        (["bench", "build", "--out", "{tmp}/x", "--source", "av2:{tmp}/f.osm", "--split", "mine"], "--source"),
+        (["bench", "build", "--out", "{tmp}/x", "--source", "osm:{tmp}/f.osm"], "--split"),
+        (["bench", "build", "--out", "{tmp}/x", "--split", "mine"], "--split"),
+        (["bench", "build", "--out", "{tmp}/f.osm"], "--out"),
+        (["bench", "export-gt", "{tmp}", "--split", "test", "--out", "{tmp}/gt.json"], "not a PriorBench dataset"),
+        (["bench", "export-gt", "{small}", "--split", "holdout", "--out", "{tmp}/gt.json"], "--split"),
+        (["bench", "frame", "{small}", "--token", "abc", "--out-dir", "{tmp}/f"], "--token"),
+        (["bench", "frame", "{small}", "--token", "f9999999", "--out-dir", "{tmp}/f"], "no frame"),
+        (["bench", "frame", "{small}", "--token", "f0000001", "--out-dir", "{tmp}/f", "--hd-mode", "x"], "--hd-mode"),
+    ],
+)
+def test_bad_input_is_a_clear_error(small: Path, tmp_path: Path, args: list[str], needle: str) -> None:
+    (tmp_path / "f.osm").write_text("<osm></osm>")
+    code, text = _cli(*[a.format(tmp=tmp_path, small=small) for a in args])
+    assert code == 2, text
+    assert "error:" in text and needle in text and "Traceback" not in text
+
+
+def _tiny(seed: int, out: Path) -> dict:
+    spec = WorldSpec("av2/adcf7d18-0510-35b0-a2fa-b4cea13a6d76", "av2", WorldSplit("test"), 1, 2, 60.0)
+    cfg = BuildConfig("tiny", seed, (spec,), shard_frames=16).seeded()
+    return build(cfg, out).manifest
+
+
+def test_same_seed_byte_identical_shards(tmp_path: Path) -> None:
+    real_world(AV2_A)
+    a, b, c = _tiny(4, tmp_path / "a"), _tiny(4, tmp_path / "b"), _tiny(5, tmp_path / "c")
+    assert len(a["shards"]) > 1
+    for sa, sb in zip(a["shards"], b["shards"], strict=True):
+        assert (tmp_path / "a" / sa["file"]).read_bytes() == (tmp_path / "b" / sb["file"]).read_bytes()
+    assert (tmp_path / "a" / MANIFEST).read_bytes() == (tmp_path / "b" / MANIFEST).read_bytes()
+    assert [s["sha256"] for s in a["shards"]] != [s["sha256"] for s in c["shards"]]
+
+
+def test_source_build_puts_every_frame_in_one_split(tmp_path: Path) -> None:
+    real_world(AV2_A)
+
+    out = tmp_path / "mine"
+    src = f"av2:{data_dir() / AV2_A}"
+    code, text = _cli("bench", "build", "--out", str(out), "--source", src, "--split", "pittsburgh")
+    assert code == 0, text
+    m = json.loads((out / MANIFEST).read_text())
+    assert list(m["splits"]) == ["pittsburgh"] and m["counts"]["frames_dropped_in_split_gaps"] == 0
+    assert m["data_card"]["sources"][0]["source"] == "av2"
+
+
+def test_sweep_quantisation() -> None:
+    rng = np.random.default_rng(0)
+    p = np.column_stack([rng.uniform(-80, 80, (1000, 3)), rng.uniform(0, 1, 1000)]).astype(np.float32)
+    back = decode_sweep(*encode_sweep(p))
+    assert np.abs(back[:, :3] - p[:, :3]).max() <= SWEEP_XYZ_SCALE_M / 2 + 1e-5
+    assert np.abs(back[:, 3] - p[:, 3]).max() <= 0.5 / 255 + 1e-6
