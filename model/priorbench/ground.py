@@ -24,7 +24,7 @@ from model.priorbench.lidar_config import LidarConfig
 from model.worlds.world import MapWorld
 
 F64 = NDArray[np.float64]
-Frame = tuple[float, float, float]  # pose in the world frame: x, y, yaw
+Frame = tuple[float, float, float]  # a pose in the world frame: x, y (metres), yaw (ENU radians)
 
 # Loaders whose boundaries are contours oriented with the drivable area on the right (docs/worlds.md).
 CONTOUR_SOURCES = frozenset({"av2", "osm", "nuscenes"})
@@ -111,15 +111,14 @@ def _segments(world: MapWorld, cls: str) -> _Segments:
     )
 
 
+def is_road_lane(attrs: dict[str, object]) -> bool:
+    """A lane centerline that cars drive on (not Lanelet2 walkways, crosswalks, rails or AV2 bike lanes)."""
+    sub = str(attrs.get("subtype", "road"))
+    return sub in _ROAD_SUBTYPES and str(attrs.get("lane_type", "VEHICLE")) != "BIKE"
+
+
 def _road_lanes(world: MapWorld) -> list[F64]:
-    """Lane centerlines that cars drive on (not Lanelet2 walkways, crosswalks, rails or bicycle lanes)."""
-    out = []
-    for e in world.of(LAYER_HD, CENTERLINE):
-        sub = str(e.attributes.get("subtype", "road"))
-        kind = str(e.attributes.get("lane_type", "VEHICLE"))
-        if len(e.xy) >= 2 and sub in _ROAD_SUBTYPES and kind != "BIKE":
-            out.append(e.xy)
-    return out
+    return [e.xy for e in world.of(LAYER_HD, CENTERLINE) if len(e.xy) >= 2 and is_road_lane(e.attributes)]
 
 
 def _road_side(world: MapWorld, seg: _Segments) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:

@@ -1,12 +1,27 @@
 """A LiDAR sweep simulated from the map: rays from a roof sensor onto a flat road with raised sidewalks.
 
+API (everything in the ego frame of the pose: x forward, y left, z up from the road surface)::
+
+    from model.priorbench.lidar import simulate_sweep, simulate
+    from model.priorbench.lidar_config import LidarConfig
+    from model.priorbench.occluders import frame_occluders, load_av2_tracks
+
+    tracks = load_av2_tracks(log_dir, world)            # None when the log has no annotations.feather
+    occ = frame_occluders(world, pose, rng, tracks, timestamp_ns)   # real cuboids, else sampled on lanes
+    pts = simulate_sweep(world, pose, occ, LidarConfig(weather="rain"), rng)   # (N, 4) float32 x y z i
+    sweep = simulate(world, pose, occ, cfg, seed)       # the same points plus surface / beam / column
+
+``pose`` is a WGS84 ``Pose`` or a world-frame ``(x, y, yaw)``; occluders are world-frame boxes; ``rng`` is
+a ``numpy.random.Generator`` (its state advances) or an int seed; equal inputs give identical arrays.
+
 One ray per (beam, azimuth step), directions fixed per config. Per ray, analytically: the hit with the
 raised plane z = curb height (a return there if that point is on the non-drivable side of its nearest
 boundary), else the hit with the road plane z = 0 (a return there if it is on the road side; if it is on the
 raised side the ray met the curb's vertical face in between, placed where the ray crosses the boundary), and
 the nearest entry into any occluder box (slab test over the rays within the box's angular extent only). The
 nearest of these wins, so nothing behind a box returns. Then range noise, weather (clutter near the sensor,
-dropout, Beer-Lambert extinction) and intensity from the material. docs/lidar.md lists the simplifications.
+dropout, Beer-Lambert extinction) and intensity from the material. docs/priorbench.md ("LiDAR simulator")
+lists the numbers and the simplifications.
 """
 
 from __future__ import annotations
@@ -19,7 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from model.geometry.frames import Pose
-from model.priorbench.ground import FrameGround
+from model.priorbench.ground import Frame, FrameGround
 from model.priorbench.lidar_config import LidarConfig
 from model.priorbench.occluders import KINDS, Occluders
 from model.worlds.world import MapWorld
@@ -161,18 +176,27 @@ def _reflectivity(cfg: LidarConfig) -> F64:
     return np.array([getattr(cfg, f"reflectivity_{name}") for name in SURFACES])
 
 
+def _frame(world: MapWorld, pose: Pose | Frame) -> Frame:
+    if isinstance(pose, Pose):
+        return world.pose_to_world(pose)
+    x, y, yaw = pose
+    return float(x), float(y), float(yaw)
+
+
 def simulate(
     world: MapWorld,
-    pose: Pose,
+    pose: Pose | Frame,
     occluders: Occluders | None = None,
     cfg: LidarConfig | None = None,
-    rng: np.random.Generator | None = None,
+    rng: np.random.Generator | int | None = None,
 ) -> Sweep:
-    """One sweep at ``pose`` with world-frame ``occluders``; deterministic for a given ``rng`` state."""
+    """One sweep at ``pose`` (WGS84 ``Pose`` or world-frame ``(x, y, yaw)``) with world-frame ``occluders``.
+
+    ``rng``: a Generator (used and advanced) or a seed; None is seed 0. Same inputs, same points."""
     cfg = cfg or LidarConfig()
-    rng = rng if rng is not None else np.random.default_rng(0)
+    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(0 if rng is None else rng)
     rays = _rays(cfg)
-    frame = world.pose_to_world(pose)
+    frame = _frame(world, pose)
     t, surf = _ground_hits(FrameGround(world, frame, cfg), rays, cfg)
     if occluders is not None and len(occluders):
         t_box, s_box = _box_hits(occluders.transformed(*frame), rays, cfg)
@@ -207,10 +231,10 @@ def simulate(
 
 def simulate_sweep(
     world: MapWorld,
-    pose: Pose,
+    pose: Pose | Frame,
     occluders: Occluders | None = None,
     cfg: LidarConfig | None = None,
-    rng: np.random.Generator | None = None,
+    rng: np.random.Generator | int | None = None,
 ) -> NDArray[np.float32]:
     """(N, 4) float32 x, y, z, intensity in the ego frame; see ``simulate`` for the per-point labels."""
     return simulate(world, pose, occluders, cfg, rng).points

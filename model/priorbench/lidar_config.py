@@ -1,4 +1,5 @@
-"""Every number of the LiDAR simulator (docs/lidar.md explains each one and where the default comes from)."""
+"""Every number of the LiDAR simulator (docs/priorbench.md, "LiDAR simulator", explains
+each one and where the default comes from)."""
 
 from __future__ import annotations
 

@@ -3,6 +3,9 @@
 Two sources: the real tracked objects of an AV2 log (``annotations.feather``: cuboids in the ego frame of each
 timestamp, carried into the world frame with the log's own poses), and boxes sampled along lane centerlines
 near a pose for worlds without tracks. World-frame boxes can be used for any pose through the same place.
+
+    tracks = load_av2_tracks(log_dir, world)                 # OccluderTracks, or None without annotations
+    occ = frame_occluders(world, pose, rng, tracks, t_ns)    # tracks.at(t_ns), else sample_occluders(...)
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from numpy.typing import NDArray
 
 from model.conventions import CENTERLINE, LAYER_HD, LAYER_SD
 from model.geometry.frames import Pose
+from model.priorbench.ground import Frame, is_road_lane
 from model.worlds.world import MapWorld
 
 F64 = NDArray[np.float64]
@@ -111,7 +115,7 @@ def occluders_from_av2(
     traj = world.trajectory
     if traj is None or not len(traj):
         raise ValueError(f"{log_dir}: the world has no ego poses to carry the annotations into its frame")
-    t = feather.read_table(log_dir / "annotations.feather")
+    t = feather.read_table(log_dir / AV2_ANNOTATIONS)
     col = {n: t.column(n).to_numpy(zero_copy_only=False) for n in t.column_names}
     kind = np.array([AV2_KIND.get(str(c), "") for c in col["category"]], dtype="<U10")
     keep = np.isin(kind, list(kinds))
@@ -136,6 +140,16 @@ def occluders_from_av2(
     return OccluderTracks(stamps, tuple(frames))
 
 
+AV2_ANNOTATIONS = "annotations.feather"
+
+
+def load_av2_tracks(log_dir: str | Path, world: MapWorld | None = None) -> OccluderTracks | None:
+    """``occluders_from_av2`` for a log that has ``annotations.feather``; None for one that has not."""
+    if not (Path(log_dir) / AV2_ANNOTATIONS).is_file():
+        return None
+    return occluders_from_av2(log_dir, world)
+
+
 # ------------------------------------------------------------------------------------------ sampled
 @dataclass(frozen=True)
 class OccluderConfig:
@@ -155,21 +169,25 @@ class OccluderConfig:
 
 
 def sample_occluders(
-    world: MapWorld, pose: Pose, rng: np.random.Generator, cfg: OccluderConfig | None = None
+    world: MapWorld, pose: Pose | Frame, rng: np.random.Generator, cfg: OccluderConfig | None = None
 ) -> Occluders:
     """Vehicles and buses on lane centerlines (SD centerlines where there are none), pedestrians beside them,
     within ``cfg.radius_m`` of the pose, not overlapping each other or the ego; world frame."""
     cfg = cfg or OccluderConfig()
-    x0, y0, _ = world.pose_to_world(pose)
-    lines = [e.xy for e in world.near(pose, cfg.radius_m, LAYER_HD, CENTERLINE)]
-    lines = lines or [e.xy for e in world.near(pose, cfg.radius_m, LAYER_SD, CENTERLINE)]
-    lines = [xy for xy in lines if len(xy) >= 2]
+    x0, y0, _ = world.pose_to_world(pose) if isinstance(pose, Pose) else pose
+    r = cfg.radius_m
+    box = (x0 - r, y0 - r, x0 + r, y0 + r)
+    hd = world.query_chunks(box, [f"{LAYER_HD}/{CENTERLINE}"])
+    chunks = [c for c in hd if is_road_lane(world.elements[world.chunk_owner[c]].attributes)]
+    if not chunks:
+        chunks = list(world.query_chunks(box, [f"{LAYER_SD}/{CENTERLINE}"]))
+    lines = [world.chunk_xy[c] for c in chunks if len(world.chunk_xy[c]) >= 2]
     if not lines:
         return Occluders.empty()
     a = np.concatenate([xy[:-1] for xy in lines])
     b = np.concatenate([xy[1:] for xy in lines])
     mid = (a + b) / 2 - (x0, y0)
-    near = (mid * mid).sum(axis=1) <= cfg.radius_m**2
+    near = (mid * mid).sum(axis=1) <= r**2
     a, b = a[near], b[near]
     seg = np.linalg.norm(b - a, axis=1)
     if not len(seg) or seg.sum() <= 0:
@@ -205,3 +223,18 @@ def sample_occluders(
         keep.append(i)
     k = np.asarray(keep, dtype=np.int64)
     return Occluders(cand.xy[k], cand.yaw[k], cand.size[k], cand.kind[k])
+
+
+def frame_occluders(
+    world: MapWorld,
+    pose: Pose | Frame,
+    rng: np.random.Generator,
+    tracks: OccluderTracks | None = None,
+    timestamp_ns: int | None = None,
+    cfg: OccluderConfig | None = None,
+) -> Occluders:
+    """The occluders of one frame, world frame: the real tracked boxes nearest in time when the log has
+    tracks (``tracks`` and ``timestamp_ns`` given), otherwise boxes sampled along the lanes with ``rng``."""
+    if tracks is not None and timestamp_ns is not None and len(tracks.frames):
+        return tracks.at(timestamp_ns)
+    return sample_occluders(world, pose, rng, cfg)

@@ -1,0 +1,307 @@
+"""The LiDAR sweep simulator (model/priorbench/lidar.py): paint, curbs, occluder shadows, weather, determinism.
+
+Most tests use one hand-made straight road (world x along the road, pose at the origin facing +x); the
+real-data tests use the AV2 log with tracked cuboids.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import shapely
+
+from model.conventions import BOUNDARY, CENTERLINE, DIVIDER, LAYER_HD, PED_CROSSING
+from model.data_paths import DATA_DIR_ENV, data_dir
+from model.priorbench.lidar import SURFACE_IDS, simulate, simulate_sweep
+from model.priorbench.lidar_config import LidarConfig
+from model.priorbench.occluders import (
+    Occluders,
+    frame_occluders,
+    load_av2_tracks,
+    sample_occluders,
+)
+from model.worlds.world import MapWorld
+from tests.worlds.worlds_helpers import line, make_world, rect
+
+HALF_ROAD = 7.0  # road from y = -7 to 7, kerbs there
+CROSSING_X = (15.0, 19.0)
+ORIGIN_FRAME = (0.0, 0.0, 0.0)
+AV2_TRACKED = "av2/adcf7d18-0510-35b0-a2fa-b4cea13a6d76"
+AV2_UNTRACKED = "av2/3bffdcff-c3a7-38b6-a0f2-64196d130958"
+
+
+def _road_world() -> MapWorld:
+    """Straight two-lane road along x in [-120, 120]: solid centre divider at y = 0, kerbs at y = +-7, lane
+    centerlines at y = +-1.75 (they tell the line source which side of a kerb is road) and a crossing."""
+    xs = (-120.0, 120.0)
+    return make_world(
+        [
+            (LAYER_HD, DIVIDER, line((xs[0], 0.0), (xs[1], 0.0)), {"mark_type": "SOLID_WHITE"}),
+            (LAYER_HD, BOUNDARY, line((xs[0], HALF_ROAD), (xs[1], HALF_ROAD)), {}),
+            (LAYER_HD, BOUNDARY, line((xs[1], -HALF_ROAD), (xs[0], -HALF_ROAD)), {}),
+            (LAYER_HD, CENTERLINE, line((xs[0], -1.75), (xs[1], -1.75)), {}),
+            (LAYER_HD, CENTERLINE, line((xs[1], 1.75), (xs[0], 1.75)), {}),
+            (LAYER_HD, PED_CROSSING, rect(CROSSING_X[0], -HALF_ROAD, CROSSING_X[1], HALF_ROAD), {}),
+        ]
+    )
+
+
+@pytest.fixture(scope="module")
+def road() -> MapWorld:
+    return _road_world()
+
+
+@pytest.fixture(scope="module")
+def data() -> Path:
+    d = data_dir()
+    if not d.is_dir():
+        pytest.skip(f"real map data not found at {d} (set {DATA_DIR_ENV})")
+    return d
+
+
+def _bus_ahead(x: float = 12.0, y: float = -1.75) -> Occluders:
+    """A bus taller than the sensor, so no ray passes over it."""
+    return Occluders(np.array([[x, y]]), np.array([0.0]), np.array([[12.0, 2.55, 3.2]]), np.array(["bus"]))
+
+
+# ------------------------------------------------------------------------------------------ output form
+def test_output_is_float32_n_by_4_near_30k_points(road: MapWorld) -> None:
+    pts = simulate_sweep(road, ORIGIN_FRAME, rng=0)
+    assert pts.dtype == np.float32 and pts.ndim == 2 and pts.shape[1] == 4
+    assert 27_000 <= len(pts) <= 33_000, len(pts)
+    assert np.isfinite(pts).all()
+    r = np.hypot(pts[:, 0], pts[:, 1])
+    assert r.max() <= LidarConfig().max_range_m + 0.5
+    assert ((pts[:, 3] >= 0) & (pts[:, 3] <= 1)).all()
+
+
+def test_pose_and_world_frame_give_the_same_sweep(road: MapWorld) -> None:
+    pose = road.world_to_pose(5.0, 1.0, 0.3)
+    a = simulate_sweep(road, pose, rng=3)
+    b = simulate_sweep(road, road.pose_to_world(pose), rng=3)
+    assert np.array_equal(a, b)
+
+
+def test_beams_and_azimuth_are_configurable(road: MapWorld) -> None:
+    cfg = LidarConfig(num_beams=16, azimuth_res_deg=0.4)
+    sweep = simulate(road, ORIGIN_FRAME, cfg=cfg, rng=0)
+    assert sweep.beam.max() < 16 and sweep.column.max() < cfg.azimuth_steps == 900
+    assert len(sweep.points) < len(simulate_sweep(road, ORIGIN_FRAME, rng=0)) / 2
+
+
+def test_bad_weather_name_is_rejected() -> None:
+    with pytest.raises(ValueError, match="weather"):
+        LidarConfig(weather="snow")
+
+
+# ---------------------------------------------------------------------------------------------- ground
+def test_paint_is_bright_where_paint_is_and_asphalt_dark(road: MapWorld) -> None:
+    pts = simulate_sweep(road, ORIGIN_FRAME, rng=1)
+    x, y, i = pts[:, 0], pts[:, 1], pts[:, 3]
+    between = (x > 3.0) & (x < CROSSING_X[0] - 1.0)  # ahead, before the crossing
+    on_line = between & (np.abs(y) < 0.04)  # the divider is 15 cm wide around y = 0
+    asphalt = between & (np.abs(y) > 1.0) & (np.abs(y) < HALF_ROAD - 1.0)
+    assert on_line.sum() >= 20 and asphalt.sum() >= 500
+    assert np.median(i[on_line]) > 0.4
+    assert np.median(i[asphalt]) < 0.15
+    assert np.quantile(i[asphalt], 0.99) < np.median(i[on_line])
+
+
+def test_crossing_is_bright_across_the_road(road: MapWorld) -> None:
+    pts = simulate_sweep(road, ORIGIN_FRAME, rng=1)
+    x, y, i = pts[:, 0], pts[:, 1], pts[:, 3]
+    inside = (x > CROSSING_X[0] + 0.3) & (x < CROSSING_X[1] - 0.3) & (np.abs(y) < HALF_ROAD - 1.0)
+    before = (x > CROSSING_X[0] - 5.0) & (x < CROSSING_X[0] - 1.0) & (np.abs(y) > 1.0) & (np.abs(y) < 5.0)
+    assert inside.sum() >= 50
+    assert np.median(i[inside]) > 0.4 > np.median(i[before])
+
+
+def test_dashed_divider_has_gaps() -> None:
+    dashed = make_world(
+        [
+            (LAYER_HD, DIVIDER, line((-100.0, 0.0), (100.0, 0.0)), {"mark_type": "DASHED_WHITE"}),
+            (LAYER_HD, CENTERLINE, line((-100.0, -1.75), (100.0, -1.75)), {}),
+        ]
+    )
+    sweep = simulate(dashed, ORIGIN_FRAME, rng=0)
+    x = sweep.points[:, 0]
+    paint = sweep.surface == SURFACE_IDS["paint"]
+    cfg = LidarConfig()
+    phase = np.mod(x[paint] + 100.0, cfg.dash_length_m + cfg.dash_gap_m)  # the line starts at x = -100
+    assert paint.sum() > 20
+    assert (phase < cfg.dash_length_m + 0.1).mean() > 0.97
+
+
+def test_curb_step_at_the_boundary(road: MapWorld) -> None:
+    pts = simulate_sweep(road, ORIGIN_FRAME, rng=2)
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    along = np.abs(x) < 20.0
+    for side in (1.0, -1.0):
+        road_z = z[along & (side * y > HALF_ROAD - 2.0) & (side * y < HALF_ROAD - 0.3)]
+        walk_z = z[along & (side * y > HALF_ROAD + 0.3) & (side * y < HALF_ROAD + 3.0)]
+        assert len(road_z) > 100 and len(walk_z) > 100
+        step = float(np.median(walk_z) - np.median(road_z))
+        assert 0.10 <= step <= 0.15, step
+        assert abs(float(np.median(road_z))) < 0.01
+
+
+def test_curb_face_returns_stand_on_the_kerb_line(road: MapWorld) -> None:
+    sweep = simulate(road, ORIGIN_FRAME, rng=2)
+    face = sweep.surface == SURFACE_IDS["curb"]
+    p = sweep.points[face]
+    assert face.sum() > 10
+    assert np.all(np.abs(np.abs(p[:, 1]) - HALF_ROAD) < 0.2)
+    assert np.all((p[:, 2] > -0.05) & (p[:, 2] < LidarConfig().curb_height_m + 0.05))
+
+
+def test_no_curb_without_lanes_beside_it_is_raised_on_its_left() -> None:
+    """A lone boundary line keeps the contour convention: road on its right, raised on its left."""
+    world = make_world([(LAYER_HD, BOUNDARY, line((-100.0, 5.0), (100.0, 5.0)), {})])
+    pts = simulate_sweep(world, ORIGIN_FRAME, rng=0)
+    y, z = pts[:, 1], pts[:, 2]
+    assert np.median(z[(y > 5.5) & (y < 8)]) > 0.1 > np.median(z[(y < 4.5) & (y > 2)])
+
+
+# ------------------------------------------------------------------------------------------- occluders
+def test_nothing_returns_behind_a_box(road: MapWorld) -> None:
+    bus = _bus_ahead()
+    corners = bus.footprints()[0]
+    az = np.arctan2(corners[:, 1], corners[:, 0])
+    far = float(np.hypot(corners[:, 0], corners[:, 1]).max())
+    margin = math.radians(0.5)
+
+    def behind(pts: np.ndarray) -> np.ndarray:
+        a = np.arctan2(pts[:, 1], pts[:, 0])
+        r = np.hypot(pts[:, 0], pts[:, 1])
+        return (a > az.min() + margin) & (a < az.max() - margin) & (r > far + 0.2)
+
+    free = simulate_sweep(road, ORIGIN_FRAME, rng=4)
+    sweep = simulate(road, ORIGIN_FRAME, bus, rng=4)
+    assert behind(free).sum() > 300  # there is ground to hide
+    assert behind(sweep.points).sum() == 0
+    on_bus = sweep.surface == SURFACE_IDS["bus"]
+    assert on_bus.sum() > 300
+    inside = shapely.contains_xy(shapely.Polygon(corners).buffer(0.1), *sweep.points[on_bus, :2].T)
+    assert inside.all()
+
+
+def test_box_in_world_frame_moves_with_the_pose(road: MapWorld) -> None:
+    """The same world box seen from a pose 5 m further on is 5 m nearer."""
+    bus = _bus_ahead(x=20.0)
+    a = simulate(road, ORIGIN_FRAME, bus, rng=0)
+    b = simulate(road, (5.0, 0.0, 0.0), bus, rng=0)
+    near_a = a.points[a.surface == SURFACE_IDS["bus"], 0].min()
+    near_b = b.points[b.surface == SURFACE_IDS["bus"], 0].min()
+    assert near_a - near_b == pytest.approx(5.0, abs=0.1)
+
+
+def test_low_box_lets_high_rays_pass_over_it(road: MapWorld) -> None:
+    """A car lower than the sensor hides the ground right behind it only; a far beam still passes."""
+    car = Occluders(np.array([[8.0, 0.0]]), np.array([0.0]), np.array([[4.6, 1.9, 0.5]]), np.array(["vehicle"]))
+    pts = simulate_sweep(road, ORIGIN_FRAME, car, rng=0)
+    ahead = (np.abs(pts[:, 1]) < 0.5) & (pts[:, 0] > 10.5)
+    assert ahead.any() and pts[ahead, 0].min() > 12.0  # shadow, then ground again further on
+
+
+def test_sampled_occluders_are_realistic_and_seeded(road: MapWorld) -> None:
+    occ = sample_occluders(road, ORIGIN_FRAME, np.random.default_rng(7))
+    again = sample_occluders(road, ORIGIN_FRAME, np.random.default_rng(7))
+    assert len(occ) >= 3 and np.array_equal(occ.xy, again.xy) and set(occ.kind) <= {"vehicle", "bus", "pedestrian"}
+    dims = {"vehicle": (4.6, 1.9, 1.6), "bus": (12.0, 2.55, 3.2), "pedestrian": (0.6, 0.6, 1.75)}
+    for kind, size in zip(occ.kind, occ.size, strict=True):
+        assert np.allclose(size, dims[str(kind)], rtol=0.11)
+    polys = shapely.polygons(occ.footprints())
+    assert not any(shapely.intersects(p, q) for k, p in enumerate(polys) for q in polys[k + 1 :])
+    assert shapely.distance(shapely.Point(0, 0), polys).min() > 3.0  # not on top of the ego
+    cars = occ.xy[occ.kind != "pedestrian"]
+    assert np.all(np.abs(np.abs(cars[:, 1]) - 1.75) < 0.5)  # on the lanes
+
+
+# --------------------------------------------------------------------------------- determinism, weather
+def test_same_seed_same_sweep_other_seed_other_sweep(road: MapWorld) -> None:
+    occ = _bus_ahead()
+    for weather in ("clear", "rain", "fog"):
+        cfg = LidarConfig(weather=weather)
+        a = simulate_sweep(road, ORIGIN_FRAME, occ, cfg, rng=11)
+        b = simulate_sweep(road, ORIGIN_FRAME, occ, cfg, rng=np.random.default_rng(11))
+        assert np.array_equal(a, b)
+        c = simulate_sweep(road, ORIGIN_FRAME, occ, cfg, rng=12)
+        assert a.shape != c.shape or not np.array_equal(a, c)
+
+
+def test_rain_and_fog_drop_points_and_add_intensity_noise(road: MapWorld) -> None:
+    sweeps = {w: simulate(road, ORIGIN_FRAME, cfg=LidarConfig(weather=w), rng=5) for w in ("clear", "rain", "fog")}
+    n = {w: len(s.points) for w, s in sweeps.items()}
+    assert n["fog"] < n["rain"] < 0.95 * n["clear"]
+
+    def asphalt_sd(w: str) -> float:
+        s = sweeps[w]
+        r = np.hypot(s.points[:, 0], s.points[:, 1])
+        return float(s.points[(s.surface == SURFACE_IDS["asphalt"]) & (r < 15), 3].std())
+
+    assert asphalt_sd("rain") > 2 * asphalt_sd("clear")
+    assert asphalt_sd("fog") > 2 * asphalt_sd("clear")
+    # Droplet clutter: returns close to the sensor that hit nothing in clear air.
+    for w in ("rain", "fog"):
+        assert (sweeps[w].surface == SURFACE_IDS["clutter"]).sum() > 0
+    assert (sweeps["clear"].surface == SURFACE_IDS["clutter"]).sum() == 0
+
+
+def test_fog_kills_far_returns(road: MapWorld) -> None:
+    def far_share(w: str) -> float:
+        p = simulate_sweep(road, ORIGIN_FRAME, cfg=LidarConfig(weather=w), rng=6)
+        return float((np.hypot(p[:, 0], p[:, 1]) > 30).mean())
+
+    assert far_share("fog") < 0.5 * far_share("clear")
+
+
+# ------------------------------------------------------------------------------------------- real data
+def test_av2_real_cuboids_in_the_sweep(data: Path) -> None:
+    from model.worlds.loader import load_world
+
+    log = data / AV2_TRACKED
+    world = load_world(log)
+    tracks = load_av2_tracks(log, world)
+    assert tracks is not None and len(tracks.frames) == 156
+    traj = world.trajectory
+    assert traj is not None
+    # Each annotated sweep's boxes go back to their own ego frame where the annotation put them.
+    import pyarrow.feather as feather
+
+    ann = feather.read_table(log / "annotations.feather")
+    stamp = int(tracks.timestamps_ns[40])
+    i = int(np.searchsorted(traj.timestamps_ns, stamp))
+    assert int(traj.timestamps_ns[i]) == stamp
+    ego = tracks.at(stamp).transformed(*world.pose_to_world(traj.pose(i)))
+    sel = ann.column("timestamp_ns").to_numpy() == stamp
+    tx, ty = ann.column("tx_m").to_numpy()[sel], ann.column("ty_m").to_numpy()[sel]
+    d = np.hypot(ego.xy[:, None, 0] - tx[None], ego.xy[:, None, 1] - ty[None]).min(axis=1)
+    assert d.max() < 1e-3
+    # A typical urban frame with its real occluders: ~30k points, some on vehicles and pedestrians.
+    pose = traj.pose(i)
+    occ = frame_occluders(world, pose, np.random.default_rng(0), tracks, stamp)
+    assert occ is tracks.at(stamp)
+    sweep = simulate(world, pose, occ, rng=0)
+    assert sweep.points.dtype == np.float32 and sweep.points.shape[1] == 4
+    assert 25_000 <= len(sweep.points) <= 35_000, len(sweep.points)
+    for kind in ("vehicle", "pedestrian"):
+        assert (sweep.surface == SURFACE_IDS[kind]).sum() > 20, kind
+    assert (sweep.surface == SURFACE_IDS["paint"]).sum() > 20
+    assert (sweep.surface == SURFACE_IDS["sidewalk"]).sum() > 100
+
+
+def test_av2_log_without_annotations_samples_occluders(data: Path) -> None:
+    from model.worlds.loader import load_world
+
+    log = data / AV2_UNTRACKED
+    world = load_world(log)
+    assert load_av2_tracks(log, world) is None
+    assert world.trajectory is not None
+    pose = world.trajectory.pose(0)
+    occ = frame_occluders(world, pose, np.random.default_rng(1), None, None)
+    assert len(occ) > 0
+    pts = simulate_sweep(world, pose, occ, rng=1)
+    assert 20_000 <= len(pts) <= 36_000
