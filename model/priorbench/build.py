@@ -28,7 +28,7 @@ from model.priorbench.common import Vectors, frame_sd, rng_for
 from model.priorbench.hdex import HdExConfig, hdex_world
 from model.priorbench.lidar import simulate_sweep
 from model.priorbench.lidar_config import WEATHER_MODES, LidarConfig
-from model.priorbench.occluders import OccluderConfig, Occluders, OccluderTracks, occluders_from_av2, sample_occluders
+from model.priorbench.occluders import OccluderConfig, Occluders, OccluderTracks, load_av2_tracks, sample_occluders
 from model.priorbench.predictor import FrameInput, Predictor
 from model.priorbench.retrieval import RetrievalConfig, retrieval_keys_wgs84
 from model.priorbench.sd import SdConfig, sd_prior
@@ -194,9 +194,7 @@ def _load(spec: WorldSpec, cfg: BuildConfig, taken: set[str]) -> _World:
     world = replace_name(world, name)
     tcfg = replace(cfg.trips, num_routes=spec.num_routes, trips_per_route=spec.trips_per_route,
                    route_length_m=spec.route_length_m)  # fmt: skip
-    tracks = None
-    if spec.kind == "av2" and (path / "annotations.feather").exists():
-        tracks = occluders_from_av2(path, world)
+    tracks = load_av2_tracks(path, world) if spec.kind == "av2" else None
     return _World(spec, world, name, make_trips(world, tcfg), tracks)
 
 
