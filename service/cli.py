@@ -18,6 +18,7 @@ def _register() -> None:
     from model.evaluation.cli import eval_command, plot_command
     from model.mapper.cli import predict_command, train_command
     from model.uve.cli import pretrain
+    from model.priorbench.cli import app as bench_app
     from model.worlds.cli import app as world_app
     from service.cli_service import db_app, import_app, keys_app, serve
 
@@ -31,6 +32,7 @@ def _register() -> None:
     app.command("pretrain")(pretrain)
     app.command("train")(train_command)
     app.command("predict")(predict_command)
+    app.add_typer(bench_app, name="bench")
 
 
 _register()
