@@ -151,3 +151,15 @@ def live(live_server: tuple[Backend, str, Settings]) -> Live:
         "ops": lv.new_key(Role.OPS),
     }
     return lv
+
+
+@pytest.fixture(scope="session")
+def small_bench(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The ``small`` PriorBench build (real maps of the data folder), built once per test session."""
+    if not DATA_DIR.exists():
+        pytest.skip(f"no data folder at {DATA_DIR}")
+    from model.priorbench.build import build, preset
+
+    out = tmp_path_factory.mktemp("bench") / "small"
+    build(preset("small", 0), out)
+    return out

@@ -23,7 +23,7 @@ def tiny(**kw: object) -> MapperConfig:
     base: dict[str, object] = dict(
         range_x=8.0, range_y=4.0, cell_m=0.5, bev_channels=(8, 16), out_stride=2, dim=16, heads=2,
         decoder_layers=2, ffn_dim=32, num_queries=6, num_points=5, sample_points=2, topk=10, dropout=0.0,
-        uve=TINY_UVE,
+        uve=TINY_UVE, max_prior_vectors=16,
     )  # fmt: skip
     base.update(kw)
     return MapperConfig(**base)  # type: ignore[arg-type]

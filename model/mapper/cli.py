@@ -64,11 +64,10 @@ def predict_command(
     """Run a mapper over a split and write PRED.json (tokens as ``priordrive bench export-gt``)."""
     import torch
 
-    from model.conventions import HD_CLASSES
     from model.evaluation.io import write_json
     from model.mapper.checkpoint import load_mapper
     from model.mapper.data import PRIOR_ORDER
-    from model.mapper.train import predict
+    from model.mapper.train import predict, prediction_document
     from model.priorbench.loader import BenchDataError
     from model.priorbench.torch_data import PriorBenchDataset
 
@@ -95,9 +94,5 @@ def predict_command(
     except BenchDataError as e:
         raise _fail(str(e)) from None
     samples = predict(model, ds, batch_size)
-    write_json(out, {"samples": [
-        {"token": s.token, "predictions": [
-            {"label": HD_CLASSES[int(lab)], "points": [[round(float(x), 3), round(float(y), 3)] for x, y in pts], "score": round(float(sc), 5)}
-            for lab, pts, sc in zip(s.labels, s.points, s.scores, strict=True)]}  # type: ignore[arg-type]
-        for s in samples]})  # fmt: skip
+    write_json(out, prediction_document(samples))
     _stderr.print(f"{len(samples)} frames of {split!r} -> {out}", soft_wrap=True)

@@ -2,7 +2,7 @@
 
 Every default of the mapper lives here (or in ``model.conventions`` / ``model.uve.config``). Sizes are chosen
 for CPU training on 2 cores (see docs/mapper.md): a 0.5 m pillar grid, a small CNN to a 1 m BEV, 64-wide
-queries (E = 128), 3 decoder layers, 30 instance queries x 20 points.
+queries (E = 128), 3 decoder layers, 60 instance queries x 20 points.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ class MapperConfig:
     decoder_layers: int = 3
     ffn_dim: int = 128
     dropout: float = 0.1
-    num_queries: int = 30  # learnable instance queries (a 60 x 30 m frame holds 5-30 elements)
+    num_queries: int = 60  # learnable instance queries (PriorBench frames hold up to ~55 GT elements)
     num_points: int = NUM_POINTS
     sample_points: int = 4  # deformable attention: sampling points per head and query point
     num_classes: int = len(HD_CLASSES)
@@ -46,6 +46,9 @@ class MapperConfig:
     prior_encoder: str = "uve"
     uve: UVEConfig = field(default_factory=UVEConfig)
     uve_weights: str | None = None  # pre-trained UVE checkpoint folder; None = random init
+    # Prior vectors per frame fed to the UVE, in the order HD-EX, SD, local maps nearest first; the official
+    # code's 2048-token limit is 97 vectors of 21 tokens. Concat appends this many queries at most.
+    max_prior_vectors: int = 96
     # Losses (MapTRv2's weights) and matching costs.
     focal_alpha: float = 0.25
     focal_gamma: float = 2.0
@@ -62,6 +65,8 @@ class MapperConfig:
             raise ValueError(f"hpquery must be one of {HPQUERY_MODES}, got {self.hpquery!r}")
         if self.prior_encoder not in PRIOR_ENCODERS:
             raise ValueError(f"prior_encoder must be one of {PRIOR_ENCODERS}, got {self.prior_encoder!r}")
+        if not 0 < self.max_prior_vectors <= self.uve.max_vectors:
+            raise ValueError(f"max_prior_vectors must be in [1, {self.uve.max_vectors}] (the UVE's vector slots)")
         bad = set(self.priors) - set(LAYERS)
         if bad:
             raise ValueError(f"unknown prior layers {sorted(bad)}; expected a subset of {LAYERS}")

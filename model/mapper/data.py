@@ -2,7 +2,7 @@
 
 Sweeps become a list of (N_b, 4) tensors, GT becomes :class:`Targets` in window coordinates, and the flat prior
 vectors become the UVE's :class:`PriorBatch` (window-normalised points, unit directions, class ids, source ids
-``sd`` 0 / ``hd`` 1 / ``local`` 2 + rank, score and age for local maps), capped at the UVE's vector slots in
+``sd`` 0 / ``hd`` 1 / ``local`` 2 + rank, score and age for local maps), capped at ``max_prior_vectors`` in
 the order the dataset gives them (HD-EX, SD, then local maps nearest first).
 """
 
@@ -52,12 +52,12 @@ def _directions(xy: Tensor) -> Tensor:
 
 
 def priors_of(batch: dict[str, Any], cfg: MapperConfig) -> PriorBatch:
-    """The batch's prior vectors as the UVE's padded PriorBatch (at most ``cfg.uve.max_vectors`` per frame)."""
+    """The batch's prior vectors as the UVE's padded PriorBatch (at most ``cfg.max_prior_vectors`` per frame)."""
     u = cfg.uve
     pts = batch["prior_points"].float()  # (B, M, P, 2) metres
     mask = batch["prior_mask"]  # (B, M)
     b, m = mask.shape
-    v = max(1, min(m, u.max_vectors))
+    v = max(1, min(m, cfg.max_prior_vectors))
     if pts.shape[2] != u.num_points:  # the dataset stores NUM_POINTS; resample if the UVE uses another P
         flat = pts.reshape(b * m, -1, 2).transpose(1, 2)
         pts = F.interpolate(flat, size=u.num_points, mode="linear", align_corners=True).transpose(1, 2)

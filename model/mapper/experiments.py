@@ -71,7 +71,7 @@ def _exp(name: str, train: TrainConfig, data: DataConfig | None = None, **model:
 
 def _registry() -> dict[str, Experiment]:
     full = TrainConfig()
-    pd = dict(priors=ALL_PRIORS, hpquery="concat", uve_weights=PRETRAINED_UVE)
+    pd: dict[str, Any] = dict(priors=ALL_PRIORS, hpquery="concat", uve_weights=PRETRAINED_UVE)
     exps = [
         _exp("baseline", full),
         _exp("priordrive", full, **pd),

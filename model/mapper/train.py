@@ -23,6 +23,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from safetensors.torch import load_file, save_file
 from torch.utils.data import DataLoader, Subset
 
+from model.conventions import HD_CLASSES
 from model.evaluation.evaluator import EvalResult, evaluate
 from model.evaluation.samples import Sample
 from model.mapper.checkpoint import CONFIG_FILE, WEIGHTS_FILE, load_mapper, save_mapper
@@ -76,6 +77,21 @@ def predict(model: Mapper, ds: Any, batch_size: int = 8, on_batch: Callable[[int
         if on_batch:
             on_batch(len(batch["token"]))
     return out
+
+
+def prediction_document(samples: Sequence[Sample]) -> dict[str, Any]:
+    """The evaluator's PRED format (docs/evaluation.md), points rounded to millimetres."""
+    docs = []
+    for s in samples:
+        labels = np.asarray(s.labels, dtype=np.int64)
+        scores = np.asarray(s.scores, dtype=np.float64)
+        preds = [
+            {"label": HD_CLASSES[int(lab)], "points": np.round(np.asarray(pts, dtype=np.float64), 3).tolist(),
+             "score": round(float(sc), 5)}
+            for lab, pts, sc in zip(labels, s.points, scores, strict=True)
+        ]  # fmt: skip
+        docs.append({"token": s.token, "predictions": preds})
+    return {"samples": docs}
 
 
 def gt_samples(reader: BenchReader, frame_ids: Sequence[int]) -> list[Sample]:
@@ -140,8 +156,11 @@ def train(
     resume: bool = False,
     progress: bool = True,
     console: Console | None = None,
+    stop_after: int | None = None,
 ) -> dict[str, Any]:
-    """Train ``exp`` on the train split of ``data``; returns the final state (history of losses and val mAP)."""
+    """Train ``exp`` on the train split of ``data``; returns the final state (history of losses and val mAP).
+
+    ``stop_after``: end this call after that many epochs (the schedule stays the full one; ``resume`` goes on)."""
     console = console or Console(stderr=True)
     out = Path(out)
     tc = exp.train
@@ -163,7 +182,7 @@ def train(
         if not (out / STATE_FILE).exists():
             raise FileNotFoundError(f"--resume: no checkpoint in {out}")
         prev = json.loads((out / STATE_FILE).read_text())
-        if prev["experiment"]["model"] != exp.to_dict()["model"] or prev["seed"] != seed:
+        if prev["experiment"] != json.loads(json.dumps(exp.to_dict())) or prev["seed"] != seed:
             raise ValueError(f"--resume: the checkpoint in {out} was trained with another configuration or seed")
         loaded, _ = load_mapper(out)
         model.load_state_dict(loaded.state_dict())
@@ -176,12 +195,14 @@ def train(
                   f"{total} steps, {sum(p.numel() for p in model.parameters()) / 1e6:.2f} M parameters")  # fmt: skip
     with _progress(console, progress) as bar:
         task = bar.add_task(exp.name, total=total, completed=state["step"], info="")
-        for epoch in range(state["epoch"], tc.epochs):
+        last = tc.epochs if stop_after is None else min(tc.epochs, state["epoch"] + stop_after)
+        for epoch in range(state["epoch"], last):
             torch.manual_seed(seed * 1000 + epoch)  # dropout of this epoch
             model.train()
             order = torch.randperm(len(train_ds), generator=torch.Generator().manual_seed(seed * 1000 + epoch))
             loader = _loader(Subset(train_ds, order[:n_frames].tolist()), tc.batch_size, None)
-            t0, seen, sums = time.perf_counter(), 0, {}
+            t0, seen = time.perf_counter(), 0
+            sums: dict[str, float] = {}
             for batch in _batches(loader, None):
                 step = state["step"]
                 for group in opt.param_groups:

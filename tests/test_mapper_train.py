@@ -1,0 +1,115 @@
+"""Mapper training and prediction on a real (small) PriorBench build: the batch adapter, one short training
+run with validation, determinism and resume, predict -> evaluator, and the CLI's bad-input errors."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from model.evaluation.io import load_samples
+from model.mapper.checkpoint import load_mapper
+from model.mapper.config import MapperConfig
+from model.mapper.data import priors_of, sweeps_of, targets_of
+from model.mapper.experiments import Experiment, TrainConfig
+from model.mapper.train import dataset_for, train
+from model.priorbench.torch_data import collate
+from model.uve.config import UVEConfig
+from service.cli import app
+
+TINY = MapperConfig(
+    name="tiny", bev_channels=(8, 16), dim=16, heads=2, decoder_layers=1, ffn_dim=32, num_queries=8,
+    sample_points=2, uve=UVEConfig(dim=16, heads=2, intra_layers=1, inter_layers=1, max_vectors=32),
+    max_prior_vectors=24, w_seg=0.5,
+)  # fmt: skip
+SCHEDULE = TrainConfig(epochs=2, batch_size=4, max_frames=8, val_every=1, val_frames=4, warmup_steps=2)
+
+
+def tiny(priors: tuple[str, ...] = ()) -> Experiment:
+    return Experiment("tiny", dataclasses.replace(TINY, priors=priors), SCHEDULE)
+
+
+def test_batch_adapter(small_bench: Path) -> None:
+    exp = tiny(("sd", "hd", "local"))
+    ds = dataset_for(exp, small_bench, "test")
+    batch = collate([ds[i] for i in range(4)])
+    sweeps = sweeps_of(batch)
+    assert len(sweeps) == 4 and all(s.shape[1] == 4 and len(s) > 1000 for s in sweeps)
+    tg = targets_of(batch, exp.model)
+    assert all(len(t.labels) == t.orders.shape[0] == t.order_mask.shape[0] for t in tg)
+    assert any(len(t.labels) for t in tg)
+    for t in tg:  # GT lies in the window: [0, 1] up to the clipping tolerance
+        real = t.orders[t.order_mask]
+        assert real.numel() == 0 or (float(real.min()) > -1e-3 and float(real.max()) < 1 + 1e-3)
+    pb = priors_of(batch, exp.model)
+    assert pb.xy.shape[1] <= exp.model.max_prior_vectors and pb.xy.shape[2:] == (exp.model.uve.num_points, 2)
+    assert bool(pb.vec_mask.any()) and float(pb.xy[pb.vec_mask].abs().max()) <= 1.0 + 1e-3
+    dirs = pb.dirs[pb.vec_mask].norm(dim=-1)
+    assert bool(((dirs - 1).abs() < 1e-4).logical_or(dirs == 0).all())
+    local = pb.source >= 2
+    assert bool((pb.score_valid == (local & pb.vec_mask)).all())
+
+
+def test_train_resume_predict_and_cli(small_bench: Path, tmp_path: Path) -> None:
+    exp = tiny(("sd", "hd", "local"))
+    torch.set_num_threads(1)
+    full = train(exp, small_bench, tmp_path / "a", seed=3, progress=False)
+    assert [h["epoch"] for h in full["history"]] == [1, 2]
+    assert all("val_mAP" in h and 0.0 <= h["val_mAP"] <= 100.0 for h in full["history"])
+    log = [json.loads(line) for line in (tmp_path / "a" / "log.jsonl").read_text().splitlines()]
+    assert len(log) == 2 and all(torch.isfinite(torch.tensor(r["loss_total"])) for r in log)
+    # one epoch, then resume to two: the same weights as the uninterrupted run
+    train(exp, small_bench, tmp_path / "b", seed=3, progress=False, stop_after=1)
+    train(exp, small_bench, tmp_path / "b", seed=3, resume=True, progress=False)
+    a, _ = load_mapper(tmp_path / "a")
+    b, _ = load_mapper(tmp_path / "b")
+    for (name, pa), pb in zip(a.state_dict().items(), b.state_dict().values(), strict=True):
+        assert torch.allclose(pa, pb, atol=1e-6), name
+    with pytest.raises(ValueError, match="another configuration"):
+        train(exp, small_bench, tmp_path / "b", seed=4, resume=True, progress=False)
+
+    runner = CliRunner()
+    pred = tmp_path / "pred.json"
+    r = runner.invoke(app, ["predict", "--weights", str(tmp_path / "a"), "--data", str(small_bench), "--split", "val",
+                            "--out", str(pred), "--threads", "1"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    samples = load_samples(pred, is_pred=True)
+    assert len(samples) == json.loads((small_bench / "manifest.json").read_text())["splits"]["val"]["frames"]
+    gt = tmp_path / "gt.json"
+    assert runner.invoke(app, ["bench", "export-gt", str(small_bench), "--split", "val", "--out", str(gt)]).exit_code == 0
+    res = tmp_path / "res.json"
+    r = runner.invoke(app, ["eval", "--gt", str(gt), "--pred", str(pred), "--out", str(res), "--workers", "1"])
+    assert r.exit_code == 0, r.output
+    assert 0.0 <= json.loads(res.read_text())["mAP"] <= 1.0
+    r = runner.invoke(app, ["predict", "--weights", str(tmp_path / "a"), "--data", str(small_bench), "--split", "val",
+                            "--out", str(pred), "--no-priors"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["train", "--config", "nope", "--data", "X", "--out", "Y"], "unknown experiment"),
+        (["train", "--config", "baseline", "--data", "/nonexistent", "--out", "Y"], "not a PriorBench dataset"),
+        (["predict", "--weights", "/nonexistent", "--data", "X", "--split", "val", "--out", "p.json"], "no mapper checkpoint"),
+    ],
+)
+def test_cli_bad_input(args: list[str], message: str) -> None:
+    r = CliRunner().invoke(app, args)
+    assert r.exit_code == 2, r.output
+    assert message in r.output and "Traceback" not in r.output
+
+
+def test_predict_rejects_foreign_priors(small_bench: Path, tmp_path: Path) -> None:
+    exp = dataclasses.replace(tiny(), train=dataclasses.replace(SCHEDULE, epochs=1, val_every=5, max_frames=4))
+    train(exp, small_bench, tmp_path / "base", seed=0, progress=False)
+    runner = CliRunner()
+    base = ["predict", "--weights", str(tmp_path / "base"), "--data", str(small_bench), "--out", str(tmp_path / "p.json")]
+    r = runner.invoke(app, [*base, "--split", "val", "--priors", "sd"])
+    assert r.exit_code == 2 and "not among this model's prior layers" in r.output
+    r = runner.invoke(app, [*base, "--split", "nosuch"])
+    assert r.exit_code == 2 and "nosuch" in r.output
