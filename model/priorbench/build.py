@@ -126,8 +126,9 @@ def preset(size: str, seed: int = 0) -> BuildConfig:
         cfg = BuildConfig(size, seed, worlds, split=SplitConfig(tile_m=300.0), trips=TripConfig(replay_rate_hz=2.0))
     elif size == "full":
         worlds = (
-            WorldSpec("osm/liechtenstein.osm.pbf", "osm", trainval, 22, 3, 400.0),
-            WorldSpec("osm/helsinki.osm.pbf", "osm", trainval, 10, 3, 400.0),
+            # Route counts sized so that the build stays under 2 GB (~160 kB a frame, the sweep most of it).
+            WorldSpec("osm/liechtenstein.osm.pbf", "osm", trainval, 12, 3, 400.0),
+            WorldSpec("osm/helsinki.osm.pbf", "osm", trainval, 8, 3, 400.0),
             WorldSpec("osm/finland-test.osm.pbf", "osm", trainval, 6, 3, 400.0),
             WorldSpec("lanelet2/mapping_example.osm", "lanelet2", karlsruhe, 12, 3, 400.0),
             *(WorldSpec(f"av2/{log}", "av2", test, 3, 3, 300.0) for log in _AV2),
