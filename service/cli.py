@@ -17,8 +17,8 @@ def _register() -> None:
     """Attach every domain's commands (kept in their own modules)."""
     from model.evaluation.cli import eval_command, plot_command
     from model.mapper.cli import predict_command, train_command
-    from model.uve.cli import pretrain
     from model.priorbench.cli import app as bench_app
+    from model.uve.cli import pretrain
     from model.worlds.cli import app as world_app
     from service.cli_service import db_app, import_app, keys_app, serve
 
