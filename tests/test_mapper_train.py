@@ -88,6 +88,21 @@ def test_train_resume_predict_and_cli(small_bench: Path, tmp_path: Path) -> None
     r = runner.invoke(app, ["predict", "--weights", str(tmp_path / "a"), "--data", str(small_bench), "--split", "val",
                             "--out", str(pred), "--no-priors"])  # fmt: skip
     assert r.exit_code == 0, r.output
+    # the loop: a trained mapper's predictions of every frame become the local priors
+    npz = tmp_path / "local.npz"
+    r = runner.invoke(app, ["predict", "--weights", str(tmp_path / "a"), "--data", str(small_bench), "--split", "all",
+                            "--npz", str(npz), "--no-priors"])  # fmt: skip
+    assert r.exit_code == 0, r.output
+    ds = dataset_for(exp, small_bench, "test", [npz])
+    stand_in = dataset_for(exp, small_bench, "test")
+    item = next(ds[i] for i in range(len(ds)) if len(ds.reader.frame(int(ds.ids[i])).local_keys))
+    fid = int(item["frame_id"])
+    pts, _, scores = ds.reader.predicted(fid)
+    assert 0 < len(scores) <= exp.model.topk
+    assert not torch.equal(torch.as_tensor(pts[:1]), torch.as_tensor(stand_in.reader.predicted(fid)[0][:1]))
+    train(exp, small_bench, tmp_path / "c", seed=3, progress=False, stop_after=1, local_predictions=[npz])
+    with pytest.raises(ValueError, match="another configuration"):  # resuming with other local priors
+        train(exp, small_bench, tmp_path / "c", seed=3, resume=True, progress=False)
 
 
 @pytest.mark.parametrize(

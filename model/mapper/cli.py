@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -30,6 +31,10 @@ def train_command(
     threads: int = typer.Option(2, help="torch CPU threads"),
     resume: bool = typer.Option(False, help="continue the checkpoint in --out"),
     progress: bool = typer.Option(True, help="show a progress bar"),
+    local_priors: list[Path] = typer.Option(
+        [], "--local-priors", help="prediction files (predict --npz) to use as online local priors; repeatable"
+    ),
+    stop_after: int | None = typer.Option(None, min=1, help="stop after this many epochs (resume later)"),
 ) -> None:
     """Train a mapper experiment on the train split; validation mAP on the val split."""
     import torch
@@ -44,7 +49,8 @@ def train_command(
         raise _fail(f"--config: {e.args[0]}") from None
     torch.set_num_threads(max(1, threads))
     try:
-        state = train(exp, data, out, seed=seed, resume=resume, progress=progress, console=Console(stderr=True))
+        state = train(exp, data, out, seed=seed, resume=resume, progress=progress, console=Console(stderr=True),
+                      stop_after=stop_after, local_predictions=local_priors)  # fmt: skip
     except (BenchDataError, ValueError, FileNotFoundError) as e:
         raise _fail(str(e)) from None
     last = state["history"][-1] if state["history"] else {}
@@ -54,8 +60,10 @@ def train_command(
 def predict_command(
     weights: str = typer.Option(..., help="a checkpoint folder or the name of a shipped model under weights/"),
     data: Path = typer.Option(..., help="a built PriorBench dataset folder"),
-    split: str = typer.Option(..., help="split to predict (train / val / test or a --split name)"),
-    out: Path = typer.Option(..., help="predictions in the evaluator's format (.json or .json.gz)"),
+    split: str = typer.Option(..., help="split to predict (train / val / test, a --split name, or 'all')"),
+    out: Path | None = typer.Option(None, help="predictions in the evaluator's format (.json or .json.gz)"),
+    npz: Path | None = typer.Option(None, help="also (or only) write them as a local-prior file for --local-priors"),
+    local_priors: list[Path] = typer.Option([], "--local-priors", help="prediction files to use as local priors"),
     priors: str | None = typer.Option(None, help="comma-separated subset of the model's prior layers"),
     no_priors: bool = typer.Option(False, "--no-priors", help="feed no prior at all"),
     threads: int = typer.Option(2, help="torch CPU threads"),
@@ -68,7 +76,7 @@ def predict_command(
     from model.mapper.checkpoint import load_mapper
     from model.mapper.data import PRIOR_ORDER
     from model.mapper.train import predict, prediction_document
-    from model.priorbench.loader import BenchDataError
+    from model.priorbench.loader import BenchDataError, BenchReader, save_predictions
     from model.priorbench.torch_data import PriorBenchDataset
 
     torch.set_num_threads(max(1, threads))
@@ -88,11 +96,21 @@ def predict_command(
         if bad:
             raise _fail(f"--priors: {', '.join(bad)} not among this model's prior layers ({', '.join(cfg.priors) or 'none'})")
     layers = [layer for layer in PRIOR_ORDER if layer in layers]
-    hd_mode = meta.get("hd_mode", "paper")
+    if out is None and npz is None:
+        raise _fail("give --out and/or --npz")
     try:
-        ds = PriorBenchDataset(data, split, layers=layers, hd_mode=hd_mode)
+        reader = BenchReader(data)
+        splits = reader.splits if split == "all" else [split]
+        datasets = [PriorBenchDataset(data, s, layers=layers, hd_mode=meta.get("hd_mode", "paper"),
+                                      local_predictions=local_priors) for s in splits]  # fmt: skip
+        samples = [s for ds in datasets for s in predict(model, ds, batch_size)]
     except BenchDataError as e:
         raise _fail(str(e)) from None
-    samples = predict(model, ds, batch_size)
-    write_json(out, prediction_document(samples))
-    _stderr.print(f"{len(samples)} frames of {split!r} -> {out}", soft_wrap=True)
+    if out is not None:
+        write_json(out, prediction_document(samples))
+    if npz is not None:
+        maps = {reader.token_id(s.token): (np.asarray(np.stack(s.points) if len(s.points) else np.zeros((0, cfg.num_points, 2)), np.float32),
+                                          np.asarray(s.labels, np.int64), np.asarray(s.scores, np.float32)) for s in samples}  # fmt: skip
+        save_predictions(npz, maps, producer=str(weights))
+    _stderr.print(f"{len(samples)} frames of {', '.join(splits)} -> {', '.join(str(p) for p in (out, npz) if p)}",
+                  soft_wrap=True)  # fmt: skip

@@ -46,10 +46,12 @@ def lr_at(step: int, total: int, lr: float, warmup: int, min_ratio: float) -> fl
     return lr * (min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * min(1.0, t))))
 
 
-def dataset_for(exp: Experiment, data: str | Path, split: str) -> PriorBenchDataset:
+def dataset_for(
+    exp: Experiment, data: str | Path, split: str, local_predictions: Sequence[str | Path] = ()
+) -> PriorBenchDataset:
     layers = [layer for layer in PRIOR_ORDER if layer in exp.model.priors]
     return PriorBenchDataset(data, split, layers=layers, hd_mode=exp.data.hd_mode,
-                             max_local_maps=exp.data.max_local_maps)  # fmt: skip
+                             max_local_maps=exp.data.max_local_maps, local_predictions=local_predictions)  # fmt: skip
 
 
 def _loader(ds: Any, batch_size: int, shuffle_seed: int | None) -> DataLoader[Any]:
@@ -103,8 +105,10 @@ def gt_samples(reader: BenchReader, frame_ids: Sequence[int]) -> list[Sample]:
     return samples
 
 
-def validate(model: Mapper, exp: Experiment, data: str | Path, frames: int) -> EvalResult:
-    ds = dataset_for(exp, data, "val")
+def validate(
+    model: Mapper, exp: Experiment, data: str | Path, frames: int, local_predictions: Sequence[str | Path] = ()
+) -> EvalResult:
+    ds = dataset_for(exp, data, "val", local_predictions)
     sub = Subset(ds, range(min(frames, len(ds))))
     pred = predict(model, sub, exp.train.batch_size)
     gt = gt_samples(ds.reader, [int(ds.ids[i]) for i in range(len(sub))])
@@ -157,10 +161,13 @@ def train(
     progress: bool = True,
     console: Console | None = None,
     stop_after: int | None = None,
+    local_predictions: Sequence[str | Path] = (),
 ) -> dict[str, Any]:
     """Train ``exp`` on the train split of ``data``; returns the final state (history of losses and val mAP).
 
-    ``stop_after``: end this call after that many epochs (the schedule stays the full one; ``resume`` goes on)."""
+    ``stop_after``: end this call after that many epochs (the schedule stays the full one; ``resume`` goes on).
+    ``local_predictions``: prediction files (``priordrive predict --npz``) used as the online local priors
+    instead of the dataset's stand-in maps."""
     console = console or Console(stderr=True)
     out = Path(out)
     tc = exp.train
@@ -170,19 +177,21 @@ def train(
     no_decay = [p for n, p in model.named_parameters() if not (p.ndim > 1 and "q_" not in n)]
     opt = torch.optim.AdamW([{"params": decay, "weight_decay": tc.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
                             lr=tc.lr)  # fmt: skip
-    train_ds = dataset_for(exp, data, "train")
+    local = [str(p) for p in local_predictions]
+    train_ds = dataset_for(exp, data, "train", local)
     n_frames = len(train_ds) if tc.max_frames is None else min(tc.max_frames, len(train_ds))
     if n_frames == 0:
         raise ValueError(f"{data}: the train split has no frames")
     steps_per_epoch = math.ceil(n_frames / tc.batch_size)
     total = steps_per_epoch * tc.epochs
     state: dict[str, Any] = {"experiment": exp.to_dict(), "seed": seed, "epoch": 0, "step": 0, "history": [],
-                             "data": str(data)}  # fmt: skip
+                             "data": str(data), "local_predictions": local}  # fmt: skip
     if resume:
         if not (out / STATE_FILE).exists():
             raise FileNotFoundError(f"--resume: no checkpoint in {out}")
         prev = json.loads((out / STATE_FILE).read_text())
-        if prev["experiment"] != json.loads(json.dumps(exp.to_dict())) or prev["seed"] != seed:
+        if (prev["experiment"] != json.loads(json.dumps(exp.to_dict())) or prev["seed"] != seed
+                or prev.get("local_predictions", []) != local):  # fmt: skip
             raise ValueError(f"--resume: the checkpoint in {out} was trained with another configuration or seed")
         loaded, _ = load_mapper(out)
         model.load_state_dict(loaded.state_dict())
@@ -223,7 +232,7 @@ def train(
             rec: dict[str, Any] = {"epoch": epoch + 1, "step": state["step"], "seconds": round(time.perf_counter() - t0, 1),
                                    **{f"loss_{k}": round(v / n_b, 4) for k, v in sums.items()}}  # fmt: skip
             if (epoch + 1) % tc.val_every == 0 or epoch + 1 == tc.epochs:
-                res = validate(model, exp, data, tc.val_frames)
+                res = validate(model, exp, data, tc.val_frames, local)
                 rec["val_mAP"] = round(100 * res.map, 2)
                 rec["val_AP"] = {k: round(100 * v, 2) for k, v in res.ap.items()}
             state["epoch"] = epoch + 1

@@ -82,8 +82,11 @@ class Frame:
 class BenchReader:
     """A built dataset folder; frames by id or token. Shard files open lazily (per process)."""
 
-    def __init__(self, root: Path | str) -> None:
+    def __init__(self, root: Path | str, local_predictions: Sequence[Path | str] = ()) -> None:
+        """``local_predictions``: files of :func:`save_predictions` whose maps replace the stored stand-in
+        predictions as the online local priors (the loop of the paper: a trained mapper's own outputs)."""
         self.root = Path(root)
+        self._override = load_predictions(local_predictions) if local_predictions else None
         path = self.root / MANIFEST
         try:
             self.manifest: dict[str, Any] = json.loads(path.read_text())
@@ -135,6 +138,10 @@ class BenchReader:
         return Pose(lat, lon, yaw), int(m["t_ns"][row]), int(m["trip"][row])
 
     def predicted(self, frame_id: int) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32]]:
+        if self._override is not None:
+            if frame_id not in self._override:
+                raise BenchDataError(f"{self.root}: frame {frame_id} has no map in the local-prediction files")
+            return self._override[frame_id]
         s, row = self.locate(frame_id)
         z = self._shard(s)
         return (z[frame_key(row, "pred_pts")], z[frame_key(row, "pred_lab")].astype(np.int64),
@@ -193,6 +200,40 @@ class BenchReader:
             p, lab, sc = clip_and_resample(moved, labels, scores, window)
             out.append(LocalMap(k, int(fid), p, lab, sc, (frame.t_ns - t_ns) / 1e9 / SECONDS_PER_DAY))
         return out
+
+
+PREDICTIONS_FORMAT = "priorbench-predictions"
+Predicted = tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32]]
+
+
+def save_predictions(path: Path | str, maps: dict[int, Predicted], producer: str) -> None:
+    """Per-frame predicted maps (ego frame, (K, P, 2) points, label ids, scores) as one npz, frame-id keyed."""
+    ids = np.array(sorted(maps), dtype=np.int64)
+    counts = np.array([len(maps[i][1]) for i in ids], dtype=np.int64)
+    pts = [maps[i][0].reshape(-1, NUM_POINTS, 2) for i in ids]
+    np.savez_compressed(
+        path, format=np.array(PREDICTIONS_FORMAT), producer=np.array(producer), frame_id=ids, count=counts,
+        points=np.concatenate(pts).astype(np.float32) if pts else np.zeros((0, NUM_POINTS, 2), np.float32),
+        labels=np.concatenate([maps[i][1] for i in ids]).astype(np.int64) if len(ids) else np.zeros(0, np.int64),
+        scores=np.concatenate([maps[i][2] for i in ids]).astype(np.float32) if len(ids) else np.zeros(0, np.float32),
+    )  # fmt: skip
+
+
+def load_predictions(paths: Sequence[Path | str]) -> dict[int, Predicted]:
+    out: dict[int, Predicted] = {}
+    for path in paths:
+        try:
+            z = np.load(path, allow_pickle=False)
+            if str(z["format"]) != PREDICTIONS_FORMAT:
+                raise BenchDataError(f"{path}: not a PriorBench prediction file")
+            bounds = np.concatenate([[0], np.cumsum(z["count"])])
+            pts, lab, sc = z["points"], z["labels"], z["scores"]
+        except (OSError, KeyError, ValueError) as exc:
+            raise BenchDataError(f"{path}: unreadable prediction file ({exc})") from None
+        for k, fid in enumerate(z["frame_id"]):
+            a, b = bounds[k], bounds[k + 1]
+            out[int(fid)] = (pts[a:b], lab[a:b].astype(np.int64), sc[a:b])
+    return out
 
 
 @dataclass
