@@ -19,7 +19,7 @@ PRETRAINED_UVE = "weights/uve"  # shipped pre-trained UVE (model card beside it)
 
 @dataclass(frozen=True)
 class TrainConfig:
-    epochs: int = 12
+    epochs: int = 4  # ~3,500 steps of 8 frames: the baseline's full run fits 45 minutes on 2 cores
     batch_size: int = 8
     lr: float = 6e-4  # MapTRv2's AdamW settings
     weight_decay: float = 0.01
@@ -27,7 +27,7 @@ class TrainConfig:
     lr_min_ratio: float = 0.01
     grad_clip: float = 35.0
     val_every: int = 2  # epochs
-    val_frames: int = 400  # the first frames of the val split, in order (a fixed subset)
+    val_frames: int = 300  # the first frames of the val split, in order (a fixed subset)
     max_frames: int | None = None  # cap on training frames per epoch (None = all)
 
     def to_dict(self) -> dict[str, Any]:
@@ -62,7 +62,7 @@ class Experiment:
 
 
 ALL_PRIORS = ("sd", "hd", "local")
-SHORT = TrainConfig(epochs=4, val_every=2)
+SHORT = TrainConfig(epochs=2, max_frames=2000, warmup_steps=100)  # ~500 steps, the same for every ablation row
 
 
 def _exp(name: str, train: TrainConfig, data: DataConfig | None = None, **model: Any) -> Experiment:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 import torch.nn.functional as F
@@ -30,6 +31,7 @@ from model.uve.model import build as build_uve
 from model.uve.packing import PriorBatch
 
 EPS = 1e-5
+REPO = Path(__file__).resolve().parents[2]
 
 
 def inverse_sigmoid(x: Tensor) -> Tensor:
@@ -259,7 +261,10 @@ def build(cfg: MapperConfig | None = None) -> Mapper:
     if cfg.uses_priors and cfg.prior_encoder == "uve" and cfg.uve_weights:
         from model.uve.pretrain import load_encoder
 
-        encoder = load_encoder(cfg.uve_weights)
+        path = Path(cfg.uve_weights)
+        if not path.is_absolute() and not path.exists():  # shipped weights are named relative to the repository
+            path = REPO / path
+        encoder = load_encoder(path)
         if encoder.cfg != cfg.uve:
             raise ValueError(f"pre-trained UVE in {cfg.uve_weights} has another configuration than the mapper's")
         assert isinstance(model.prior_encoder, UVE)

@@ -1,0 +1,120 @@
+"""Benchmark: mapper inference at batch 1 on this CPU (2 threads), per component and end to end.
+
+    python bench/predict_speed.py [--data DIR] [--frames 60]
+
+Frames come from the test split of a built PriorBench dataset (``--data``; default: the ``small`` build made
+into a temporary folder first): real simulated sweeps and the real prior counts of dense urban frames
+(HD-EX, SD and up to five local maps, capped at the mapper's 96 vectors). Weights are the shipped ones where
+they exist, else a random initialisation of the same configuration (speed does not depend on the values).
+Components, as the paper's runtime table: pillarization, BEV encoder, UVE, decoder (HPQuery + decoder layers),
+post-processing (top-k). Median over frames after warm-up. Prints a table; the last line is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from statistics import median
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from model.mapper.checkpoint import load_mapper  # noqa: E402
+from model.mapper.data import priors_of, sweeps_of  # noqa: E402
+from model.mapper.experiments import get  # noqa: E402
+from model.mapper.model import Mapper, build, postprocess  # noqa: E402
+from model.mapper.train import dataset_for  # noqa: E402
+from model.priorbench.torch_data import collate  # noqa: E402
+
+COMPONENTS = ("pillarize", "bev_encoder", "uve", "decoder", "postprocess")
+
+
+def model_for(name: str) -> tuple[Mapper, str]:
+    try:
+        model, _ = load_mapper(name)
+        return model, f"shipped weights/{name}"
+    except FileNotFoundError:
+        cfg = get(name).model
+        return build(cfg).eval(), f"random init of experiment {name!r} (no shipped weights)"
+
+
+@torch.no_grad()
+def time_frame(model: Mapper, batch: dict) -> dict[str, float]:  # type: ignore[type-arg]
+    from model.mapper.bev import pillarize
+
+    t: dict[str, float] = {}
+    t0 = time.perf_counter()
+    pil = pillarize(sweeps_of(batch), model.cfg)
+    t1 = time.perf_counter()
+    bev = model.bev(pil)
+    t2 = time.perf_counter()
+    prior = model.encode_priors(priors_of(batch, model.cfg)) if model.cfg.uses_priors else None
+    t3 = time.perf_counter()
+    out = model.decode(bev, prior)
+    t4 = time.perf_counter()
+    postprocess(out, model.cfg)
+    t5 = time.perf_counter()
+    for k, a, b in zip(COMPONENTS, (t0, t1, t2, t3, t4), (t1, t2, t3, t4, t5), strict=True):
+        t[k] = (b - a) * 1e3
+    t["total"] = (t5 - t0) * 1e3
+    return t
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, help="a built PriorBench dataset (default: build 'small' first)")
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--warmup", type=int, default=5)
+    args = ap.parse_args()
+    torch.set_num_threads(2)
+    tmp = None
+    data = args.data
+    if data is None:
+        from model.priorbench.build import build as build_bench
+        from model.priorbench.build import preset
+
+        tmp = tempfile.TemporaryDirectory()
+        data = Path(tmp.name) / "small"
+        build_bench(preset("small", 0), data)
+    rows = {}
+    for name in ("baseline", "priordrive"):
+        model, source = model_for(name)
+        ds = dataset_for(get(name), data, "test")
+        n = min(len(ds), args.frames + args.warmup)
+        times, vectors = [], []
+        for i in range(n):
+            batch = collate([ds[i]])
+            t = time_frame(model, batch)
+            if i >= args.warmup:
+                times.append(t)
+                vectors.append(min(int(batch["prior_mask"].sum()), model.cfg.max_prior_vectors) if model.cfg.uses_priors else 0)
+        rows[name] = {
+            "source": source, "frames": len(times),
+            "ms": {k: round(median(t[k] for t in times), 2) for k in (*COMPONENTS, "total")},
+            "prior_vectors_median": median(vectors) if vectors else 0,
+        }  # fmt: skip
+        rows[name]["fps"] = round(1000.0 / rows[name]["ms"]["total"], 1)
+    print(f"mapper inference, batch 1, 2 threads, torch {torch.__version__}, load {os.getloadavg()[0]:.2f}")
+    print(f"{'component':<14}" + "".join(f"{n:>14}" for n in rows))
+    for k in (*COMPONENTS, "total"):
+        print(f"{k + ' ms':<14}" + "".join(f"{r['ms'][k]:>14.2f}" for r in rows.values()))
+    print(f"{'FPS':<14}" + "".join(f"{r['fps']:>14.1f}" for r in rows.values()))
+    print(f"{'prior vectors':<14}" + "".join(f"{r['prior_vectors_median']:>14}" for r in rows.values()))
+    for n, r in rows.items():
+        print(f"{n}: {r['source']}, {r['frames']} frames of the test split")
+    pd = rows["priordrive"]
+    print(json.dumps({"fps": pd["fps"], "ms": pd["ms"], "baseline_fps": rows["baseline"]["fps"],
+                      "baseline_ms": rows["baseline"]["ms"], "prior_vectors_median": pd["prior_vectors_median"],
+                      "threads": 2, "load_avg": round(os.getloadavg()[0], 2)}))  # fmt: skip
+    if tmp is not None:
+        tmp.cleanup()
+
+
+if __name__ == "__main__":
+    main()
