@@ -101,8 +101,10 @@ def predict_command(
     try:
         reader = BenchReader(data)
         splits = reader.splits if split == "all" else [split]
-        datasets = [PriorBenchDataset(data, s, layers=layers, hd_mode=meta.get("hd_mode", "paper"),
-                                      local_predictions=local_priors) for s in splits]  # fmt: skip
+        dcfg = meta.get("data", {})  # the experiment's HD-EX mode and local-map count
+        datasets = [PriorBenchDataset(data, s, layers=layers, hd_mode=dcfg.get("hd_mode", "paper"),
+                                      max_local_maps=dcfg.get("max_local_maps"), local_predictions=local_priors)
+                    for s in splits]  # fmt: skip
         samples = [s for ds in datasets for s in predict(model, ds, batch_size)]
     except BenchDataError as e:
         raise _fail(str(e)) from None

@@ -123,7 +123,9 @@ def _progress(console: Console, enabled: bool) -> Progress:
 
 
 def _save(out: Path, model: Mapper, opt: torch.optim.Optimizer, state: dict[str, Any]) -> None:
-    save_mapper(out, model, {"experiment": state["experiment"]["name"], "epoch": state["epoch"]})
+    meta = {"experiment": state["experiment"]["name"], "epoch": state["epoch"], "seed": state["seed"],
+            "data": state["experiment"]["data"], "local_predictions": state.get("local_predictions", [])}  # fmt: skip
+    save_mapper(out, model, meta)
     tensors: dict[str, torch.Tensor] = {}
     for i, st in opt.state_dict()["state"].items():
         for k, v in st.items():
