@@ -20,6 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 from statistics import median
+from typing import Any
 
 import torch
 
@@ -82,7 +83,7 @@ def main() -> None:
         tmp = tempfile.TemporaryDirectory()
         data = Path(tmp.name) / "small"
         build_bench(preset("small", 0), data)
-    rows = {}
+    rows: dict[str, dict[str, Any]] = {}
     for name in ("baseline", "priordrive"):
         model, source = model_for(name)
         ds = dataset_for(get(name), data, "test")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -18,7 +20,7 @@ def _import_hd(live: Live, version: str, elements: list[NewElement], source: str
     run_import(live.backend.engine, live.backend.store, source, "hd", version, elements)
 
 
-def _wgs(pose: Pose, pts: list[list[float]]) -> np.ndarray:
+def _wgs(pose: Pose, pts: Sequence[Sequence[float]]) -> np.ndarray:
     a = np.asarray(pts, dtype=float)
     lon, lat = ego_to_wgs84(pose, a[:, 0], a[:, 1])
     return np.stack([lon, lat], axis=1)
@@ -126,7 +128,7 @@ def test_local_prior_order_other_trips_nearest_then_same_trip_latest(live: Live)
             ts = f"2026-12-12T10:00:{dt:02d}Z"
             body = upload_body(upload_id=uid, trip_id=trip, lat=float(lat), lon=float(lon), timestamp=ts)
             assert c.post("/v1/uploads", json=body).status_code == 201
-        params = {"lat": q.lat, "lon": q.lon, "yaw": 0.0, "layers": "local", "trip_id": "me"}
+        params: dict[str, Any] = {"lat": q.lat, "lon": q.lon, "yaw": 0.0, "layers": "local", "trip_id": "me"}
         order = [m["upload_id"] for m in c.get("/v1/priors", params=params).json()["layers"]["local"]]
         assert order == ["o-near", "o-mid", "o-far", "s-new", "s-old"]
         params["max_local"] = 2
@@ -146,7 +148,7 @@ def test_elements_geojson_pages_with_cursor(live: Live) -> None:
     feats, cursor = [], None
     with live.client("ops") as c:
         while True:
-            params = {"bbox": bbox, "limit": 4, **({"cursor": cursor} if cursor else {})}
+            params: dict[str, Any] = {"bbox": bbox, "limit": 4, **({"cursor": cursor} if cursor else {})}
             r = c.get("/v1/elements", params=params)
             assert r.status_code == 200 and r.headers["content-type"] == "application/geo+json"
             page = r.json()

@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -58,7 +59,7 @@ def test_cli_errors_are_clear(tmp_path: Path, args: list[str]) -> None:
 
 def test_import_geojson_idempotent_and_bad_file(tmp_path: Path) -> None:
     db = f"sqlite:///{tmp_path / 'g.db'}"
-    fc = {"type": "FeatureCollection", "features": [
+    fc: dict[str, Any] = {"type": "FeatureCollection", "features": [
         {"type": "Feature", "properties": {"class": "divider", "colour": "white"},
          "geometry": {"type": "LineString", "coordinates": [[9.52, 47.14], [9.5201, 47.14]]}},
         {"type": "Feature", "properties": {"class": "ped_crossing"},
