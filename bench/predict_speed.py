@@ -78,7 +78,7 @@ def main() -> None:
     data = args.data
     if data is None:
         from model.priorbench.build import build as build_bench
-        from model.priorbench.build import preset
+        from model.priorbench.config import preset
 
         tmp = tempfile.TemporaryDirectory()
         data = Path(tmp.name) / "small"

@@ -158,7 +158,8 @@ def small_bench(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The ``small`` PriorBench build (real maps of the data folder), built once per test session."""
     if not DATA_DIR.exists():
         pytest.skip(f"no data folder at {DATA_DIR}")
-    from model.priorbench.build import build, preset
+    from model.priorbench.build import build
+    from model.priorbench.config import preset
 
     out = tmp_path_factory.mktemp("bench") / "small"
     build(preset("small", 0), out)

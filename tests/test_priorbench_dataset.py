@@ -16,7 +16,8 @@ from model.conventions import CLASS_IDS, LAYER_IDS, NUM_POINTS
 from model.data_paths import data_dir
 from model.evaluation.io import load_samples
 from model.geometry.frames import wgs84_to_ecef
-from model.priorbench.build import MANIFEST, BuildConfig, WorldSpec, build
+from model.priorbench.build import build
+from model.priorbench.config import MANIFEST, BuildConfig, WorldSpec
 from model.priorbench.loader import BenchReader, clip_and_resample, pack_priors
 from model.priorbench.retrieval import to_query_frame_wgs84
 from model.priorbench.shards import SWEEP_XYZ_SCALE_M, decode_sweep, encode_sweep

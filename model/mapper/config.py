@@ -11,6 +11,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from model.config_io import DictConfig
 from model.conventions import DEFAULT_WINDOW, HD_CLASSES, LAYERS, NUM_POINTS
 from model.uve.config import HPQUERY_MODES, UVEConfig
 
@@ -18,7 +19,7 @@ PRIOR_ENCODERS: tuple[str, ...] = ("uve", "mlp")  # mlp = the "without UVE" abla
 
 
 @dataclass(frozen=True)
-class MapperConfig:
+class MapperConfig(DictConfig):
     name: str = "baseline"
     # Window (half-ranges, metres) and the pillar grid over it. Grid rows run along x (forward), columns along y.
     range_x: float = DEFAULT_WINDOW.range_x
@@ -87,9 +88,6 @@ class MapperConfig:
     @property
     def uses_priors(self) -> bool:
         return bool(self.priors)
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> MapperConfig:

@@ -6,19 +6,19 @@ one shorter schedule so that every row of an ablation table is trained the same 
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from model.config_io import DictConfig
 from model.conventions import LOCAL_MAX_MAPS, LOCAL_SEARCH_RADIUS_M
 from model.mapper.config import MapperConfig
-from model.priorbench.build import HDEX_OUTDATED, HDEX_PAPER
+from model.priorbench.config import HDEX_OUTDATED, HDEX_PAPER
 
 PRETRAINED_UVE = "weights/uve"  # shipped pre-trained UVE (model card beside it)
 
 
 @dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(DictConfig):
     epochs: int = 4  # ~3,500 steps of 8 frames: the baseline's full run fits 45 minutes on 2 cores
     batch_size: int = 8
     lr: float = 6e-4  # MapTRv2's AdamW settings
@@ -30,23 +30,13 @@ class TrainConfig:
     val_frames: int = 300  # the first frames of the val split, in order (a fixed subset)
     max_frames: int | None = None  # cap on training frames per epoch (None = all)
 
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
 
 
 @dataclass(frozen=True)
-class DataConfig:
+class DataConfig(DictConfig):
     hd_mode: str = HDEX_PAPER
     max_local_maps: int = LOCAL_MAX_MAPS
     search_radius_m: float = LOCAL_SEARCH_RADIUS_M  # recorded; the dataset's retrieval keys were built with it
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
 
 
 @dataclass(frozen=True)

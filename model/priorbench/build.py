@@ -25,13 +25,23 @@ import numpy as np
 from model.conventions import CLASS_IDS, DEFAULT_WINDOW, HD_CLASSES, LOCAL_MAX_MAPS, NUM_POINTS
 from model.data_paths import data_dir
 from model.priorbench.common import Vectors, frame_sd, rng_for
-from model.priorbench.hdex import HdExConfig, hdex_world
+from model.priorbench.config import (
+    FORMAT,
+    FORMAT_VERSION,
+    HDEX_OUTDATED,
+    HDEX_PAPER,
+    MANIFEST,
+    BenchBuildError,
+    BuildConfig,
+    WorldSpec,
+)
+from model.priorbench.hdex import hdex_world
 from model.priorbench.lidar import simulate_sweep
-from model.priorbench.lidar_config import WEATHER_MODES, LidarConfig
-from model.priorbench.occluders import OccluderConfig, Occluders, OccluderTracks, load_av2_tracks, sample_occluders
+from model.priorbench.lidar_config import WEATHER_MODES
+from model.priorbench.occluders import Occluders, OccluderTracks, load_av2_tracks, sample_occluders
 from model.priorbench.predictor import FrameInput, Predictor
-from model.priorbench.retrieval import RetrievalConfig, retrieval_keys_wgs84
-from model.priorbench.sd import SdConfig, sd_prior
+from model.priorbench.retrieval import retrieval_keys_wgs84
+from model.priorbench.sd import sd_prior
 from model.priorbench.shards import (
     COMPRESS_LEVEL,
     SWEEP_INTENSITY_LEVELS,
@@ -40,129 +50,12 @@ from model.priorbench.shards import (
     frame_key,
     write_npz,
 )
-from model.priorbench.splits import SPLITS, TEST, SplitConfig, WorldSplit, assign_splits
-from model.priorbench.standin import StandInConfig, StandInPredictor
-from model.priorbench.trips import REPLAYED, Trip, TripConfig, make_trips
+from model.priorbench.splits import SPLITS, TEST, assign_splits
+from model.priorbench.standin import StandInPredictor
+from model.priorbench.trips import REPLAYED, Trip, make_trips
 from model.worlds.gt import frame_gt
-from model.worlds.loader import detect_format, load_world
+from model.worlds.loader import load_world
 from model.worlds.world import MapWorld
-
-FORMAT = "priordrive-bench"
-FORMAT_VERSION = 1
-MANIFEST = "manifest.json"
-SOURCE_KINDS = ("av2", "lanelet2", "osm")
-SIZES = ("small", "full")
-HDEX_PAPER, HDEX_OUTDATED = "paper", "outdated"
-SECONDS_PER_DAY = 86_400.0
-
-
-class BenchBuildError(ValueError):
-    """Bad build input (a source, a size, a split name); the message names the option."""
-
-
-@dataclass(frozen=True)
-class WorldSpec:
-    """One map source: ``path`` (absolute, or relative to the data folder), its ``kind``, how it is split, and
-    how many routes / trips it gets."""
-
-    path: str
-    kind: str
-    split: WorldSplit
-    num_routes: int = 4
-    trips_per_route: int = 3
-    route_length_m: float = 400.0
-
-
-@dataclass(frozen=True)
-class BuildConfig:
-    size: str
-    seed: int
-    worlds: tuple[WorldSpec, ...]
-    split: SplitConfig = field(default_factory=SplitConfig)
-    trips: TripConfig = field(default_factory=TripConfig)
-    sd: SdConfig = field(default_factory=SdConfig)
-    hdex_paper: HdExConfig = field(default_factory=lambda: HdExConfig(mode=HDEX_PAPER))
-    hdex_outdated: HdExConfig = field(default_factory=lambda: HdExConfig(mode=HDEX_OUTDATED))
-    standin: StandInConfig = field(default_factory=StandInConfig)
-    lidar: LidarConfig = field(default_factory=LidarConfig)
-    weather_p: tuple[float, float, float] = (0.8, 0.12, 0.08)  # clear, rain, fog per trip
-    occluders: OccluderConfig = field(default_factory=OccluderConfig)
-    occluder_anchor_m: float = 40.0  # sampled occluders are redrawn every this far along a trip
-    retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
-    shard_frames: int = 256
-
-    def seeded(self) -> BuildConfig:
-        """Every component's seed set to the build seed (each draws under its own names, so one is enough)."""
-        s = self.seed
-        return replace(
-            self,
-            split=replace(self.split, seed=s),
-            trips=replace(self.trips, seed=s),
-            sd=replace(self.sd, seed=s),
-            hdex_paper=replace(self.hdex_paper, seed=s),
-            hdex_outdated=replace(self.hdex_outdated, seed=s),
-            standin=replace(self.standin, seed=s),
-        )
-
-
-_AV2 = ("3bffdcff-c3a7-38b6-a0f2-64196d130958", "7fab2350-7eaf-3b7e-a39d-6937a4c1bede",
-        "adcf7d18-0510-35b0-a2fa-b4cea13a6d76")  # fmt: skip
-# Karlsruhe's car lanes form three clusters along the world x axis (about -1600..-1300, -900..-600 and
-# +1600..+1700 m): tiles east of this x (the two eastern clusters, ~60 % of the lane length) are test.
-_KARLSRUHE_TEST_FROM_X = -1100.0
-
-
-def preset(size: str, seed: int = 0) -> BuildConfig:
-    """The two standard builds. ``full``: all seven maps of the data folder; ``small``: three of them, few
-    short trips (for tests)."""
-    trainval, test = WorldSplit("trainval"), WorldSplit("test")
-    karlsruhe = WorldSplit("partial", test_from_x=_KARLSRUHE_TEST_FROM_X)
-    if size == "small":
-        worlds: tuple[WorldSpec, ...] = (
-            WorldSpec("osm/finland-test.osm.pbf", "osm", trainval, 3, 2, 150.0),
-            WorldSpec("lanelet2/mapping_example.osm", "lanelet2", karlsruhe, 4, 2, 150.0),
-            WorldSpec(f"av2/{_AV2[2]}", "av2", test, 1, 2, 100.0),
-        )
-        cfg = BuildConfig(size, seed, worlds, split=SplitConfig(tile_m=300.0), trips=TripConfig(replay_rate_hz=2.0))
-    elif size == "full":
-        worlds = (
-            # Route counts sized so that the build stays under 2 GB (~160 kB a frame, the sweep most of it).
-            WorldSpec("osm/liechtenstein.osm.pbf", "osm", trainval, 12, 3, 400.0),
-            WorldSpec("osm/helsinki.osm.pbf", "osm", trainval, 8, 3, 400.0),
-            WorldSpec("osm/finland-test.osm.pbf", "osm", trainval, 6, 3, 400.0),
-            WorldSpec("lanelet2/mapping_example.osm", "lanelet2", karlsruhe, 12, 3, 400.0),
-            *(WorldSpec(f"av2/{log}", "av2", test, 3, 3, 300.0) for log in _AV2),
-        )
-        cfg = BuildConfig(size, seed, worlds)
-    else:
-        raise BenchBuildError(f"--size: expected one of {', '.join(SIZES)}, got {size!r}")
-    return cfg.seeded()
-
-
-def parse_source(text: str, split: str) -> WorldSpec:
-    """``KIND:PATH`` of ``--source`` -> a WorldSpec whose frames all go to ``split``."""
-    kind, sep, path = text.partition(":")
-    if not sep or kind not in SOURCE_KINDS or not path:
-        raise BenchBuildError(f"--source: expected KIND:PATH with KIND one of {', '.join(SOURCE_KINDS)}, got {text!r}")
-    p = Path(path)
-    if not p.exists():
-        raise BenchBuildError(f"--source {text}: no such file or folder: {p}")
-    try:
-        found = detect_format(p)
-    except ValueError as exc:
-        raise BenchBuildError(f"--source {text}: {exc}") from None
-    if found != kind:
-        raise BenchBuildError(f"--source {text}: {p} is a {found} map, not {kind}")
-    return WorldSpec(str(p.resolve()), kind, WorldSplit("fixed", fixed=split))
-
-
-def sources_config(sources: list[str], split: str, seed: int = 0) -> BuildConfig:
-    if not sources:
-        raise BenchBuildError("--source: give at least one KIND:PATH")
-    specs = tuple(parse_source(s, split) for s in sources)
-    if not split or not all(c.isalnum() or c in "-_" for c in split):
-        raise BenchBuildError(f"--split: a name of letters, digits, '-' and '_' is required, got {split!r}")
-    return BuildConfig("custom", seed, specs).seeded()
 
 
 # ------------------------------------------------------------------------------------------------ worlds

@@ -37,7 +37,8 @@ def build_command(
     """Build a dataset: the standard --size preset, or every frame of the --source maps in one --split."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from model.priorbench.build import BenchBuildError, build, preset, sources_config
+    from model.priorbench.build import build
+    from model.priorbench.config import BenchBuildError, preset, sources_config
     from model.worlds.errors import WorldSourceError
 
     try:

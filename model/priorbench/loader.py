@@ -11,6 +11,7 @@ the window and resampled. The packing is independent of the UVE encoder's own (i
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from collections.abc import Sequence
@@ -39,7 +40,7 @@ from model.conventions import (
 from model.geometry.clip import clip_elements
 from model.geometry.frames import Pose
 from model.geometry.resample import resample_polylines
-from model.priorbench.build import FORMAT, HDEX_OUTDATED, HDEX_PAPER, MANIFEST, SECONDS_PER_DAY
+from model.priorbench.config import FORMAT, HDEX_OUTDATED, HDEX_PAPER, MANIFEST, SECONDS_PER_DAY
 from model.priorbench.retrieval import to_query_frame_wgs84
 from model.priorbench.shards import decode_sweep, frame_key
 
@@ -220,19 +221,32 @@ def save_predictions(path: Path | str, maps: dict[int, Predicted], producer: str
 
 
 def load_predictions(paths: Sequence[Path | str]) -> dict[int, Predicted]:
+    """Frame id -> predicted map of one or more prediction files. Read once per process and file version:
+    training re-opens the val split at every validation, and a full-dataset file is tens of MB."""
     out: dict[int, Predicted] = {}
     for path in paths:
         try:
-            z = np.load(path, allow_pickle=False)
-            if str(z["format"]) != PREDICTIONS_FORMAT:
-                raise BenchDataError(f"{path}: not a PriorBench prediction file")
-            bounds = np.concatenate([[0], np.cumsum(z["count"])])
-            pts, lab, sc = z["points"], z["labels"], z["scores"]
-        except (OSError, KeyError, ValueError) as exc:
+            st = os.stat(path)
+        except OSError as exc:
             raise BenchDataError(f"{path}: unreadable prediction file ({exc})") from None
-        for k, fid in enumerate(z["frame_id"]):
-            a, b = bounds[k], bounds[k + 1]
-            out[int(fid)] = (pts[a:b], lab[a:b].astype(np.int64), sc[a:b])
+        out.update(_read_predictions(str(path), st.st_mtime_ns, st.st_size))
+    return out
+
+
+@functools.lru_cache(maxsize=4)
+def _read_predictions(path: str, mtime_ns: int, size: int) -> dict[int, Predicted]:
+    try:
+        z = np.load(path, allow_pickle=False)
+        if str(z["format"]) != PREDICTIONS_FORMAT:
+            raise BenchDataError(f"{path}: not a PriorBench prediction file")
+        bounds = np.concatenate([[0], np.cumsum(z["count"])])
+        pts, lab, sc = z["points"], z["labels"], z["scores"]
+    except (OSError, KeyError, ValueError) as exc:
+        raise BenchDataError(f"{path}: unreadable prediction file ({exc})") from None
+    out: dict[int, Predicted] = {}
+    for k, fid in enumerate(z["frame_id"]):
+        a, b = bounds[k], bounds[k + 1]
+        out[int(fid)] = (pts[a:b], lab[a:b].astype(np.int64), sc[a:b])
     return out
 
 

@@ -19,7 +19,7 @@ from torch.utils.data import Dataset
 
 from model.conventions import DEFAULT_WINDOW, LAYERS, NUM_POINTS, PED_CROSSING, Window
 from model.conventions import LABEL_IDS as _LABEL_IDS
-from model.priorbench.build import HDEX_PAPER
+from model.priorbench.config import HDEX_PAPER
 from model.priorbench.loader import HD_MODES, BenchDataError, BenchReader, pack_priors
 from model.worlds.gt import PAD_VALUE, num_orders, target_orders
 

@@ -5,10 +5,10 @@ Every default of the UVE wing lives here (or in ``model.conventions``); modules 
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Literal
 
+from model.config_io import DictConfig
 from model.conventions import ALL_CLASSES, DEFAULT_WINDOW, LAYER_HD, LAYER_LOCAL, LAYER_SD, LOCAL_MAX_MAPS, NUM_POINTS
 
 # Source-layer ids of the source embedding: sd, hd, then one id per retrieved local map (nearest first).
@@ -28,7 +28,7 @@ def source_id(layer: str, local_index: int = 0) -> int:
 
 
 @dataclass(frozen=True)
-class UVEConfig:
+class UVEConfig(DictConfig):
     """Encoder hyper-parameters. Defaults are the paper's best (M = 2 intra, N = 2 inter, D = 64)."""
 
     dim: int = 64  # D
@@ -63,13 +63,6 @@ class UVEConfig:
         if self.dim % 2:
             raise ValueError("dim must be even (2-D position embedding is split in two halves)")
 
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> UVEConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
 
 
 CorruptionMode = Literal["noise", "mask", "noise+mask"]
@@ -77,7 +70,7 @@ CORRUPTION_MODES: tuple[str, ...] = ("noise", "mask", "noise+mask")
 
 
 @dataclass(frozen=True)
-class PretrainConfig:
+class PretrainConfig(DictConfig):
     """Position-modelling pre-training (the paper's best: noise 1 m, 10 % segments, 5 % points, + mask)."""
 
     mode: str = "noise+mask"
@@ -105,13 +98,6 @@ class PretrainConfig:
         if self.mode not in CORRUPTION_MODES:
             raise ValueError(f"mode must be one of {CORRUPTION_MODES}, got {self.mode!r}")
 
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> PretrainConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
 
 
 HPQueryMode = Literal["add", "replace", "concat"]
