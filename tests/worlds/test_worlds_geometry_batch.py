@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import shapely
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from model.conventions import DEFAULT_WINDOW
@@ -31,6 +31,9 @@ def test_resample_polylines_matches_resample_polyline(lines, close):
 
 @settings(max_examples=200, deadline=None)
 @given(st.lists(st.tuples(polyline, st.booleans()), min_size=0, max_size=6))
+@example([([(0.0, 0.0), (0.0, 1.0), (0.0, 0.0)], False)])  # runs back over itself, inside
+@example([([(0.0, 0.0), (0.0, 0.0), (30.0, 0.0)], False)])  # a repeated point, touching the edge
+@example([([(0.0, 0.0), (30.0, 0.0), (0.0, 0.0)], False)])  # runs back over itself from the edge
 def test_clip_elements_matches_per_element_intersection(elems):
     def valid_ring(p: list) -> bool:  # degenerate or self-crossing rings are the caller's to avoid
         return len(p) >= 3 and shapely.Polygon(p).is_valid and shapely.Polygon(p).area > 0
@@ -46,11 +49,13 @@ def test_clip_elements_matches_per_element_intersection(elems):
         elif len(p) >= 2:
             line = shapely.LineString(p)
             got = sum(shapely.LineString(q).length for q in parts)
-            if shapely.contains(box, line):  # wholly inside: one piece, doubled-back segments included
-                assert len(parts) == 1 and np.isclose(got, line.length)
-            elif line.is_simple:  # shapely's overlay dissolves a line that runs back over itself
-                assert np.isclose(got, shapely.intersection(line, box).length)
-            else:
-                assert got <= line.length + 1e-9
+            inside = shapely.intersection(line, box).length
+            if line.is_simple:
+                assert np.isclose(got, inside)
+            else:  # a line that runs back over itself: shapely's overlay dissolves the doubled part, and the
+                # clip uses that overlay unless the line lies strictly inside, where it is kept as given
+                assert inside - 1e-9 <= got <= line.length + 1e-9
+                if shapely.contains_properly(box, line):
+                    assert len(parts) == 1 and np.isclose(got, line.length)
         else:
             assert parts == []
