@@ -156,3 +156,46 @@ def _hd(class_id: int) -> str:
     from model.conventions import HD_CLASSES
 
     return HD_CLASSES[class_id]
+
+
+@app.command("subsets")
+def subsets_command(
+    root: Path = typer.Argument(..., help="A built dataset folder."),
+    pred: Path = typer.Option(..., "--pred", help="Predictions of the split's frames (priordrive predict --out)."),
+    split: str = typer.Option("test", "--split", help="Split the predictions cover."),
+    out: Path | None = typer.Option(None, "--out", help="Also write the results as JSON here."),
+) -> None:
+    """Score predictions on the split's subsets: all, heavy occlusion, rain, fog, far range (|x| >= 20 m).
+
+    A table on stderr; the last line on stdout is one JSON object with every subset's frames, mAP and APs."""
+    from rich.table import Table
+
+    from model.conventions import HD_CLASSES
+    from model.evaluation.io import load_samples, write_json
+    from model.evaluation.samples import EvalInputError
+    from model.priorbench.loader import BenchDataError, BenchReader
+    from model.priorbench.subsets import evaluate_subsets
+
+    try:
+        reader = BenchReader(root)
+        reader.frame_ids(split)
+        results = evaluate_subsets(reader, split, load_samples(pred, is_pred=True))
+    except (BenchDataError, EvalInputError) as exc:
+        raise _fail(str(exc)) from None
+    table = Table("subset", "frames", "mAP", *HD_CLASSES, title=f"{pred} on {split}")
+    doc: dict[str, dict[str, object]] = {}
+    for name, (frames, res) in results.items():
+        if res is None:
+            table.add_row(name, "0", "-", *["-"] * len(HD_CLASSES))
+            doc[name] = {"frames": 0}
+            continue
+        aps = {k: round(100 * v, 2) for k, v in res.ap.items()}
+        table.add_row(name, str(frames), f"{100 * res.map:.2f}", *[f"{aps[c]:.2f}" for c in HD_CLASSES])
+        doc[name] = {"frames": frames, "mAP": round(100 * res.map, 2), "AP": aps}
+    _err.print(table)
+    if out is not None:
+        try:
+            write_json(out, doc)
+        except OSError as exc:
+            raise _fail(f"--out: cannot write {out} ({exc})") from None
+    print(json.dumps(doc))
