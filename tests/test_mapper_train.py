@@ -16,7 +16,7 @@ from model.mapper.checkpoint import load_mapper
 from model.mapper.config import MapperConfig
 from model.mapper.data import priors_of, sweeps_of, targets_of
 from model.mapper.experiments import Experiment, TrainConfig
-from model.mapper.train import dataset_for, train
+from model.mapper.train import dataset_for, epoch_order, train
 from model.priorbench.torch_data import collate
 from model.uve.config import UVEConfig
 from service.cli import app
@@ -128,3 +128,19 @@ def test_predict_rejects_foreign_priors(small_bench: Path, tmp_path: Path) -> No
     assert r.exit_code == 2 and "not among this model's prior layers" in r.output
     r = runner.invoke(app, [*base, "--split", "nosuch"])
     assert r.exit_code == 2 and "nosuch" in r.output
+
+
+def test_world_balanced_epoch_order(small_bench: Path) -> None:
+    ds = dataset_for(tiny(), small_bench, "train")
+    trips = ds.reader.manifest["trips"]
+    world = [trips[ds.reader.meta(int(f))[2]]["world"] for f in ds.ids]
+    counts = {w: world.count(w) for w in set(world)}
+    assert len(counts) >= 2 and max(counts.values()) > 1.5 * min(counts.values())  # unbalanced to start with
+    n = 4000
+    order = epoch_order(ds, n, torch.Generator().manual_seed(3), balance=True)
+    assert order == epoch_order(ds, n, torch.Generator().manual_seed(3), balance=True)
+    drawn = [world[i] for i in order]
+    for w in counts:  # every world about equally often, whatever its frame count
+        assert abs(drawn.count(w) / n - 1 / len(counts)) < 0.05
+    plain = epoch_order(ds, len(ds), torch.Generator().manual_seed(3), balance=False)
+    assert sorted(plain) == list(range(len(ds)))  # a permutation without balancing

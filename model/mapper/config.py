@@ -35,7 +35,8 @@ class MapperConfig(DictConfig):
     heads: int = 4
     decoder_layers: int = 3
     ffn_dim: int = 128
-    dropout: float = 0.1
+    # No dropout: these small models underfit their CPU schedule, and Bernoulli masks cost ~16 % of a step here.
+    dropout: float = 0.0
     num_queries: int = 60  # learnable instance queries (PriorBench frames hold up to ~55 GT elements)
     num_points: int = NUM_POINTS
     sample_points: int = 4  # deformable attention: sampling points per head and query point
@@ -45,7 +46,7 @@ class MapperConfig(DictConfig):
     priors: tuple[str, ...] = ()
     hpquery: str = "concat"
     prior_encoder: str = "uve"
-    uve: UVEConfig = field(default_factory=UVEConfig)
+    uve: UVEConfig = field(default_factory=lambda: UVEConfig(dropout=0.0))  # as ``dropout`` above
     uve_weights: str | None = None  # pre-trained UVE checkpoint folder; None = random init
     # Prior vectors per frame fed to the UVE, in the order HD-EX, SD, local maps nearest first; the official
     # code's 2048-token limit is 97 vectors of 21 tokens. Concat appends this many queries at most.

@@ -29,6 +29,9 @@ class TrainConfig(DictConfig):
     val_every: int = 2  # epochs
     val_frames: int = 300  # the first frames of the val split, in order (a fixed subset)
     max_frames: int | None = None  # cap on training frames per epoch (None = all)
+    # Draw each epoch's frames with weight 1 / (train frames of their world), with replacement, so that every
+    # training map counts the same: Liechtenstein's sparse synthesized roads are otherwise over half the split.
+    balance_worlds: bool = True
 
 
 

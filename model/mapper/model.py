@@ -14,6 +14,7 @@ Normalised coordinates: u = (x + range_x) / (2 range_x) along the grid rows, v =
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -265,7 +266,8 @@ def build(cfg: MapperConfig | None = None) -> Mapper:
         if not path.is_absolute() and not path.exists():  # shipped weights are named relative to the repository
             path = REPO / path
         encoder = load_encoder(path)
-        if encoder.cfg != cfg.uve:
+        # Dropout is a training choice of each stage, not part of the pre-trained weights' architecture.
+        if dataclasses.replace(encoder.cfg, dropout=cfg.uve.dropout, attn_dropout=cfg.uve.attn_dropout) != cfg.uve:
             raise ValueError(f"pre-trained UVE in {cfg.uve_weights} has another configuration than the mapper's")
         assert isinstance(model.prior_encoder, UVE)
         model.prior_encoder.load_state_dict(encoder.state_dict())

@@ -54,6 +54,18 @@ def dataset_for(
                              max_local_maps=exp.data.max_local_maps, local_predictions=local_predictions)  # fmt: skip
 
 
+def epoch_order(ds: PriorBenchDataset, n_frames: int, generator: torch.Generator, balance: bool) -> list[int]:
+    """The dataset indices of one epoch: a permutation's first ``n_frames``, or with ``balance`` a draw with
+    replacement weighted 1 / (frames of the frame's world)."""
+    if not balance:
+        return torch.randperm(len(ds), generator=generator)[:n_frames].tolist()
+    trips = ds.reader.manifest["trips"]
+    worlds = np.array([trips[ds.reader.meta(int(fid))[2]]["world"] for fid in ds.ids])
+    _, inverse, counts = np.unique(worlds, return_inverse=True, return_counts=True)
+    weights = torch.as_tensor(1.0 / counts[inverse], dtype=torch.float64)
+    return torch.multinomial(weights, n_frames, replacement=True, generator=generator).tolist()
+
+
 def _loader(ds: Any, batch_size: int, shuffle_seed: int | None) -> DataLoader[Any]:
     g = None
     if shuffle_seed is not None:
@@ -210,8 +222,8 @@ def train(
         for epoch in range(state["epoch"], last):
             torch.manual_seed(seed * 1000 + epoch)  # dropout of this epoch
             model.train()
-            order = torch.randperm(len(train_ds), generator=torch.Generator().manual_seed(seed * 1000 + epoch))
-            loader = _loader(Subset(train_ds, order[:n_frames].tolist()), tc.batch_size, None)
+            order = epoch_order(train_ds, n_frames, torch.Generator().manual_seed(seed * 1000 + epoch), tc.balance_worlds)
+            loader = _loader(Subset(train_ds, order), tc.batch_size, None)
             t0, seen = time.perf_counter(), 0
             sums: dict[str, float] = {}
             for batch in _batches(loader, None):
