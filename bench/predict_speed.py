@@ -55,9 +55,10 @@ def time_frame(model: Mapper, batch: dict) -> dict[str, float]:  # type: ignore[
     t1 = time.perf_counter()
     bev = model.bev(pil)
     t2 = time.perf_counter()
-    prior = model.encode_priors(priors_of(batch, model.cfg)) if model.cfg.uses_priors else None
+    pb = priors_of(batch, model.cfg) if model.cfg.uses_priors else None
+    prior = model.encode_priors(pb)
     t3 = time.perf_counter()
-    out = model.decode(bev, prior)
+    out = model.decode(bev, prior, None if pb is None else pb.xy)
     t4 = time.perf_counter()
     postprocess(out, model.cfg)
     t5 = time.perf_counter()

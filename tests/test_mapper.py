@@ -203,3 +203,25 @@ def test_config_rejects_bad_values() -> None:
         with pytest.raises(ValueError):
             tiny(**kw)
     assert MapperConfig.from_dict(tiny(priors=("sd",)).to_dict()) == tiny(priors=("sd",))
+
+
+@pytest.mark.parametrize("mode", ["concat", "add", "replace"])
+def test_prior_rows_start_at_their_priors(mode: str) -> None:
+    torch.manual_seed(0)
+    cfg = tiny(priors=("sd", "hd", "local"), hpquery=mode, num_points=TINY_UVE.num_points)
+    model = build(cfg).eval()
+    priors = priors_for(cfg, 2, [4, 0])
+    sweeps = [sweep(cfg, 500, 0), sweep(cfg, 300, 1)]
+    out = model(sweeps, priors)  # type: ignore[arg-type]
+    # Refinement heads start at the identity, so layer 0's points are the reference points.
+    first = 0 if mode != "concat" else cfg.num_queries
+    metres = to_metres(out.points[0][0, first : first + 4], cfg)  # (4, P, 2)
+    expect = (priors.xy[0, :4] * torch.tensor([TINY_UVE.range_x, TINY_UVE.range_y]))  # type: ignore[attr-defined]
+    lim = torch.tensor([cfg.range_x, cfg.range_y])
+    assert torch.allclose(metres, expect.clamp(-lim, lim), atol=1e-3)
+    # the rows without a prior (the second sample has none) keep the learned head's reference points
+    assert not torch.allclose(out.points[0][1, first : first + 1], out.points[0][0, first : first + 1])
+    off = build(cfg.__class__(**{**cfg.to_dict(), "uve": cfg.uve, "prior_reference": False}))
+    off.load_state_dict(model.state_dict())
+    metres_off = to_metres(off.eval()(sweeps, priors).points[0][0, first : first + 4], cfg)  # type: ignore[arg-type]
+    assert not torch.allclose(metres_off, expect.clamp(-lim, lim), atol=1e-1)

@@ -197,13 +197,28 @@ class Mapper(nn.Module):
         out: UVEOutput = self.prior_encoder(priors)
         return out
 
-    def queries(self, prior: UVEOutput | None, b: int) -> tuple[Tensor, Tensor]:
-        """(B, Q, P, 2C) hierarchical queries and (B, Q) validity."""
+    def queries(self, prior: UVEOutput | None, b: int) -> tuple[Tensor, Tensor, Tensor | None]:
+        """(B, Q, P, 2C) hierarchical queries, (B, Q) validity and (B, Q) prior index per row (-1: none)."""
         if self.hpquery is None or prior is None:
             q = (self.q_ins[:, None, :] + self.q_pt[None, :, :]).expand(b, -1, -1, -1)
-            return q, torch.ones(b, q.shape[1], dtype=torch.bool, device=q.device)
+            return q, torch.ones(b, q.shape[1], dtype=torch.bool, device=q.device), None
         out = self.hpquery(self.q_ins, self.q_pt, prior)
-        return out.queries, out.query_mask
+        return out.queries, out.query_mask, out.prior_index
+
+    def prior_references(self, ref: Tensor, prior_xy: Tensor, prior_index: Tensor) -> Tensor:
+        """``ref`` (B, Q, P, 2) with every prior-carrying row replaced by its prior's points in [0, 1];
+        ``prior_xy`` (B, V, P_uve, 2) is the PriorBatch's window-normalised input, ``prior_index`` (B, Q)."""
+        cfg, u = self.cfg, self.cfg.uve
+        b, v, p_in, _ = prior_xy.shape
+        pts = prior_xy * prior_xy.new_tensor([u.range_x, u.range_y])  # metres
+        if p_in != cfg.num_points and v > 0:
+            flat = pts.reshape(b * v, p_in, 2).transpose(1, 2)
+            pts = F.interpolate(flat, size=cfg.num_points, mode="linear", align_corners=True).transpose(1, 2)
+            pts = pts.reshape(b, v, cfg.num_points, 2)
+        unit = to_unit(pts, cfg).clamp(0.0, 1.0)  # (B, V, P, 2)
+        idx = prior_index.clamp_min(0)[..., None, None].expand(-1, -1, cfg.num_points, 2)  # (B, Q, P, 2)
+        carried = unit.gather(1, idx) if v > 0 else torch.zeros_like(ref)
+        return torch.where((prior_index >= 0)[..., None, None], carried, ref)
 
     def forward(
         self, sweeps: list[Tensor] | None = None, priors: PriorBatch | None = None, bev: Tensor | None = None
@@ -213,13 +228,17 @@ class Mapper(nn.Module):
             if sweeps is None:
                 raise ValueError("give sweeps or bev features")
             bev = self.bev(pillarize(sweeps, self.cfg).to(self.q_ins.device))  # (B, C, h, w)
-        return self.decode(bev, self.encode_priors(priors))
+        return self.decode(bev, self.encode_priors(priors), None if priors is None else priors.xy)
 
-    def decode(self, bev: Tensor, prior: UVEOutput | None) -> MapperOutput:
+    def decode(self, bev: Tensor, prior: UVEOutput | None, prior_xy: Tensor | None = None) -> MapperOutput:
+        """``prior_xy``: the PriorBatch's ``xy`` (B, V, P, 2), where prior rows' reference points start
+        (``cfg.prior_reference``); without it every row uses the linear reference head."""
         cfg = self.cfg
-        q, qmask = self.queries(prior, bev.shape[0])  # (B, Q, P, 2C), (B, Q)
+        q, qmask, prior_index = self.queries(prior, bev.shape[0])  # (B, Q, P, 2C), (B, Q), (B, Q)
         pos, x = q[..., : cfg.dim], q[..., cfg.dim :]  # (B, Q, P, C) each
         ref = self.ref_point(pos).sigmoid()  # (B, Q, P, 2)
+        if cfg.prior_reference and prior_xy is not None and prior_index is not None:
+            ref = self.prior_references(ref, prior_xy, prior_index)
         key_pad = None if bool(qmask.all()) else ~qmask
         logits, points = [], []
         for layer, cls_head, reg_head in zip(self.layers, self.cls_heads, self.reg_heads, strict=True):
