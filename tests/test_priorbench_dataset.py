@@ -18,7 +18,7 @@ from model.evaluation.io import load_samples
 from model.geometry.frames import wgs84_to_ecef
 from model.priorbench.build import build
 from model.priorbench.config import MANIFEST, BuildConfig, WorldSpec
-from model.priorbench.loader import BenchReader, clip_and_resample, pack_priors
+from model.priorbench.loader import BenchDataError, BenchReader, clip_and_resample, pack_priors
 from model.priorbench.retrieval import to_query_frame_wgs84
 from model.priorbench.shards import SWEEP_XYZ_SCALE_M, decode_sweep, encode_sweep
 from model.priorbench.splits import WorldSplit
@@ -223,3 +223,27 @@ def test_sweep_quantisation() -> None:
     back = decode_sweep(*encode_sweep(p))
     assert np.abs(back[:, :3] - p[:, :3]).max() <= SWEEP_XYZ_SCALE_M / 2 + 1e-5
     assert np.abs(back[:, 3] - p[:, 3]).max() <= 0.5 / 255 + 1e-6
+
+
+def test_retrieval_with_another_radius(small_bench: Path) -> None:
+    stored = BenchReader(small_bench)
+    ids = [int(f) for s in stored.splits for f in stored.frame_ids(s)]
+    again = stored._retrieve(5.0)  # the build's radius, recomputed from the frames' poses and times
+    assert all(np.array_equal(again[f], stored.frame(f).local_keys) for f in ids)
+    wide = BenchReader(small_bench, search_radius_m=15.0)
+    more = 0
+    for f in ids:
+        a, b = stored.frame(f), wide.frame(f)
+        assert len(b.local_keys) >= len(a.local_keys)
+        more += len(b.local_keys) > len(a.local_keys)
+        for k in b.local_keys:
+            d = np.linalg.norm(wgs84_to_ecef(b.pose.lon, b.pose.lat) - wgs84_to_ecef(*_lonlat(wide, int(k))))
+            assert d <= 15.0 + 0.01
+    assert more > 0
+    with pytest.raises(BenchDataError, match="search_radius_m"):
+        BenchReader(small_bench, search_radius_m=500.0)
+
+
+def _lonlat(reader: BenchReader, fid: int) -> tuple[float, float]:
+    pose = reader.meta(fid)[0]
+    return pose.lon, pose.lat

@@ -103,7 +103,8 @@ def predict_command(
         splits = reader.splits if split == "all" else [split]
         dcfg = meta.get("data", {})  # the experiment's HD-EX mode and local-map count
         datasets = [PriorBenchDataset(data, s, layers=layers, hd_mode=dcfg.get("hd_mode", "paper"),
-                                      max_local_maps=dcfg.get("max_local_maps"), local_predictions=local_priors)
+                                      max_local_maps=dcfg.get("max_local_maps"), local_predictions=local_priors,
+                                      search_radius_m=dcfg.get("search_radius_m"))
                     for s in splits]  # fmt: skip
         samples = [s for ds in datasets for s in predict(model, ds, batch_size)]
     except BenchDataError as e:

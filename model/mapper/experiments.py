@@ -39,7 +39,7 @@ class TrainConfig(DictConfig):
 class DataConfig(DictConfig):
     hd_mode: str = HDEX_PAPER
     max_local_maps: int = LOCAL_MAX_MAPS
-    search_radius_m: float = LOCAL_SEARCH_RADIUS_M  # recorded; the dataset's retrieval keys were built with it
+    search_radius_m: float = LOCAL_SEARCH_RADIUS_M  # another radius than the build's retrieves the maps again
 
 
 @dataclass(frozen=True)
@@ -80,6 +80,8 @@ def _registry() -> dict[str, Experiment]:
         _exp("add-short", SHORT, **{**pd, "hpquery": "add"}),
         _exp("local1-short", SHORT, DataConfig(max_local_maps=1), **pd),
         _exp("local2-short", SHORT, DataConfig(max_local_maps=2), **pd),
+        _exp("radius10-short", SHORT, DataConfig(search_radius_m=10.0), **pd),
+        _exp("radius15-short", SHORT, DataConfig(search_radius_m=15.0), **pd),
         _exp("outdated-short", SHORT, DataConfig(hd_mode=HDEX_OUTDATED), **pd),
     ]
     return {e.name: e for e in exps}

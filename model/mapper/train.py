@@ -51,7 +51,8 @@ def dataset_for(
 ) -> PriorBenchDataset:
     layers = [layer for layer in PRIOR_ORDER if layer in exp.model.priors]
     return PriorBenchDataset(data, split, layers=layers, hd_mode=exp.data.hd_mode,
-                             max_local_maps=exp.data.max_local_maps, local_predictions=local_predictions)  # fmt: skip
+                             max_local_maps=exp.data.max_local_maps, local_predictions=local_predictions,
+                             search_radius_m=exp.data.search_radius_m)  # fmt: skip
 
 
 def epoch_order(ds: PriorBenchDataset, n_frames: int, generator: torch.Generator, balance: bool) -> list[int]:

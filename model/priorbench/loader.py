@@ -33,6 +33,8 @@ from model.conventions import (
     LAYER_LOCAL,
     LAYER_SD,
     LAYERS,
+    LOCAL_MAX_MAPS,
+    LOCAL_SEARCH_RADIUS_M,
     NUM_POINTS,
     PED_CROSSING,
     Window,
@@ -41,11 +43,12 @@ from model.geometry.clip import clip_elements
 from model.geometry.frames import Pose
 from model.geometry.resample import resample_polylines
 from model.priorbench.config import FORMAT, HDEX_OUTDATED, HDEX_PAPER, MANIFEST, SECONDS_PER_DAY
-from model.priorbench.retrieval import to_query_frame_wgs84
+from model.priorbench.retrieval import RetrievalConfig, retrieval_keys_wgs84, to_query_frame_wgs84
 from model.priorbench.shards import decode_sweep, frame_key
 
 HD_MODES = (HDEX_PAPER, HDEX_OUTDATED)
 _HD_FIELD = {HDEX_PAPER: "hdp", HDEX_OUTDATED: "hdo"}
+MAX_SEARCH_RADIUS_M = 50.0  # retrieval stays inside a split (splits lie at least 100 m apart)
 
 
 class BenchDataError(ValueError):
@@ -83,9 +86,13 @@ class Frame:
 class BenchReader:
     """A built dataset folder; frames by id or token. Shard files open lazily (per process)."""
 
-    def __init__(self, root: Path | str, local_predictions: Sequence[Path | str] = ()) -> None:
+    def __init__(
+        self, root: Path | str, local_predictions: Sequence[Path | str] = (), search_radius_m: float | None = None
+    ) -> None:
         """``local_predictions``: files of :func:`save_predictions` whose maps replace the stored stand-in
-        predictions as the online local priors (the loop of the paper: a trained mapper's own outputs)."""
+        predictions as the online local priors (the loop of the paper: a trained mapper's own outputs).
+        ``search_radius_m``: retrieve the local priors again with this radius (the paper's rules) instead of
+        the stored keys, which were built with the build's radius (5 m)."""
         self.root = Path(root)
         self._override = load_predictions(local_predictions) if local_predictions else None
         path = self.root / MANIFEST
@@ -103,6 +110,24 @@ class BenchReader:
         self._open: dict[int, Any] = {}
         self._meta: dict[int, dict[str, np.ndarray]] = {}
         self._pid = os.getpid()
+        self._keys: dict[int, NDArray[np.int64]] | None = None
+        built = float(self.manifest.get("config", {}).get("retrieval", {}).get("radius_m", LOCAL_SEARCH_RADIUS_M))
+        if search_radius_m is not None and search_radius_m != built:
+            if not (0.0 < search_radius_m <= MAX_SEARCH_RADIUS_M):
+                raise BenchDataError(f"search_radius_m must be in (0, {MAX_SEARCH_RADIUS_M}], got {search_radius_m}")
+            self._keys = self._retrieve(search_radius_m)
+
+    def _retrieve(self, radius_m: float) -> dict[int, NDArray[np.int64]]:
+        """Every frame's retrieval keys for another radius (splits lie 100 m apart, so none crosses a split)."""
+        ids = np.concatenate([np.arange(f, f + c) for f, c in zip(self._first, self._count, strict=True)])
+        lat, lon, t, trip = (np.zeros(len(ids)) for _ in range(4))
+        for k, fid in enumerate(ids):
+            pose, t_ns, ti = self.meta(int(fid))
+            lat[k], lon[k], t[k], trip[k] = pose.lat, pose.lon, t_ns / 1e9, ti
+        trips = [self.manifest["trips"][int(i)]["id"] for i in trip]
+        cfg = RetrievalConfig(radius_m=radius_m, max_maps=LOCAL_MAX_MAPS)
+        keys, _ = retrieval_keys_wgs84(lat, lon, trips, t, cfg)
+        return {int(fid): ids[k].astype(np.int64) for fid, k in zip(ids, keys, strict=True)}
 
     @property
     def splits(self) -> list[str]:
@@ -179,7 +204,7 @@ class BenchReader:
             pred_points=get("pred_pts"),
             pred_labels=get("pred_lab").astype(np.int64),
             pred_scores=get("pred_score"),
-            local_keys=keys[keys >= 0].astype(np.int64),
+            local_keys=keys[keys >= 0].astype(np.int64) if self._keys is None else self._keys[int(frame_id)],
         )
 
     def token_id(self, token: str) -> int:

@@ -29,7 +29,8 @@ Item = dict[str, Any]
 class PriorBenchDataset(Dataset[Item]):
     """Frames of one split of a built dataset. ``layers`` picks the prior layers (in that order), ``hd_mode``
     the HD-EX mode (``paper`` / ``outdated``), ``max_local_maps`` caps the retrieved local maps; ``local_predictions`` (files of
-    ``loader.save_predictions``) replace the stored stand-in maps as the local priors."""
+    ``loader.save_predictions``) replace the stored stand-in maps as the local priors; ``search_radius_m``
+    retrieves them again with another radius."""
 
     def __init__(
         self,
@@ -40,13 +41,14 @@ class PriorBenchDataset(Dataset[Item]):
         max_local_maps: int | None = None,
         window: Window = DEFAULT_WINDOW,
         local_predictions: Sequence[Path | str] = (),
+        search_radius_m: float | None = None,
     ) -> None:
         if hd_mode not in HD_MODES:
             raise BenchDataError(f"hd_mode must be one of {HD_MODES}, not {hd_mode!r}")
         bad = [layer for layer in layers if layer not in LAYERS]
         if bad:
             raise BenchDataError(f"unknown prior layers {bad} (expected some of {LAYERS})")
-        self.reader = BenchReader(root, local_predictions)
+        self.reader = BenchReader(root, local_predictions, search_radius_m)
         self.split = split
         self.ids = self.reader.frame_ids(split)
         self.layers, self.hd_mode, self.max_local_maps, self.window = tuple(layers), hd_mode, max_local_maps, window
