@@ -7,16 +7,17 @@ import dataclasses
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner
 
 from model.evaluation.io import load_samples
-from model.mapper.checkpoint import load_mapper
+from model.mapper.checkpoint import SHIPPED_DIR, load_mapper
 from model.mapper.config import MapperConfig
 from model.mapper.data import priors_of, sweeps_of, targets_of
 from model.mapper.experiments import Experiment, TrainConfig
-from model.mapper.train import dataset_for, epoch_order, train
+from model.mapper.train import dataset_for, epoch_order, predict, train
 from model.priorbench.torch_data import collate
 from model.uve.config import UVEConfig
 from service.cli import app
@@ -144,3 +145,14 @@ def test_world_balanced_epoch_order(small_bench: Path) -> None:
         assert abs(drawn.count(w) / n - 1 / len(counts)) < 0.05
     plain = epoch_order(ds, len(ds), torch.Generator().manual_seed(3), balance=False)
     assert sorted(plain) == list(range(len(ds)))  # a permutation without balancing
+
+
+@pytest.mark.parametrize("name", ["baseline", "priordrive"])
+def test_shipped_weights_load_and_predict(name: str, small_bench: Path) -> None:
+    model, meta = load_mapper(name)  # from weights/, no network
+    assert meta["seed"] == 0 and (SHIPPED_DIR / name / "MODEL_CARD.md").exists()
+    exp = Experiment(name, model.cfg, SCHEDULE)
+    ds = dataset_for(exp, small_bench, "test")
+    out = predict(model, torch.utils.data.Subset(ds, range(4)), batch_size=2)
+    assert len(out) == 4 and all(np.isfinite(np.asarray(s.scores)).all() for s in out)
+    assert all(len(s.labels) <= model.cfg.topk for s in out)
