@@ -177,9 +177,7 @@ def subsets_command(
     from model.priorbench.subsets import evaluate_subsets
 
     try:
-        reader = BenchReader(root)
-        reader.frame_ids(split)
-        results = evaluate_subsets(reader, split, load_samples(pred, is_pred=True))
+        results = evaluate_subsets(BenchReader(root), split, load_samples(pred, is_pred=True))
     except (BenchDataError, EvalInputError) as exc:
         raise _fail(str(exc)) from None
     table = Table("subset", "frames", "mAP", *HD_CLASSES, title=f"{pred} on {split}")

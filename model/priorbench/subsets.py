@@ -23,6 +23,7 @@ from model.conventions import DEFAULT_WINDOW, LABEL_IDS, PED_CROSSING, Window
 from model.evaluation.evaluator import EvalResult, evaluate_checked
 from model.evaluation.samples import Checked
 from model.geometry.clip import clip_elements
+from model.geometry.resample import resample_polyline
 from model.priorbench.lidar_config import LidarConfig
 from model.priorbench.loader import BenchReader, Frame
 
@@ -46,10 +47,8 @@ def _samples_along(lines: Sequence[F64], step: float) -> F64:
     """Points every ``step`` metres along each line (both ends included), stacked (N, 2)."""
     out = []
     for ln in lines:
-        seg = np.linalg.norm(np.diff(ln, axis=0), axis=1)
-        s = np.concatenate([[0.0], np.cumsum(seg)])
-        t = np.linspace(0.0, s[-1], max(2, int(np.ceil(s[-1] / step)) + 1))
-        out.append(np.stack([np.interp(t, s, ln[:, 0]), np.interp(t, s, ln[:, 1])], axis=1))
+        length = float(np.linalg.norm(np.diff(ln, axis=0), axis=1).sum())
+        out.append(resample_polyline(ln, max(2, int(np.ceil(length / step)) + 1)))
     return np.concatenate(out) if out else np.zeros((0, 2))
 
 
@@ -85,19 +84,24 @@ def _az_bin(x: F64, y: F64, n: int) -> NDArray[np.int64]:
     return (np.floor((np.arctan2(y, x) + np.pi) / (2 * np.pi) * n).astype(np.int64)) % n
 
 
-def frame_subsets(reader: BenchReader, split: str, cfg: SubsetConfig = SubsetConfig()) -> dict[str, list[int]]:
-    """Frame ids of ``split`` in each frame subset (``far`` is every frame: it clips instead)."""
+def frame_subsets(
+    reader: BenchReader, split: str, cfg: SubsetConfig = SubsetConfig()
+) -> tuple[dict[str, list[int]], dict[int, Checked]]:
+    """Frame ids of ``split`` in each frame subset (``far`` is every frame: it clips instead), and every
+    frame's GT (read in the same pass: a frame read decodes its sweep)."""
     ids = [int(i) for i in reader.frame_ids(split)]
     trips = reader.manifest["trips"]
     out: dict[str, list[int]] = {"all": ids, "occluded": [], "rain": [], "fog": [], "far": ids}
+    gt: dict[int, Checked] = {}
     for fid in ids:
         f = reader.frame(fid)
+        gt[fid] = gt_checked(f)
         weather = trips[reader.meta(fid)[2]]["weather"]
         if weather in ("rain", "fog"):
             out[weather].append(fid)
-        if shadow_fraction(f.sweep, [ln.astype(np.float64) for ln in f.gt_lines], cfg) >= cfg.occluded_min_fraction:
+        if shadow_fraction(f.sweep, gt[fid].points, cfg) >= cfg.occluded_min_fraction:
             out["occluded"].append(fid)
-    return out
+    return out, gt
 
 
 def _far_parts(points: Sequence[F64], rings: Sequence[bool], cfg: SubsetConfig, window: Window) -> list[list[F64]]:
@@ -131,8 +135,7 @@ def evaluate_subsets(
     reader: BenchReader, split: str, pred: Sequence[Checked], cfg: SubsetConfig = SubsetConfig()
 ) -> dict[str, tuple[int, EvalResult | None]]:
     """Subset name -> (frames, result; None for an empty subset). ``pred`` must cover the split's frames."""
-    subsets = frame_subsets(reader, split, cfg)
-    gt = {fid: gt_checked(reader.frame(fid)) for fid in subsets["all"]}
+    subsets, gt = frame_subsets(reader, split, cfg)
     by_token = {p.token: p for p in pred}
     out: dict[str, tuple[int, EvalResult | None]] = {}
     for name in SUBSETS:
