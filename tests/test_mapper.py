@@ -11,10 +11,11 @@ import torch
 
 from model.mapper.checkpoint import load_mapper, save_mapper
 from model.mapper.config import MapperConfig
-from model.mapper.criterion import Targets, criterion, match, seg_targets, targets_from_gt
+from model.mapper.criterion import Targets, best_orders, criterion, match, order_distance, seg_targets, targets_from_gt
 from model.mapper.model import build, postprocess, to_metres, to_unit
 from model.uve.config import UVEConfig
 from model.uve.packing import PriorVector, pack_priors
+from model.worlds.gt import target_orders
 
 TINY_UVE = UVEConfig(dim=16, heads=2, intra_layers=1, inter_layers=1, max_vectors=16)
 
@@ -225,3 +226,60 @@ def test_prior_rows_start_at_their_priors(mode: str) -> None:
     off.load_state_dict(model.state_dict())
     metres_off = to_metres(off.eval()(sweeps, priors).points[0][0, first : first + 4], cfg)  # type: ignore[arg-type]
     assert not torch.allclose(metres_off, expect.clamp(-lim, lim), atol=1e-1)
+
+
+def _random_targets(cfg: MapperConfig, rng: np.random.Generator, n: int) -> Targets:
+    """Random GT: wavy lines and closed quads (crossings) inside the window, some touching its edges."""
+    lines, labels = [], []
+    t = np.linspace(0, 1, cfg.num_points)
+    for k in range(n):
+        if k % 3 == 0:
+            c = rng.uniform([-cfg.range_x, -cfg.range_y], [cfg.range_x, cfg.range_y])
+            quad = c + rng.uniform(-4, 4, (4, 2))
+            ring = np.concatenate([quad, quad[:1]])
+            s = np.linspace(0, 4, cfg.num_points)
+            pts = np.stack([np.interp(s, np.arange(5), ring[:, j]) for j in (0, 1)], 1)
+            labels.append(0)
+        else:
+            x = -cfg.range_x + t * rng.uniform(5, 2 * cfg.range_x)
+            pts = np.stack([x, rng.uniform(-cfg.range_y, cfg.range_y) + 2 * np.sin(5 * t)], 1)
+            labels.append(1 + k % 2)
+        lines.append(np.clip(pts, [-cfg.range_x, -cfg.range_y], [cfg.range_x, cfg.range_y]))
+    closed = np.array(labels) == 0
+    orders, mask = target_orders(np.array(lines).reshape(n, cfg.num_points, 2), closed)
+    return targets_from_gt(np.array(labels), orders, mask, cfg)
+
+
+def test_seg_targets_equal_the_all_cells_raster() -> None:
+    cfg = tiny()
+    rng = np.random.default_rng(3)
+    h, w = cfg.bev_hw
+    scale = torch.tensor([2 * cfg.range_x, 2 * cfg.range_y])
+    cu, cv = (torch.arange(h) + 0.5) / h, (torch.arange(w) + 0.5) / w
+    c = torch.stack(torch.meshgrid(cu, cv, indexing="ij"), -1).view(-1, 2) * scale  # every cell centre
+    half = cfg.seg_line_width_m / 2 + cfg.range_x / h
+    for n in (0, 1, 7, 25):
+        t = _random_targets(cfg, rng, n)
+        got = seg_targets([t], cfg, (h, w))[0]
+        want = torch.zeros_like(got).view(cfg.num_classes, -1)
+        for g in range(n):
+            p = t.orders[g, 0] * scale
+            a, ab = p[:-1], p[1:] - p[:-1]
+            tp = (((c[:, None] - a) * ab).sum(-1) / (ab * ab).sum(-1).clamp(min=1e-9)).clamp(0, 1)
+            near = ((c[:, None] - (a + tp[..., None] * ab)).norm(dim=-1) <= half).any(1)
+            want[int(t.labels[g])] = torch.maximum(want[int(t.labels[g])], near.float())
+        assert torch.equal(got.view(cfg.num_classes, -1), want), n
+
+
+def test_order_distance_equals_the_all_orders_minimum() -> None:
+    cfg = tiny()
+    rng = np.random.default_rng(4)
+    t = _random_targets(cfg, rng, 9)
+    pred = torch.rand(cfg.num_queries, cfg.num_points, 2)
+    full = (pred[:, None, None] - t.orders[None]).abs().sum(-1).mean(-1)  # (Q, G, O)
+    want = full.masked_fill(~t.order_mask[None], float("inf")).min(-1).values
+    assert torch.allclose(order_distance(pred, t), want, rtol=0, atol=1e-6)
+    matched = torch.rand(9, cfg.num_points, 2)  # one prediction per GT
+    per = (matched[:, None] - t.orders).abs().sum(-1).mean(-1)  # (G, O)
+    assert torch.equal(best_orders(matched, t.orders, t.order_mask),
+                       per.masked_fill(~t.order_mask, float("inf")).argmin(-1))  # fmt: skip

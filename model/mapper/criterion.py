@@ -39,9 +39,20 @@ def _focal_cost(logits: Tensor, labels: Tensor, cfg: MapperConfig) -> Tensor:
 
 
 def order_distance(pred: Tensor, tgt: Targets) -> Tensor:
-    """(Q, P, 2) predictions -> (Q, G, O) mean L1 per point to every order (masked orders: +inf)."""
-    d = (pred[:, None, None] - tgt.orders[None]).abs().sum(-1).mean(-1)  # (Q, G, O)
-    return d.masked_fill(~tgt.order_mask[None], float("inf"))
+    """(Q, P, 2) predictions -> (Q, G) mean L1 per point to each GT's best order.
+
+    Only the valid orders are compared (lines have 2 of the padded 2P), then reduced per GT."""
+    g, o = tgt.order_mask.shape
+    valid = tgt.order_mask.reshape(-1).nonzero().squeeze(1)  # (N,) flat (g, o) indices
+    d = (pred[:, None] - tgt.orders.reshape(g * o, *tgt.orders.shape[2:])[valid][None]).abs().sum(-1).mean(-1)  # (Q, N)
+    out = d.new_full((len(pred), g), float("inf"))
+    return out.scatter_reduce(1, (valid // o).expand(len(pred), -1), d, reduce="amin")
+
+
+def best_orders(pred: Tensor, orders: Tensor, order_mask: Tensor) -> Tensor:
+    """(M, P, 2) matched predictions, their GT's (M, O, P, 2) orders and (M, O) mask -> (M,) nearest order."""
+    d = (pred[:, None] - orders).abs().sum(-1).mean(-1)  # (M, O)
+    return d.masked_fill(~order_mask, float("inf")).argmin(-1)
 
 
 @torch.no_grad()
@@ -53,7 +64,7 @@ def match(logits: Tensor, points: Tensor, valid: Tensor, tgt: Targets, cfg: Mapp
         empty = torch.zeros(0, dtype=torch.long)
         return empty, empty
     cost = cfg.w_cls * _focal_cost(logits[vq].float(), tgt.labels, cfg)
-    cost = cost + cfg.w_pts * order_distance(points[vq].float(), tgt).min(-1).values
+    cost = cost + cfg.w_pts * order_distance(points[vq].float(), tgt)
     rows, cols = linear_sum_assignment(cost.cpu().numpy())  # min(Q, G) pairs; extra GT stay unmatched
     return vq[torch.as_tensor(rows, dtype=torch.long)], torch.as_tensor(cols, dtype=torch.long)
 
@@ -71,29 +82,42 @@ def _directions(points: Tensor) -> Tensor:
 
 
 def seg_targets(tgt_list: list[Targets], cfg: MapperConfig, hw: tuple[int, int]) -> Tensor:
-    """(B, K, h, w) rasters of the GT elements: BEV cells within half the line width of a GT segment."""
+    """(B, K, h, w) rasters of the GT elements: BEV cells within half the line width of a GT segment.
+
+    Each segment is tested only against the cells of its bounding box grown by that half width (a cell
+    nearer than that lies there), not against the whole grid."""
     h, w = hw
-    cu = (torch.arange(h, dtype=torch.float32) + 0.5) / h  # cell centres, u along H
-    cv = (torch.arange(w, dtype=torch.float32) + 0.5) / w
-    centres = torch.stack(torch.meshgrid(cu, cv, indexing="ij"), -1).view(-1, 2)  # (h*w, 2)
     scale = torch.tensor([2 * cfg.range_x, 2 * cfg.range_y])
-    out = torch.zeros(len(tgt_list), cfg.num_classes, h * w)
+    cu = (torch.arange(h, dtype=torch.float32) + 0.5) / h * scale[0]  # cell centres (m), u along H
+    cv = (torch.arange(w, dtype=torch.float32) + 0.5) / w * scale[1]
+    cell = scale / torch.tensor([h, w], dtype=torch.float32)
     half = cfg.seg_line_width_m / 2 + 0.5 * 2 * cfg.range_x / h  # half width plus half a cell
+    top = torch.tensor([h - 1, w - 1])
+    out = torch.zeros(len(tgt_list), cfg.num_classes, h * w)
     for i, t in enumerate(tgt_list):
         if len(t.labels) == 0:
             continue
         pts = t.orders[:, 0] * scale  # (G, P, 2) metres from the window corner
         a, b = pts[:, :-1].reshape(-1, 2), pts[:, 1:].reshape(-1, 2)  # (S, 2)
         seg_label = t.labels[:, None].expand(-1, pts.shape[1] - 1).reshape(-1)
-        c = centres * scale  # (h*w, 2)
-        ab = b - a
-        tpar = (((c[:, None] - a[None]) * ab[None]).sum(-1) / (ab * ab).sum(-1).clamp(min=1e-9)).clamp(0, 1)
-        dist = (c[:, None] - (a[None] + tpar[..., None] * ab[None])).norm(dim=-1)  # (h*w, S)
-        near = dist <= half
+        # One spare cell each side keeps centres exactly at the box edge.
+        lo = (torch.floor((torch.minimum(a, b) - half) / cell - 0.5).long() - 1).clamp(min=0)
+        hi = torch.minimum(torch.ceil((torch.maximum(a, b) + half) / cell - 0.5).long() + 1, top)
+        span = (hi - lo + 1).clamp(min=0)
+        ku, kv = (int(k) for k in span.max(0).values)
+        iu = lo[:, 0, None] + torch.arange(ku)  # (S, ku)
+        iv = lo[:, 1, None] + torch.arange(kv)  # (S, kv)
+        inside = (iu <= hi[:, 0, None])[:, :, None] & (iv <= hi[:, 1, None])[:, None, :]  # (S, ku, kv)
+        iu, iv = iu.clamp(max=h - 1), iv.clamp(max=w - 1)
+        c = torch.stack(torch.broadcast_tensors(cu[iu][:, :, None], cv[iv][:, None, :]), -1)  # (S, ku, kv, 2)
+        a3, ab = a[:, None, None], (b - a)[:, None, None]
+        tpar = (((c - a3) * ab).sum(-1) / (ab * ab).sum(-1).clamp(min=1e-9)).clamp(0, 1)
+        dist = (c - (a3 + tpar[..., None] * ab)).norm(dim=-1)  # (S, ku, kv)
+        near = (dist <= half) & inside
+        flat = iu[:, :, None] * w + iv[:, None, :]  # (S, ku, kv) cell index
         for k in range(cfg.num_classes):
-            sel = seg_label == k
-            if bool(sel.any()):
-                out[i, k] = near[:, sel].any(-1).float()
+            sel = near & (seg_label == k)[:, None, None]
+            out[i, k, flat[sel]] = 1.0
     return out.view(len(tgt_list), cfg.num_classes, h, w)
 
 
@@ -113,8 +137,7 @@ def criterion(out: MapperOutput, targets: list[Targets], cfg: MapperConfig) -> d
             if len(qi) == 0:
                 continue
             pred = points[i, qi]  # (M, P, 2)
-            d = order_distance(pred.detach(), Targets(t.labels[gi], t.orders[gi], t.order_mask[gi]))  # (M, M, O)
-            best = d[torch.arange(len(qi)), torch.arange(len(qi))].argmin(-1)  # (M,) best order per match
+            best = best_orders(pred.detach(), t.orders[gi], t.order_mask[gi])  # (M,)
             tgt_pts = t.orders[gi, best]  # (M, P, 2)
             parts["pts"] = parts["pts"] + (pred - tgt_pts).abs().sum() / (num_gt * cfg.num_points)
             cos = F.cosine_similarity(_directions(pred), _directions(tgt_pts), dim=-1, eps=1e-8)  # (M, P-1)
