@@ -59,6 +59,8 @@ class Window:
 
 
 DEFAULT_WINDOW: Final = Window()
+# The paper's large-window setting (its table f): x in [-60, 60], y in [-30, 30].
+LARGE_WINDOW: Final = Window(60.0, 30.0)
 
 # Uploaded points may lie this far outside the window (predictions overshoot a little); farther is an error.
 WINDOW_SLACK_M: Final = 10.0

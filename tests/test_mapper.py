@@ -283,3 +283,14 @@ def test_order_distance_equals_the_all_orders_minimum() -> None:
     per = (matched[:, None] - t.orders).abs().sum(-1).mean(-1)  # (G, O)
     assert torch.equal(best_orders(matched, t.orders, t.order_mask),
                        per.masked_fill(~t.order_mask, float("inf")).argmin(-1))  # fmt: skip
+
+
+def test_large_window_experiments_build_with_the_pretrained_uve() -> None:
+    from model.mapper.experiments import get
+
+    for name in ("baseline-large-short", "priordrive-large-short"):
+        cfg = get(name).model
+        assert (cfg.range_x, cfg.range_y, cfg.cell_m) == (60.0, 30.0, 0.5) and cfg.bev_hw == (120, 60)
+        model = build(cfg)  # priordrive-large loads weights/uve, pre-trained on 60 x 30 m patches
+        out = model([sweep(cfg, 500, 1)], priors_for(cfg, 1, [4]) if cfg.uses_priors else None)
+        assert out.logits[-1].shape[1] >= cfg.num_queries and torch.isfinite(out.points[-1]).all()

@@ -13,10 +13,11 @@ import torch
 from typer.testing import CliRunner
 
 from model.evaluation.io import load_samples
-from model.mapper.checkpoint import SHIPPED_DIR, load_mapper
+from model.mapper.checkpoint import SHIPPED_DIR, load_mapper, save_mapper
 from model.mapper.config import MapperConfig
 from model.mapper.data import priors_of, sweeps_of, targets_of
 from model.mapper.experiments import Experiment, TrainConfig
+from model.mapper.model import build
 from model.mapper.train import dataset_for, epoch_order, predict, train
 from model.priorbench.torch_data import collate
 from model.uve.config import UVEConfig
@@ -129,6 +130,18 @@ def test_predict_rejects_foreign_priors(small_bench: Path, tmp_path: Path) -> No
     assert r.exit_code == 2 and "not among this model's prior layers" in r.output
     r = runner.invoke(app, [*base, "--split", "nosuch"])
     assert r.exit_code == 2 and "nosuch" in r.output
+
+
+def test_model_and_dataset_windows_must_agree(small_bench: Path, tmp_path: Path) -> None:
+    big = dataclasses.replace(TINY, range_x=60.0, range_y=30.0)
+    with pytest.raises(ValueError, match="window"):
+        train(Experiment("big", big, SCHEDULE), small_bench, tmp_path / "t", seed=0, progress=False)
+    save_mapper(tmp_path / "big", build(big), {"seed": 0})
+    r = CliRunner().invoke(app, ["predict", "--weights", str(tmp_path / "big"), "--data", str(small_bench),
+                                 "--split", "val", "--out", str(tmp_path / "p.json")])  # fmt: skip
+    assert r.exit_code == 2 and "120 x 60 m" in r.output and "Traceback" not in r.output, r.output
+    with pytest.raises(ValueError, match="uve.range_x"):  # priors are normalised by the mapper's window
+        dataclasses.replace(big, priors=("sd",))
 
 
 def test_world_balanced_epoch_order(small_bench: Path) -> None:

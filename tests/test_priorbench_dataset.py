@@ -12,7 +12,7 @@ import shapely
 from scipy.spatial import cKDTree
 from typer.testing import CliRunner
 
-from model.conventions import CLASS_IDS, LAYER_IDS, NUM_POINTS
+from model.conventions import CLASS_IDS, DEFAULT_WINDOW, LAYER_IDS, NUM_POINTS, Window
 from model.data_paths import data_dir
 from model.evaluation.io import load_samples
 from model.geometry.frames import wgs84_to_ecef
@@ -22,6 +22,7 @@ from model.priorbench.loader import BenchDataError, BenchReader, clip_and_resamp
 from model.priorbench.retrieval import to_query_frame_wgs84
 from model.priorbench.shards import SWEEP_XYZ_SCALE_M, decode_sweep, encode_sweep
 from model.priorbench.splits import WorldSplit
+from model.priorbench.torch_data import PriorBenchDataset
 from model.worlds.gt import PAD_VALUE
 from service.cli import app
 from tests.priorbench_helpers import AV2_A, real_world
@@ -175,6 +176,9 @@ def test_export_gt_eval_and_plot(small: Path, tmp_path: Path) -> None:
         (["bench", "build", "--out", "{tmp}/x", "--source", "osm:{tmp}/f.osm"], "--split"),
         (["bench", "build", "--out", "{tmp}/x", "--split", "mine"], "--split"),
         (["bench", "build", "--out", "{tmp}/f.osm"], "--out"),
+        (["bench", "build", "--out", "{tmp}/x", "--window", "60"], "--window"),
+        (["bench", "build", "--out", "{tmp}/x", "--window", "60,-3"], "--window"),
+        (["bench", "build", "--out", "{tmp}/x", "--window", "500,30"], "--window"),
         (["bench", "export-gt", "{tmp}", "--split", "test", "--out", "{tmp}/gt.json"], "not a PriorBench dataset"),
         (["bench", "export-gt", "{small}", "--split", "holdout", "--out", "{tmp}/gt.json"], "--split"),
         (["bench", "frame", "{small}", "--token", "abc", "--out-dir", "{tmp}/f"], "--token"),
@@ -189,10 +193,31 @@ def test_bad_input_is_a_clear_error(small: Path, tmp_path: Path, args: list[str]
     assert "error:" in text and needle in text and "Traceback" not in text
 
 
-def _tiny(seed: int, out: Path) -> dict:
+def _tiny(seed: int, out: Path, window: Window = DEFAULT_WINDOW) -> dict:
     spec = WorldSpec("av2/adcf7d18-0510-35b0-a2fa-b4cea13a6d76", "av2", WorldSplit("test"), 1, 2, 60.0)
-    cfg = BuildConfig("tiny", seed, (spec,), shard_frames=16).seeded()
+    cfg = BuildConfig("tiny", seed, (spec,), shard_frames=16, window=window).seeded()
     return build(cfg, out).manifest
+
+
+def test_large_window_build(tmp_path: Path) -> None:
+    real_world(AV2_A)
+    big = Window(60.0, 30.0)
+    m = _tiny(4, tmp_path / "big", big)
+    _tiny(4, tmp_path / "std")
+    assert m["encoding"]["window"] == {"range_x": 60.0, "range_y": 30.0}
+    r, std = BenchReader(tmp_path / "big"), BenchReader(tmp_path / "std")
+    assert r.window == big and std.window == DEFAULT_WINDOW
+    beyond = 0
+    for fid in r.frame_ids("test"):
+        f, g = r.frame(int(fid)), std.frame(int(fid))
+        pri = pack_priors(r, f)
+        for pts in (f.gt_points, f.sd_points, f.hd["paper"][0], pri.points):  # raw stand-in maps overshoot
+            assert np.all(np.abs(pts[..., 0]) <= 60 + 1e-3) and np.all(np.abs(pts[..., 1]) <= 30 + 1e-3)
+        beyond += int((np.abs(f.gt_points[..., 0]) > 31).any())
+        assert len(f.gt_labels) >= len(g.gt_labels)  # the same frame sees more of the map
+    assert beyond > 0
+    ds = PriorBenchDataset(tmp_path / "big", "test")
+    assert ds.window == big
 
 
 def test_same_seed_byte_identical_shards(tmp_path: Path) -> None:

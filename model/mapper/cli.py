@@ -75,7 +75,7 @@ def predict_command(
     from model.evaluation.io import write_json
     from model.mapper.checkpoint import load_mapper
     from model.mapper.data import PRIOR_ORDER
-    from model.mapper.train import predict, prediction_document
+    from model.mapper.train import check_window, predict, prediction_document
     from model.priorbench.loader import BenchDataError, BenchReader, save_predictions
     from model.priorbench.torch_data import PriorBenchDataset
 
@@ -100,6 +100,7 @@ def predict_command(
         raise _fail("give --out and/or --npz")
     try:
         reader = BenchReader(data)
+        check_window(reader, cfg)
         splits = reader.splits if split == "all" else [split]
         dcfg = meta.get("data", {})  # the experiment's HD-EX mode and local-map count
         datasets = [PriorBenchDataset(data, s, layers=layers, hd_mode=dcfg.get("hd_mode", "paper"),
@@ -107,8 +108,8 @@ def predict_command(
                                       search_radius_m=dcfg.get("search_radius_m"))
                     for s in splits]  # fmt: skip
         samples = [s for ds in datasets for s in predict(model, ds, batch_size)]
-    except BenchDataError as e:
-        raise _fail(str(e)) from None
+    except (BenchDataError, ValueError) as e:
+        raise _fail(f"--data: {e}") from None
     if out is not None:
         write_json(out, prediction_document(samples))
     if npz is not None:

@@ -10,9 +10,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from model.config_io import DictConfig
-from model.conventions import LOCAL_MAX_MAPS, LOCAL_SEARCH_RADIUS_M
+from model.conventions import LARGE_WINDOW, LOCAL_MAX_MAPS, LOCAL_SEARCH_RADIUS_M
 from model.mapper.config import MapperConfig
 from model.priorbench.config import HDEX_OUTDATED, HDEX_PAPER
+from model.uve.config import UVEConfig
 
 PRETRAINED_UVE = "weights/uve"  # shipped pre-trained UVE (model card beside it)
 
@@ -58,6 +59,14 @@ ALL_PRIORS = ("sd", "hd", "local")
 SHORT = TrainConfig(epochs=2, max_frames=2000, warmup_steps=100)  # ~500 steps, the same for every ablation row
 
 
+# The large window (``bench build --window 60,30``): the same 0.5 m pillars over 4x the area, and queries for
+# the ~2.5x more GT elements such a frame holds (up to ~130 on PriorBench; top-k as many).
+LARGE: dict[str, Any] = dict(
+    range_x=LARGE_WINDOW.range_x, range_y=LARGE_WINDOW.range_y, num_queries=150, topk=150,
+    uve=UVEConfig(dropout=0.0, range_x=LARGE_WINDOW.range_x, range_y=LARGE_WINDOW.range_y),
+)  # fmt: skip
+
+
 def _exp(name: str, train: TrainConfig, data: DataConfig | None = None, **model: Any) -> Experiment:
     return Experiment(name, MapperConfig(name=name, **model), train, data or DataConfig())
 
@@ -83,6 +92,9 @@ def _registry() -> dict[str, Experiment]:
         _exp("radius10-short", SHORT, DataConfig(search_radius_m=10.0), **pd),
         _exp("radius15-short", SHORT, DataConfig(search_radius_m=15.0), **pd),
         _exp("outdated-short", SHORT, DataConfig(hd_mode=HDEX_OUTDATED), **pd),
+        # table (f), on a large-window build
+        _exp("baseline-large-short", SHORT, **LARGE),
+        _exp("priordrive-large-short", SHORT, **{**pd, **LARGE}),
     ]
     return {e.name: e for e in exps}
 

@@ -285,8 +285,12 @@ def build(cfg: MapperConfig | None = None) -> Mapper:
         if not path.is_absolute() and not path.exists():  # shipped weights are named relative to the repository
             path = REPO / path
         encoder = load_encoder(path)
-        # Dropout is a training choice of each stage, not part of the pre-trained weights' architecture.
-        if dataclasses.replace(encoder.cfg, dropout=cfg.uve.dropout, attn_dropout=cfg.uve.attn_dropout) != cfg.uve:
+        # Dropout is a training choice of each stage, and the window only scales the inputs (positions are
+        # normalised by it): neither is part of the pre-trained weights' architecture.
+        u = cfg.uve
+        own = dataclasses.replace(encoder.cfg, dropout=u.dropout, attn_dropout=u.attn_dropout, range_x=u.range_x,
+                                  range_y=u.range_y)  # fmt: skip
+        if own != u:
             raise ValueError(f"pre-trained UVE in {cfg.uve_weights} has another configuration than the mapper's")
         assert isinstance(model.prior_encoder, UVE)
         model.prior_encoder.load_state_dict(encoder.state_dict())

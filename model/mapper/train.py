@@ -27,6 +27,7 @@ from model.conventions import HD_CLASSES
 from model.evaluation.evaluator import EvalResult, evaluate
 from model.evaluation.samples import Sample
 from model.mapper.checkpoint import CONFIG_FILE, WEIGHTS_FILE, load_mapper, save_mapper
+from model.mapper.config import MapperConfig
 from model.mapper.criterion import criterion
 from model.mapper.data import PRIOR_ORDER, priors_of, sweeps_of, targets_of
 from model.mapper.experiments import Experiment
@@ -53,6 +54,14 @@ def dataset_for(
     return PriorBenchDataset(data, split, layers=layers, hd_mode=exp.data.hd_mode,
                              max_local_maps=exp.data.max_local_maps, local_predictions=local_predictions,
                              search_radius_m=exp.data.search_radius_m)  # fmt: skip
+
+
+def check_window(reader: BenchReader, cfg: MapperConfig) -> None:
+    """A model maps the window its dataset was built for (GT and priors are clipped to it)."""
+    win = reader.window
+    if (win.range_x, win.range_y) != (cfg.range_x, cfg.range_y):
+        raise ValueError(f"{reader.root} was built for a {2 * win.range_x:g} x {2 * win.range_y:g} m window, the model "
+                         f"{cfg.name} maps {2 * cfg.range_x:g} x {2 * cfg.range_y:g} m (bench build --window)")  # fmt: skip
 
 
 def epoch_order(ds: PriorBenchDataset, n_frames: int, generator: torch.Generator, balance: bool) -> list[int]:
@@ -194,6 +203,7 @@ def train(
                             lr=tc.lr)  # fmt: skip
     local = [str(p) for p in local_predictions]
     train_ds = dataset_for(exp, data, "train", local)
+    check_window(train_ds.reader, exp.model)
     n_frames = len(train_ds) if tc.max_frames is None else min(tc.max_frames, len(train_ds))
     if n_frames == 0:
         raise ValueError(f"{data}: the train split has no frames")

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from model.conventions import CLASS_IDS, DEFAULT_WINDOW, HD_CLASSES, LOCAL_MAX_MAPS, NUM_POINTS
+from model.conventions import CLASS_IDS, HD_CLASSES, LOCAL_MAX_MAPS, NUM_POINTS
 from model.data_paths import data_dir
 from model.priorbench.common import Vectors, frame_sd, rng_for
 from model.priorbench.config import (
@@ -138,7 +138,8 @@ def _vectors(prefix: str, v: Vectors, row: int, out: dict[str, np.ndarray], scor
 def _frame_arrays(w: _World, trip: Trip, i: int, row: int, cfg: BuildConfig, predictor: Predictor,
                   out: dict[str, np.ndarray]) -> None:  # fmt: skip
     pose = trip.pose(i)
-    gt = frame_gt(w.world, pose)
+    win = cfg.window
+    gt = frame_gt(w.world, pose, win)
     occ = _occluders(w, trip, i, cfg)
     frame = trip.world_pose(i)
     lidar = replace(cfg.lidar, weather=_weather(cfg, trip))
@@ -151,9 +152,9 @@ def _frame_arrays(w: _World, trip: Trip, i: int, row: int, cfg: BuildConfig, pre
     out[frame_key(row, "gt_line")] = np.concatenate(lines) if lines else np.zeros((0, 2), np.float32)
     out[frame_key(row, "gt_len")] = np.array([len(p) for p in lines], dtype=np.int32)
     assert w.sd is not None
-    out[frame_key(row, "sd_pts")] = frame_sd(w.sd, pose).points.astype(np.float32)
-    _vectors("hdp", Vectors.from_gt(frame_gt(w.hdex[HDEX_PAPER], pose)), row, out)
-    _vectors("hdo", Vectors.from_gt(frame_gt(w.hdex[HDEX_OUTDATED], pose)), row, out)
+    out[frame_key(row, "sd_pts")] = frame_sd(w.sd, pose, win).points.astype(np.float32)
+    _vectors("hdp", Vectors.from_gt(frame_gt(w.hdex[HDEX_PAPER], pose, win)), row, out)
+    _vectors("hdo", Vectors.from_gt(frame_gt(w.hdex[HDEX_OUTDATED], pose, win)), row, out)
     pred = predictor(FrameInput(f"{trip.trip_id}/{i}", pose, gt, _ego_boxes(occ, frame)))
     _vectors("pred", pred, row, out, scores=True)
 
@@ -174,7 +175,7 @@ def build(
     """Write the dataset of ``cfg`` into the folder ``out`` (created; shards of an earlier build there are
     replaced). ``progress(done, total)`` is called per frame. ``predictor`` defaults to the stand-in."""
     out = Path(out)
-    predictor = predictor or StandInPredictor(cfg.standin)
+    predictor = predictor or StandInPredictor(cfg.standin, cfg.window)
     taken: set[str] = set()
     worlds = [_load(spec, cfg, taken) for spec in cfg.worlds]
     trips: list[Trip] = []
@@ -362,7 +363,7 @@ def _manifest(cfg: BuildConfig, worlds: list[_World], trips: list[Trip], trip_wo
             "points": f"float32 (K, {NUM_POINTS}, 2) ego frame metres, x forward, y left",
             "labels": f"int8 ids of model.conventions.CLASS_IDS {CLASS_IDS}",
             "zip": f"deflate level {COMPRESS_LEVEL}, fixed member time stamps (byte-identical rebuilds)",
-            "window": asdict(DEFAULT_WINDOW),
+            "window": asdict(cfg.window),
             "local_keys": f"int64 (N, {cfg.retrieval.max_maps}) frame ids, -1 padding (max {LOCAL_MAX_MAPS})",
         },
         "data_card": _data_card(worlds, standin),

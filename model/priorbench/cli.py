@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import typer
@@ -33,12 +34,13 @@ def build_command(
         [], "--source", help="KIND:PATH (av2:DIR, lanelet2:FILE, osm:FILE), repeatable: build from these maps."
     ),
     split: str = typer.Option("", "--split", help="With --source: the one split all frames go to."),
+    window: str = typer.Option("", "--window", help="X,Y half-ranges of the ego window in metres (default 30,15)."),
 ) -> None:
     """Build a dataset: the standard --size preset, or every frame of the --source maps in one --split."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from model.priorbench.build import build
-    from model.priorbench.config import BenchBuildError, preset, sources_config
+    from model.priorbench.config import BenchBuildError, parse_window, preset, sources_config
     from model.worlds.errors import WorldSourceError
 
     try:
@@ -48,6 +50,8 @@ def build_command(
             raise BenchBuildError("--split: only with --source (the presets have geographic splits)")
         else:
             cfg = preset(size, seed)
+        if window:
+            cfg = replace(cfg, window=parse_window(window))
         if out.exists() and not out.is_dir():
             raise BenchBuildError(f"--out: {out} exists and is not a folder")
     except BenchBuildError as exc:

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from model.conventions import DEFAULT_WINDOW, Window
 from model.priorbench.hdex import HdExConfig
 from model.priorbench.lidar_config import LidarConfig
 from model.priorbench.occluders import OccluderConfig
@@ -23,6 +24,7 @@ SOURCE_KINDS = ("av2", "lanelet2", "osm")
 SIZES = ("small", "full")
 HDEX_PAPER, HDEX_OUTDATED = "paper", "outdated"
 SECONDS_PER_DAY = 86_400.0
+MAX_WINDOW_HALF_M = 75.0  # the simulated LiDAR reaches 80 m: a window's half-range stays inside it
 
 
 class BenchBuildError(ValueError):
@@ -59,6 +61,8 @@ class BuildConfig:
     occluder_anchor_m: float = 40.0  # sampled occluders are redrawn every this far along a trip
     retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
     shard_frames: int = 256
+    # The ego window of every frame's GT, priors and stand-in maps (``--window``; the paper's large one is 60 x 30).
+    window: Window = DEFAULT_WINDOW
 
     def seeded(self) -> BuildConfig:
         """Every component's seed set to the build seed (each draws under its own names, so one is enough)."""
@@ -132,3 +136,14 @@ def sources_config(sources: list[str], split: str, seed: int = 0) -> BuildConfig
     if not split or not all(c.isalnum() or c in "-_" for c in split):
         raise BenchBuildError(f"--split: a name of letters, digits, '-' and '_' is required, got {split!r}")
     return BuildConfig("custom", seed, specs).seeded()
+
+
+def parse_window(text: str) -> Window:
+    """``--window X,Y``: the window's half-ranges in metres, x forward and y left (the default is 30,15)."""
+    try:
+        rx, ry = (float(v) for v in text.split(","))
+    except ValueError:
+        raise BenchBuildError(f"--window: expected X,Y half-ranges in metres such as 60,30, got {text!r}") from None
+    if not (0 < rx <= MAX_WINDOW_HALF_M and 0 < ry <= MAX_WINDOW_HALF_M):
+        raise BenchBuildError(f"--window: half-ranges must lie in (0, {MAX_WINDOW_HALF_M:g}] m, got {text!r}")
+    return Window(rx, ry)

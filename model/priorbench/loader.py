@@ -104,6 +104,9 @@ class BenchReader:
             raise BenchDataError(f"{path}: unreadable manifest ({exc})") from None
         if self.manifest.get("format") != FORMAT:
             raise BenchDataError(f"{path}: not a PriorBench manifest (format {self.manifest.get('format')!r})")
+        win = self.manifest.get("encoding", {}).get("window")
+        # The window the build clipped GT and priors to: every reader-side clip uses it too.
+        self.window = Window(float(win["range_x"]), float(win["range_y"])) if win else DEFAULT_WINDOW
         shards = self.manifest["shards"]
         self._first = np.array([s["first_frame"] for s in shards], dtype=np.int64)
         self._count = np.array([s["frames"] for s in shards], dtype=np.int64)
@@ -215,8 +218,10 @@ class BenchReader:
         return fid
 
     # ---------------------------------------------------------------------------------------- priors
-    def local_maps(self, frame: Frame, max_maps: int | None = None, window: Window = DEFAULT_WINDOW) -> list[LocalMap]:
-        """The frame's online local priors: each retrieved map in this frame's ego frame, clipped, resampled."""
+    def local_maps(self, frame: Frame, max_maps: int | None = None, window: Window | None = None) -> list[LocalMap]:
+        """The frame's online local priors: each retrieved map in this frame's ego frame, clipped (to the
+        build's window unless ``window`` is given), resampled."""
+        window = window or self.window
         keys = frame.local_keys if max_maps is None else frame.local_keys[:max_maps]
         out = []
         for k, fid in enumerate(keys):
@@ -320,7 +325,7 @@ def pack_priors(
     layers: Sequence[str] = LAYERS,
     hd_mode: str = HDEX_PAPER,
     max_local_maps: int | None = None,
-    window: Window = DEFAULT_WINDOW,
+    window: Window | None = None,
 ) -> PackedPriors:
     pts: list[np.ndarray] = []
     cls: list[np.ndarray] = []

@@ -17,8 +17,8 @@ import torch
 from torch import Tensor
 from torch.utils.data import Dataset
 
-from model.conventions import DEFAULT_WINDOW, LAYERS, NUM_POINTS, PED_CROSSING, Window
 from model.conventions import LABEL_IDS as _LABEL_IDS
+from model.conventions import LAYERS, NUM_POINTS, PED_CROSSING, Window
 from model.priorbench.config import HDEX_PAPER
 from model.priorbench.loader import HD_MODES, BenchDataError, BenchReader, pack_priors
 from model.worlds.gt import PAD_VALUE, num_orders, target_orders
@@ -39,7 +39,7 @@ class PriorBenchDataset(Dataset[Item]):
         layers: Sequence[str] = LAYERS,
         hd_mode: str = HDEX_PAPER,
         max_local_maps: int | None = None,
-        window: Window = DEFAULT_WINDOW,
+        window: Window | None = None,
         local_predictions: Sequence[Path | str] = (),
         search_radius_m: float | None = None,
     ) -> None:
@@ -51,7 +51,8 @@ class PriorBenchDataset(Dataset[Item]):
         self.reader = BenchReader(root, local_predictions, search_radius_m)
         self.split = split
         self.ids = self.reader.frame_ids(split)
-        self.layers, self.hd_mode, self.max_local_maps, self.window = tuple(layers), hd_mode, max_local_maps, window
+        self.layers, self.hd_mode, self.max_local_maps = tuple(layers), hd_mode, max_local_maps
+        self.window = window or self.reader.window  # the build's window unless another is asked for
 
     def __len__(self) -> int:
         return len(self.ids)
