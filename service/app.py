@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import Any
 
 from fastapi import FastAPI
 
@@ -14,6 +15,7 @@ from service.deps import AppState
 from service.elements.endpoints import router as elements_router
 from service.maps.endpoints import router as maps_router
 from service.priors.endpoints import router as priors_router
+from service.routing import add_body_schemas
 from service.settings import Settings, get_settings
 from service.store import Store, make_engine, upgrade_schema
 from service.store.engine import is_sqlite
@@ -45,6 +47,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for router in (uploads_router, priors_router, elements_router, maps_router, system_router):
         app.include_router(router)
     app.add_middleware(BodyLimit, max_bytes=settings.limits.max_body_bytes)
+    generate = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            app.openapi_schema = add_body_schemas(generate())
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
     return app
 
 

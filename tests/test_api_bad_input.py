@@ -61,6 +61,13 @@ def test_bad_upload_is_a_named_4xx_and_stores_nothing(live: Live, case: str) -> 
     assert table_counts(live.backend) == {"uploads": 0, "elements": 0}
 
 
+def test_upload_that_is_not_json_is_415(live: Live) -> None:
+    r = _post_raw(live, json.dumps(upload_body()).encode(), content_type="text/plain")
+    assert r.status_code == 415 and r.json()["field"] == "Content-Type"
+    assert _post_raw(live, json.dumps(upload_body()).encode(), "application/json; charset=utf-8").status_code == 201
+    assert table_counts(live.backend) == {"uploads": 1, "elements": 1}
+
+
 def test_too_many_elements_and_points(live: Live) -> None:
     lim = live.settings.limits
     many = [{"class": "divider", "points": [[0.0, 0.0], [1.0, 0.0]]}] * (lim.max_elements_per_upload + 1)

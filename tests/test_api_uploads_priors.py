@@ -174,3 +174,9 @@ def test_health_and_capabilities(live: Live) -> None:
         assert {"/v1/uploads", "/v1/priors", "/v1/elements", "/v1/health", "/v1/capabilities", "/v1/maps/import"} <= set(
             openapi["paths"]
         )
+        # the upload body is read as raw JSON, and still documented
+        ref = openapi["paths"]["/v1/uploads"]["post"]["requestBody"]["content"]["application/json"]["schema"]["$ref"]
+        schemas = openapi["components"]["schemas"]
+        upload = schemas[ref.rsplit("/", 1)[1]]
+        assert {"upload_id", "pose", "elements"} <= set(upload["properties"]) and "Pose" in schemas
+        assert "class" in schemas["UploadElement"]["properties"]

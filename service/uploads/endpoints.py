@@ -1,15 +1,15 @@
 from __future__ import annotations
 
-from fastapi import APIRouter, Request, Response
+from fastapi import APIRouter, Depends, Request, Response
 
 from service.auth.keys import Role
 from service.deps import Principal, UnitOfWork, WriteUow, require, state
 from service.problems import FastJSON, Problem
-from service.routing import OrjsonRoute
+from service.routing import json_body, openapi_body
 from service.uploads.schemas import UploadIn, UploadOut
 from service.uploads.service import store_upload
 
-router = APIRouter(prefix="/v1", tags=["uploads"], route_class=OrjsonRoute)
+router = APIRouter(prefix="/v1", tags=["uploads"])
 
 
 @router.post(
@@ -17,14 +17,16 @@ router = APIRouter(prefix="/v1", tags=["uploads"], route_class=OrjsonRoute)
     status_code=201,
     response_model=UploadOut,
     responses={200: {"model": UploadOut, "description": "stored before with the same body (idempotent retry)"},
-               409: {"description": "upload_id exists with a different body"}},  # fmt: skip
+               409: {"description": "upload_id exists with a different body"},
+               415: {"description": "the body is not JSON"}},  # fmt: skip
     summary="Upload a vehicle's online local map for one frame, in its ego frame",
+    openapi_extra=openapi_body(UploadIn),
 )
 def post_upload(
-    body: UploadIn,
     request: Request,
     principal: Principal = require(Role.VEHICLE),
     uow: UnitOfWork = WriteUow,
+    body: UploadIn = Depends(json_body(UploadIn)),  # after the key check: no key is a 401 whatever the body
 ) -> Response:
     if body.vehicle_id != principal.vehicle_id:
         raise Problem(403, "Forbidden", f"this key uploads only as vehicle {principal.vehicle_id!r}",

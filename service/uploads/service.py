@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 from datetime import UTC
+from itertools import chain
 
 import numpy as np
 import orjson
@@ -20,7 +21,9 @@ from service.uploads.schemas import UploadIn
 def _points(body: UploadIn) -> tuple[np.ndarray, np.ndarray]:
     """All points of all elements as one (N, 2) array, and each element's point count."""
     counts = np.fromiter((len(el.points) for el in body.elements), dtype=np.intp, count=len(body.elements))
-    flat = np.array([p for el in body.elements for p in el.points], dtype=np.float64).reshape(-1, 2)
+    # A flat float iterator: half the time of np.array over nested tuples (no shape discovery).
+    coords = chain.from_iterable(chain.from_iterable(el.points for el in body.elements))
+    flat = np.fromiter(coords, dtype=np.float64, count=2 * int(counts.sum())).reshape(-1, 2)
     return flat, counts
 
 
