@@ -192,6 +192,39 @@ end
 """
 
 
+def _proc_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of one process (Linux /proc), 0 if it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def tree_cpu_s(pid: int) -> float:
+    """CPU seconds of a process and all its descendants (the serve process and its uvicorn workers)."""
+    total, todo = 0.0, [pid]
+    while todo:
+        p = todo.pop()
+        total += _proc_cpu_s(p)
+        for task in Path(f"/proc/{p}/task").glob("*/children"):
+            todo += [int(c) for c in task.read_text().split()]
+    return total
+
+
+def postgres_cpu_s() -> float:
+    """CPU seconds of every process named postgres on this machine (a local server's backends)."""
+    total = 0.0
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                if (d / "comm").read_text().strip() == "postgres":
+                    total += _proc_cpu_s(int(d.name))
+            except OSError:
+                continue
+    return total
+
+
 def _ms(text: str) -> float:
     value = float(re.sub(r"[a-z]+$", "", text))
     unit = re.sub(r"^[0-9.]+", "", text)
@@ -276,7 +309,9 @@ def main() -> None:
             (Path(tmp) / "u.lua").write_text(_WRK_UPLOAD)
             w1 = run_wrk(base, str(Path(tmp) / "q.lua"), {"PD_QUERIES": str(qfile), "PD_KEY": key}, 1, args.seconds)
             w8 = run_wrk(base, str(Path(tmp) / "q.lua"), {"PD_QUERIES": str(qfile), "PD_KEY": key}, 8, args.seconds)
+            cpu0 = (tree_cpu_s(server.pid), postgres_cpu_s())
             wu = run_wrk(base, str(Path(tmp) / "u.lua"), {"PD_BODIES": str(bfile), "PD_KEY": vkey}, 8, args.seconds)
+            cpu1 = (tree_cpu_s(server.pid), postgres_cpu_s())
             p50_1, p99_1, rps1 = w1["p50_ms"], w1["p99_ms"], w1["rps"]
             lat8_p50, lat8_p99, rps8 = w8["p50_ms"], w8["p99_ms"], w8["rps"]
             uploads_per_s = wu["rps"]
@@ -286,11 +321,16 @@ def main() -> None:
             lat8, rps8 = asyncio.run(concurrent(base, key, side, 8, args.seconds, args.seed + 1))
             lat8_p50, lat8_p99 = percentile(lat8, 50), percentile(lat8, 99)
             bodies = upload_bodies(args.uploads, args.per_upload, side, rng, tag)
+            cpu0 = (tree_cpu_s(server.pid), postgres_cpu_s())
             uploads_per_s = args.uploads / asyncio.run(ingest(base, vkey, bodies, 8))
+            cpu1 = (tree_cpu_s(server.pid), postgres_cpu_s())
     finally:
         server.terminate()
         server.wait(20)
     ingest_eps = uploads_per_s * args.per_upload
+    n_up = uploads_per_s * args.seconds if generator == "wrk" else float(args.uploads)
+    # Where an upload's CPU goes: the service (all workers) and a local PostgreSQL (0 for SQLite or a remote one).
+    server_ms, db_ms = ((cpu1[k] - cpu0[k]) * 1000 / max(n_up, 1) for k in (0, 1))
     backend = "sqlite" if is_sqlite(db) else "postgis"
     figures = {
         "backend": backend, "elements": args.elements, "status": result.status, "load_s": round(load_s, 1),
@@ -298,6 +338,7 @@ def main() -> None:
         "p50_ms": round(p50_1, 2), "p99_ms": round(p99_1, 2), "rps_1": round(rps1, 1),
         "p50_ms_8": round(lat8_p50, 2), "p99_ms_8": round(lat8_p99, 2), "rps_8": round(rps8, 1),
         "ingest_elements_per_s": round(ingest_eps), "ingest_uploads_per_s": round(uploads_per_s, 1),
+        "server_cpu_ms_per_upload": round(server_ms, 2), "db_cpu_ms_per_upload": round(db_ms, 2),
         "workers": args.workers, "load_generator": generator,
     }  # fmt: skip
     rows = [
@@ -310,6 +351,8 @@ def main() -> None:
         ("GET /v1/priors 8 conns throughput", f"{figures['rps_8']} req/s"),
         ("POST /v1/uploads 8 conns ingest", f"{figures['ingest_elements_per_s']:,} elements/s "
                                             f"({figures['ingest_uploads_per_s']} uploads/s x {args.per_upload})"),
+        ("CPU per upload: service / PostgreSQL", f"{figures['server_cpu_ms_per_upload']} ms / "
+                                                 f"{figures['db_cpu_ms_per_upload']} ms"),
     ]  # fmt: skip
     width = max(len(a) for a, _ in rows)
     print(f"{'measure'.ljust(width)}  value")
