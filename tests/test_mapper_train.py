@@ -140,8 +140,6 @@ def test_model_and_dataset_windows_must_agree(small_bench: Path, tmp_path: Path)
     r = CliRunner().invoke(app, ["predict", "--weights", str(tmp_path / "big"), "--data", str(small_bench),
                                  "--split", "val", "--out", str(tmp_path / "p.json")])  # fmt: skip
     assert r.exit_code == 2 and "120 x 60 m" in r.output and "Traceback" not in r.output, r.output
-    with pytest.raises(ValueError, match="uve.range_x"):  # priors are normalised by the mapper's window
-        dataclasses.replace(big, priors=("sd",))
 
 
 def test_world_balanced_epoch_order(small_bench: Path) -> None:

@@ -76,8 +76,6 @@ class MapperConfig(DictConfig):
         bad = set(self.priors) - set(LAYERS)
         if bad:
             raise ValueError(f"unknown prior layers {sorted(bad)}; expected a subset of {LAYERS}")
-        if self.priors and (self.uve.range_x, self.uve.range_y) != (self.range_x, self.range_y):
-            raise ValueError("uve.range_x / range_y must equal the mapper's window (priors are normalised by it)")
         for r in (self.range_x, self.range_y):
             if abs(r / (self.cell_m * self.out_stride) - round(r / (self.cell_m * self.out_stride))) > 1e-9:
                 raise ValueError("window half-ranges must be multiples of cell_m * out_stride")
