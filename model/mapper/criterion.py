@@ -38,20 +38,25 @@ def _focal_cost(logits: Tensor, labels: Tensor, cfg: MapperConfig) -> Tensor:
     return (pos - neg)[:, labels]
 
 
+def _mean_l1(a: Tensor, b: Tensor) -> Tensor:
+    """(..., P, 2) x (..., P, 2) -> (...): mean over points of the L1 distance (MapTR's point cost)."""
+    return (a - b).abs().sum(-1).mean(-1)
+
+
 def order_distance(pred: Tensor, tgt: Targets) -> Tensor:
     """(Q, P, 2) predictions -> (Q, G) mean L1 per point to each GT's best order.
 
     Only the valid orders are compared (lines have 2 of the padded 2P), then reduced per GT."""
     g, o = tgt.order_mask.shape
     valid = tgt.order_mask.reshape(-1).nonzero().squeeze(1)  # (N,) flat (g, o) indices
-    d = (pred[:, None] - tgt.orders.reshape(g * o, *tgt.orders.shape[2:])[valid][None]).abs().sum(-1).mean(-1)  # (Q, N)
+    d = _mean_l1(pred[:, None], tgt.orders.reshape(g * o, *tgt.orders.shape[2:])[valid][None])  # (Q, N)
     out = d.new_full((len(pred), g), float("inf"))
     return out.scatter_reduce(1, (valid // o).expand(len(pred), -1), d, reduce="amin")
 
 
 def best_orders(pred: Tensor, orders: Tensor, order_mask: Tensor) -> Tensor:
     """(M, P, 2) matched predictions, their GT's (M, O, P, 2) orders and (M, O) mask -> (M,) nearest order."""
-    d = (pred[:, None] - orders).abs().sum(-1).mean(-1)  # (M, O)
+    d = _mean_l1(pred[:, None], orders)  # (M, O)
     return d.masked_fill(~order_mask, float("inf")).argmin(-1)
 
 
