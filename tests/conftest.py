@@ -50,16 +50,28 @@ class Backend:
     def reset(self) -> None:
         with unit_of_work(self.engine, write=True) as conn:
             if self.name == "postgis":
-                conn.execute(text("TRUNCATE elements, uploads, map_versions, map_sources, api_keys RESTART IDENTITY CASCADE"))
+                conn.execute(
+                    text("TRUNCATE elements, uploads, map_versions, map_sources, api_keys RESTART IDENTITY CASCADE")
+                )
             else:
-                for t in ("elements_rtree", "uploads_rtree", "elements", "uploads", "map_versions", "map_sources", "api_keys"):
+                for t in (
+                    "elements_rtree",
+                    "uploads_rtree",
+                    "upload_extents_rtree",
+                    "elements",
+                    "uploads",
+                    "map_versions",
+                    "map_sources",
+                    "api_keys",
+                ):
                     conn.execute(text(f"DELETE FROM {t}"))
 
 
-def _make_backend(name: str, tmp: Path) -> Iterator[Backend]:
+def _make_backend(name: str, tmp: Path, revision: str = "head") -> Iterator[Backend]:
+    """A new database of that backend at schema ``revision``, dropped afterwards."""
     if name == "sqlite":
         url = f"sqlite:///{tmp / 'store.db'}"
-        upgrade_schema(url)
+        upgrade_schema(url, revision)
         engine = make_engine(url)
         yield Backend(name, url, engine, Store("sqlite"))
         engine.dispose()
@@ -71,7 +83,7 @@ def _make_backend(name: str, tmp: Path) -> Iterator[Backend]:
     with admin_engine.connect() as c:
         c.execute(text(f'CREATE DATABASE "{db}"'))
     url = make_url(admin).set(database=db).render_as_string(hide_password=False)
-    upgrade_schema(url)
+    upgrade_schema(url, revision)
     engine = make_engine(url)
     yield Backend(name, url, engine, Store("postgresql"))
     engine.dispose()

@@ -24,7 +24,12 @@ def upload_body(
 
 
 def table_counts(backend: Any) -> dict[str, int]:
+    """Stored uploads, and stored elements: imported rows plus the parts of every upload's geometry."""
     from sqlalchemy import text
 
+    parts = "ST_NumGeometries(geoms)" if backend.name == "postgis" else "json_array_length(classes)"
     with backend.engine.connect() as c:
-        return {t: int(c.execute(text(f"SELECT COUNT(*) FROM {t}")).scalar_one()) for t in ("uploads", "elements")}
+        uploads = int(c.execute(text("SELECT COUNT(*) FROM uploads")).scalar_one())
+        local = int(c.execute(text(f"SELECT COALESCE(SUM({parts}), 0) FROM uploads")).scalar_one())
+        imported = int(c.execute(text("SELECT COUNT(*) FROM elements")).scalar_one())
+    return {"uploads": uploads, "elements": imported + local}

@@ -135,6 +135,8 @@ def test_bad_priors_query(live: Live, params: dict[str, Any], field: str) -> Non
         ({"bbox": "9.5,47.1,9.6,47.2", "limit": 10001}, 422, "limit"),
         ({"bbox": "9.5,47.1,9.6,47.2", "layer": "xx"}, 422, "layer"),
         ({"bbox": "9.5,47.1,9.6,47.2", "cursor": "garbage!"}, 400, "cursor"),
+        ({"bbox": "9.5,47.1,9.6,47.2", "cursor": "eyJhZnRlciI6NX0"}, 400, "cursor"),  # {"after": 5}
+        ({"bbox": "9.5,47.1,9.6,47.2", "cursor": "eyJhZnRlciI6WzIsMSwwXX0"}, 400, "cursor"),  # phase 2
     ],
 )
 def test_bad_elements_query(live: Live, params: dict[str, Any], status: int, field: str) -> None:

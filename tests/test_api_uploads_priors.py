@@ -104,7 +104,9 @@ def test_local_priors_transformed_into_the_query_frame(live: Live) -> None:
     b = Pose(float(lat_b), float(lon_b), 0.2)
     pts = [[10.0, 2.0], [20.0, 2.0]]
     with live.client() as c:
-        body = upload_body(lat=a.lat, lon=a.lon, yaw=a.yaw, elements=[{"class": "divider", "points": pts, "score": 0.8}])
+        body = upload_body(
+            lat=a.lat, lon=a.lon, yaw=a.yaw, elements=[{"class": "divider", "points": pts, "score": 0.8}]
+        )
         assert c.post("/v1/uploads", json=body).status_code == 201
         r = c.get("/v1/priors", params={"lat": b.lat, "lon": b.lon, "yaw": b.yaw, "layers": "local", "points": 2})
     (m,) = r.json()["layers"]["local"]
@@ -144,11 +146,16 @@ def test_elements_geojson_pages_with_cursor(live: Live) -> None:
     pose = Pose(47.14, 9.52, 0.0)
     _import_hd(live, "v1", [NewElement("divider", _wgs(pose, [[i, 0], [i, 3]])) for i in range(5)]
                + [NewElement("ped_crossing", _wgs(pose, [[0, 0], [2, 0], [2, 2], [0, 2], [0, 0]]))])  # fmt: skip
+    ring = [[1.0, 1.0], [4.0, 1.0], [4.0, 3.0], [1.0, 3.0], [1.0, 1.0]]
+    els = [{"class": "divider", "points": [[5.0, -2.0], [25.0, -2.1]], "score": 0.9},
+           {"class": "ped_crossing", "points": ring, "score": 0.8}]  # fmt: skip
+    with live.client() as c:
+        assert c.post("/v1/uploads", json=upload_body(elements=els)).status_code == 201
     bbox = "9.519,47.139,9.521,47.141"
     feats, cursor = [], None
     with live.client("ops") as c:
         while True:
-            params: dict[str, Any] = {"bbox": bbox, "limit": 4, **({"cursor": cursor} if cursor else {})}
+            params: dict[str, Any] = {"bbox": bbox, "limit": 3, **({"cursor": cursor} if cursor else {})}
             r = c.get("/v1/elements", params=params)
             assert r.status_code == 200 and r.headers["content-type"] == "application/geo+json"
             page = r.json()
@@ -157,10 +164,17 @@ def test_elements_geojson_pages_with_cursor(live: Live) -> None:
             cursor = page.get("next")
             if not cursor:
                 break
-    assert len(feats) == 6 and len({f["id"] for f in feats}) == 6
-    kinds = sorted(f["geometry"]["type"] for f in feats)
-    assert kinds == ["LineString"] * 5 + ["Polygon"]
-    assert all(f["properties"]["layer"] == "hd" and f["properties"]["version"] == "v1" for f in feats)
+        local = c.get("/v1/elements", params={"bbox": bbox, "layer": "local"}).json()["features"]
+        hd = c.get("/v1/elements", params={"bbox": bbox, "layer": "hd"}).json()["features"]
+    assert len(feats) == 8 and len({f["id"] for f in feats}) == 8
+    assert [f["properties"]["layer"] for f in feats] == ["hd"] * 6 + ["local"] * 2
+    assert sorted(f["geometry"]["type"] for f in feats[:6]) == ["LineString"] * 5 + ["Polygon"]
+    assert all(f["properties"]["version"] == "v1" for f in feats[:6])
+    assert [f["id"] for f in local] == ["veh42-trip7-000123/0", "veh42-trip7-000123/1"] == [f["id"] for f in feats[6:]]
+    assert [f["geometry"]["type"] for f in local] == ["LineString", "Polygon"]
+    assert local[1]["properties"] == {"layer": "local", "class": "ped_crossing", "score": 0.8,
+                                      "upload_id": "veh42-trip7-000123", "index": 1}  # fmt: skip
+    assert [f["id"] for f in hd] == [f["id"] for f in feats[:6]]
 
 
 def test_health_and_capabilities(live: Live) -> None:
@@ -171,9 +185,14 @@ def test_health_and_capabilities(live: Live) -> None:
         assert cap["limits"]["max_elements_per_upload"] == live.settings.limits.max_elements_per_upload
         assert cap["limits"]["elements_max_limit"] == 10_000
         openapi = c.get("/openapi.json").json()
-        assert {"/v1/uploads", "/v1/priors", "/v1/elements", "/v1/health", "/v1/capabilities", "/v1/maps/import"} <= set(
-            openapi["paths"]
-        )
+        assert {
+            "/v1/uploads",
+            "/v1/priors",
+            "/v1/elements",
+            "/v1/health",
+            "/v1/capabilities",
+            "/v1/maps/import",
+        } <= set(openapi["paths"])
         # the upload body is read as raw JSON, and still documented
         ref = openapi["paths"]["/v1/uploads"]["post"]["requestBody"]["content"]["application/json"]["schema"]["$ref"]
         schemas = openapi["components"]["schemas"]

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from datetime import UTC, datetime, timedelta
 
 import numpy as np
 import pytest
 from sqlalchemy import Connection
 
-from service.store import BBox, NewElement, NewUpload, StoreConflict
+from service.store import BBox, ElementKey, NewElement, NewUpload, StoreConflict
 from service.store.geometry import decode_lines
 from tests.conftest import Backend
 
@@ -88,19 +89,29 @@ def test_map_elements_bbox_and_layer(backend: Backend, conn: Connection) -> None
     assert s.map_elements(conn, BBox(0, 0, 1, 1), ["sd", "hd"]) == []
 
 
-def test_list_elements_pages_by_id(backend: Backend, conn: Connection) -> None:
+def test_list_elements_pages_in_key_order(backend: Backend, conn: Connection) -> None:
     s = backend.store
     s.import_map(conn, "hd", "hd", "v1", [line(9.52 + i * 1e-6, 47.14) for i in range(7)])
     s.put_upload(conn, upload("u1"))
-    seen, after = [], 0
-    while True:
-        page = s.list_elements(conn, BOX, None, after, 3)
+    s.put_upload(conn, upload("u2"))
+    seen: list[ElementKey] = []
+    after = ElementKey(0, 0)
+    for limit in (3, 3, 3, 3, 3):
+        page = s.list_elements(conn, BOX, None, after, limit)
         if not page:
             break
-        seen += [r.id for r in page]
-        after = page[-1].id
-    assert len(seen) == 9 and seen == sorted(seen)
-    assert len(s.list_elements(conn, BOX, "local", 0, 100)) == 2
+        seen += [r.key for r in page]
+        after = page[-1].key
+    assert len(seen) == 11 and seen == sorted(seen) and len(set(seen)) == 11
+    assert [k.phase for k in seen] == [0] * 7 + [1] * 4
+    local = s.list_elements(conn, BOX, "local", ElementKey(0, 0), 100)
+    assert [(r.upload_id, r.index) for r in local] == [("u1", 0), ("u1", 1), ("u2", 0), ("u2", 1)]
+    assert [r.cls for r in s.list_elements(conn, BOX, "hd", ElementKey(0, 0), 100)] == ["divider"] * 7
+    # an upload element outside the box is not listed, the one inside is
+    far = upload("u3")
+    far = replace(far, elements=[far.elements[0], NewElement("boundary", far.elements[1].lonlat + [0.5, 0.0])])
+    s.put_upload(conn, far)
+    assert [(r.upload_id, r.index) for r in s.list_elements(conn, BOX, "local", local[-1].key, 100)] == [("u3", 0)]
 
 
 def test_keys(backend: Backend, conn: Connection) -> None:

@@ -13,7 +13,7 @@ from model.conventions import LAYERS, RING_CLASSES
 from service.auth.keys import Role
 from service.deps import Principal, ReadUow, UnitOfWork, require, state
 from service.problems import Problem
-from service.store import BBox
+from service.store import BBox, ElementKey
 from service.store.geometry import decode_lines
 
 router = APIRouter(prefix="/v1", tags=["elements"])
@@ -37,17 +37,19 @@ def _parse_bbox(raw: str, max_area: float) -> BBox:
     return box
 
 
-def encode_cursor(last_id: int) -> str:
-    return base64.urlsafe_b64encode(orjson.dumps({"after": last_id})).decode().rstrip("=")
+def encode_cursor(last: ElementKey) -> str:
+    return base64.urlsafe_b64encode(orjson.dumps({"after": list(last)})).decode().rstrip("=")
 
 
-def decode_cursor(raw: str) -> int:
+def decode_cursor(raw: str) -> ElementKey:
     try:
         data = orjson.loads(base64.urlsafe_b64decode(raw + "=" * (-len(raw) % 4)))
-        after = int(data["after"])
+        phase, pk, index = (int(v) for v in data["after"])
+        if phase not in (0, 1):
+            raise ValueError(phase)
     except (ValueError, KeyError, TypeError, orjson.JSONDecodeError):
         raise Problem(400, "Bad request", "cursor is not one this server issued", field="cursor") from None
-    return after
+    return ElementKey(phase, pk, index)
 
 
 def _geometry(cls: str, coords: list[list[float]]) -> dict[str, Any]:
@@ -75,7 +77,7 @@ def get_elements(
     n = lim.elements_default_limit if limit is None else limit
     if not 1 <= n <= lim.elements_max_limit:
         raise Problem(422, "Invalid request", f"limit must be in [1, {lim.elements_max_limit}]", field="limit")
-    after = decode_cursor(cursor) if cursor else 0
+    after = decode_cursor(cursor) if cursor else ElementKey(0, 0)
     rows = uow(st.store.list_elements, box, layer, after, n + 1)
     more = len(rows) > n
     rows = rows[:n]
@@ -86,13 +88,15 @@ def get_elements(
             props["score"] = row.score
         if row.source is not None:
             props["source"], props["version"] = row.source, row.version
-        if row.upload_pk is not None:
-            props["upload_pk"] = row.upload_pk
+        if row.upload_id is not None:
+            props["upload_id"], props["index"] = row.upload_id, row.index
         if row.attributes:
             props["attributes"] = row.attributes
-        features.append({"type": "Feature", "id": row.id, "geometry": _geometry(row.cls, coords.tolist()),
+        # Map elements: their row id; upload elements: "<upload_id>/<position in the upload>".
+        fid: int | str = row.id if row.upload_id is None else f"{row.upload_id}/{row.index}"
+        features.append({"type": "Feature", "id": fid, "geometry": _geometry(row.cls, coords.tolist()),
                          "properties": props})  # fmt: skip
     body: dict[str, Any] = {"type": "FeatureCollection", "features": features, "numberReturned": len(features)}
     if more:
-        body["next"] = encode_cursor(rows[-1].id)
+        body["next"] = encode_cursor(rows[-1].key)
     return Response(orjson.dumps(body), media_type=GEOJSON)

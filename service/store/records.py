@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from datetime import datetime
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -50,8 +50,20 @@ class UploadRow:
     element_count: int
 
 
+class ElementKey(NamedTuple):
+    """Where an element sits in ``Store.list_elements`` order: imported map elements (phase 0) by id, then
+    upload elements (phase 1) by (upload row id, position in the upload)."""
+
+    phase: int
+    id: int
+    pos: int = 0
+
+
 @dataclass(frozen=True)
 class ElementRow:
+    """A stored element. Imported: ``id`` is its row id. From an upload: ``id`` = ``upload_pk`` is its upload's
+    row id, ``upload_id`` that upload's public id and ``index`` its position in the upload."""
+
     id: int
     layer: str
     cls: str
@@ -61,6 +73,12 @@ class ElementRow:
     upload_pk: int | None = None
     source: str | None = None
     version: str | None = None
+    upload_id: str | None = None
+    index: int = 0
+
+    @property
+    def key(self) -> ElementKey:
+        return ElementKey(0, self.id) if self.upload_pk is None else ElementKey(1, self.upload_pk, self.index)
 
 
 @dataclass(frozen=True)

@@ -17,9 +17,11 @@ import orjson
 import shapely
 from sqlalchemy import Connection, TextClause, text
 
+from model.conventions import LAYER_LOCAL
 from service.store.geometry import encode_lines, morton_order
 from service.store.records import (
     BBox,
+    ElementKey,
     ElementRow,
     ImportResult,
     KeyRow,
@@ -30,42 +32,37 @@ from service.store.records import (
     UploadRow,
 )
 
-_UPLOAD_COLS = (
-    "id, upload_id, vehicle_id, trip_id, ts, lat, lon, yaw, model, received_at, body_hash, element_count"
-)
+_UPLOAD_COLS = "id, upload_id, vehicle_id, trip_id, ts, lat, lon, yaw, model, received_at, body_hash, element_count"
 _CHUNK = 5000
-_ELEMENT_COLS = "layer, cls, geom, minx, miny, maxx, maxy, score, attributes, upload_pk, version_id"
+_ELEMENT_COLS = "layer, cls, geom, minx, miny, maxx, maxy, score, attributes, version_id"
 # PostGIS element rows from two parameters: the scalar columns as one JSON text and all geometries as ONE
 # multi-line WKB, exploded by ST_Dump and joined back by position (psycopg dumps list parameters through
 # slow per-item text escaping; these two are dumped whole).
-_PG_ELEMENT_ROWS = (
+_PG_INSERT_ELEMENTS = text(
+    f"INSERT INTO elements ({_ELEMENT_COLS}) "
     "SELECT :layer, t.cls, d.geom, ST_XMin(d.geom), ST_YMin(d.geom), ST_XMax(d.geom), ST_YMax(d.geom), t.score, "
-    "t.attributes, {upload_pk}, :version_id FROM {source}"
+    "t.attributes, :version_id FROM "
     "ROWS FROM (json_to_recordset(CAST(:els AS json)) AS (cls text, score float8, attributes jsonb)) "
     "WITH ORDINALITY AS t(cls, score, attributes, n) "
     "JOIN ST_Dump(ST_GeomFromWKB(:multi, 4326)) AS d ON d.path[1] = t.n"
 )
-# One statement per chunk of elements: one round trip instead of one per row.
-_PG_INSERT_ELEMENTS = text(
-    f"INSERT INTO elements ({_ELEMENT_COLS}) " + _PG_ELEMENT_ROWS.format(upload_pk=":upload_pk", source="")
-)
+# An upload is ONE row: its elements as one MultiLineString plus class and score arrays (see tables.py).
 _UPLOAD_INSERT = (
     "INSERT INTO uploads (upload_id, vehicle_id, trip_id, ts, lat, lon, yaw, pose, model, received_at, body_hash, "
-    "element_count) VALUES (:upload_id, :vehicle_id, :trip_id, :ts, :lat, :lon, :yaw, {pose}, :model, "
-    ":received_at, :body_hash, :n) ON CONFLICT (upload_id) DO NOTHING RETURNING id"
+    "element_count, geoms, classes, scores) VALUES (:upload_id, :vehicle_id, :trip_id, :ts, :lat, :lon, :yaw, "
+    "{pose}, :model, :received_at, :body_hash, :n, {geoms}, :classes, :scores) "
+    "ON CONFLICT (upload_id) DO NOTHING RETURNING id"
 )
-# An upload and its elements in one atomic statement: the elements are inserted only if the upload row was.
 _PG_PUT_UPLOAD = text(
-    "WITH u AS (" + _UPLOAD_INSERT.format(pose="ST_SetSRID(ST_MakePoint(:lon, :lat), 4326)") + "), "
-    f"e AS (INSERT INTO elements ({_ELEMENT_COLS}) "
-    + _PG_ELEMENT_ROWS.format(upload_pk="u.id", source="u, ")
-    + " RETURNING 1) SELECT id FROM u"
+    _UPLOAD_INSERT.format(pose="ST_SetSRID(ST_MakePoint(:lon, :lat), 4326)", geoms="ST_GeomFromWKB(:geoms, 4326)")
 )
-_SQLITE_PUT_UPLOAD = text(_UPLOAD_INSERT.format(pose="NULL"))
+_SQLITE_PUT_UPLOAD = text(_UPLOAD_INSERT.format(pose="NULL", geoms=":geoms"))
 _SQLITE_INSERT_ELEMENTS = text(
     f"INSERT INTO elements ({_ELEMENT_COLS}) VALUES (:layer, :cls, :wkb, :minx, :miny, :maxx, :maxy, :score, "
-    ":attributes, :upload_pk, :version_id)"
+    ":attributes, :version_id)"
 )
+# Uploads fetched per round while paging local elements out of a bbox.
+_LOCAL_PAGE_UPLOADS = 64
 
 
 def _now() -> datetime:
@@ -132,21 +129,23 @@ class Store:
         return dt.astimezone(UTC).isoformat(timespec="microseconds")
 
     # ---- spatial SQL fragments -------------------------------------------------------------------
-    def _bbox_join(self, table: str, alias: str) -> tuple[str, str]:
-        """(FROM clause, WHERE clause) selecting rows of ``table`` whose bbox meets :minlon..:maxlat."""
+    def _bbox_join(self, table: str, alias: str, extent: bool = False) -> tuple[str, str]:
+        """(FROM clause, WHERE clause) selecting rows of ``table`` whose bbox meets :minlon..:maxlat: elements
+        by their geometry, uploads by their pose or (``extent``) by the extent of their elements."""
         if self.pg:
-            col = "geom" if table == "elements" else "pose"
+            col = "geom" if table == "elements" else "geoms" if extent else "pose"
             return (
                 f"{table} {alias}",
                 f"{alias}.{col} && ST_MakeEnvelope(:minlon, :minlat, :maxlon, :maxlat, 4326)",
             )
+        index = "upload_extents_rtree" if extent else f"{table}_rtree"
         return (
-            f"{table}_rtree r JOIN {table} {alias} ON {alias}.id = r.id",
+            f"{index} r JOIN {table} {alias} ON {alias}.id = r.id",
             "r.maxx >= :minlon AND r.minx <= :maxlon AND r.maxy >= :minlat AND r.miny <= :maxlat",
         )
 
-    def _geom_out(self, alias: str) -> str:
-        return f"ST_AsBinary({alias}.geom)" if self.pg else f"{alias}.geom"
+    def _geom_out(self, alias: str, column: str = "geom") -> str:
+        return f"ST_AsBinary({alias}.{column})" if self.pg else f"{alias}.{column}"
 
     # ---- keys ------------------------------------------------------------------------------------
     def add_key(self, conn: Connection, key_hash: str, prefix: str, role: str, vehicle_id: str | None) -> int:
@@ -172,16 +171,15 @@ class Store:
     def put_upload(self, conn: Connection, up: NewUpload) -> UploadOutcome:
         """Store an upload and its elements once. Same id + same body: the stored row; other body: conflict."""
         received = _now()
+        multi, extent = _upload_geoms(up.elements)
         params: dict[str, Any] = {
             "upload_id": up.upload_id, "vehicle_id": up.vehicle_id, "trip_id": up.trip_id, "ts": self._ts(up.ts),
             "lat": up.lat, "lon": up.lon, "yaw": up.yaw, "model": up.model, "received_at": self._ts(received),
-            "body_hash": up.body_hash, "n": len(up.elements),
+            "body_hash": up.body_hash, "n": len(up.elements), "geoms": multi,
+            "classes": orjson.dumps([e.cls for e in up.elements]).decode(),
+            "scores": orjson.dumps([e.score for e in up.elements]).decode(),
         }  # fmt: skip
-        if self.pg:
-            params.update(_pg_element_params(up.elements), layer="local", version_id=None)
-            row = conn.execute(_PG_PUT_UPLOAD, params).first()
-        else:
-            row = conn.execute(_SQLITE_PUT_UPLOAD, params).first()
+        row = conn.execute(_PG_PUT_UPLOAD if self.pg else _SQLITE_PUT_UPLOAD, params).first()
         if row is None:
             existing = self.get_upload(conn, up.upload_id)
             if existing is None:  # deleted between the two statements; let the client retry
@@ -195,7 +193,13 @@ class Store:
                 text("INSERT INTO uploads_rtree (id, minx, maxx, miny, maxy) VALUES (:id, :x, :x, :y, :y)"),
                 {"id": pk, "x": up.lon, "y": up.lat},
             )
-            self._insert_elements(conn, "local", up.elements, upload_pk=pk, version_id=None)
+            if extent is not None:
+                conn.execute(
+                    text(
+                        "INSERT INTO upload_extents_rtree (id, minx, maxx, miny, maxy) VALUES (:id, :x0, :x1, :y0, :y1)"
+                    ),
+                    {"id": pk, "x0": extent[0], "y0": extent[1], "x1": extent[2], "y1": extent[3]},
+                )
         stored = UploadRow(
             pk, up.upload_id, up.vehicle_id, up.trip_id, up.ts, up.lat, up.lon, up.yaw, up.model,
             received, up.body_hash, len(up.elements),
@@ -203,9 +207,7 @@ class Store:
         return UploadOutcome(stored, created=True)
 
     def get_upload(self, conn: Connection, upload_id: str) -> UploadRow | None:
-        r = conn.execute(
-            text(f"SELECT {_UPLOAD_COLS} FROM uploads WHERE upload_id = :u"), {"u": upload_id}
-        ).first()
+        r = conn.execute(text(f"SELECT {_UPLOAD_COLS} FROM uploads WHERE upload_id = :u"), {"u": upload_id}).first()
         return None if r is None else _upload_row(r)
 
     def nearby_uploads(
@@ -234,27 +236,35 @@ class Store:
         dist = "(u.lon - :lon) * (u.lon - :lon) * :k + (u.lat - :lat) * (u.lat - :lat)"
         frm_where = f"FROM {frm} WHERE {where}{age}"
         others = conn.execute(
-            self._stmt(("others", age), lambda: f"SELECT {cols} {frm_where} AND u.trip_id <> :trip ORDER BY {dist} LIMIT :n"),
+            self._stmt(
+                ("others", age), lambda: f"SELECT {cols} {frm_where} AND u.trip_id <> :trip ORDER BY {dist} LIMIT :n"
+            ),
             params,
         ).all()
         same: Sequence[Any] = []
         if trip_id:
             same = conn.execute(
-                self._stmt(("same", age), lambda: f"SELECT {cols} {frm_where} AND u.trip_id = :trip ORDER BY u.ts DESC LIMIT :n"),
+                self._stmt(
+                    ("same", age),
+                    lambda: f"SELECT {cols} {frm_where} AND u.trip_id = :trip ORDER BY u.ts DESC LIMIT :n",
+                ),
                 params,
             ).all()
         return [_upload_row(r) for r in others], [_upload_row(r) for r in same]
 
     def upload_elements(self, conn: Connection, upload_pks: Sequence[int]) -> list[ElementRow]:
+        """The elements of these uploads, in upload order as given, each upload's in its upload order."""
         if not upload_pks:
             return []
         stmt = self._stmt(
             ("upload_elements",),
-            lambda: f"SELECT e.id, e.cls, {self._geom_out('e')} AS wkb, e.score, e.upload_pk FROM elements e "
-            f"WHERE {self._in('e.upload_pk', 'pks')} ORDER BY e.id",
+            lambda: (
+                f"SELECT u.id, u.upload_id, {self._geom_out('u', 'geoms')} AS wkb, u.classes, u.scores "
+                f"FROM uploads u WHERE {self._in('u.id', 'pks')}"
+            ),
         )
-        rows = conn.execute(stmt, {"pks": self._list(upload_pks)}).all()
-        return [ElementRow(int(r.id), "local", r.cls, bytes(r.wkb), r.score, None, int(r.upload_pk)) for r in rows]
+        rows = {int(r.id): r for r in conn.execute(stmt, {"pks": self._list(upload_pks)}).all()}
+        return [el for pk in upload_pks if pk in rows for el in _explode(rows[pk])]
 
     # ---- map sources -----------------------------------------------------------------------------
     def import_map(
@@ -275,7 +285,9 @@ class Store:
                 conn.execute(
                     text("INSERT INTO map_sources (name, layer, created_at) VALUES (:n, :l, :t) RETURNING id"),
                     {"n": source, "l": layer, "t": self._ts(_now())},
-                ).one().id
+                )
+                .one()
+                .id
             )
         elif src.layer != layer:
             raise StoreConflict(f"source {source!r} holds layer {src.layer!r}, not {layer!r}")
@@ -296,9 +308,11 @@ class Store:
                     "VALUES (:s, :v, :t, :n, :h, :lic) RETURNING id"
                 ),
                 {"s": src_id, "v": version, "t": self._ts(_now()), "n": len(records), "h": digest, "lic": licence},
-            ).one().id
+            )
+            .one()
+            .id
         )
-        self._insert_elements(conn, layer, records, upload_pk=None, version_id=ver_id, progress=progress)
+        self._insert_elements(conn, layer, records, ver_id, progress=progress)
         conn.execute(text("UPDATE map_sources SET latest_version_id = :v WHERE id = :s"), {"v": ver_id, "s": src_id})
         return ImportResult(source, version, layer, len(records), "imported", ver_id)
 
@@ -317,29 +331,31 @@ class Store:
         conn: Connection,
         layer: str,
         records: Sequence[NewElement],
-        upload_pk: int | None,
-        version_id: int | None,
+        version_id: int,
         progress: Callable[[int], None] | None = None,
     ) -> None:
         if not records:
             return
         wkbs, bounds = encode_lines([r.lonlat for r in records])
-        # Imports are written in Z-order so that a window's elements sit on few pages.
-        order = morton_order(bounds) if version_id is not None else np.arange(len(records))
+        # Written in Z-order so that a window's elements sit on few pages.
+        order = morton_order(bounds)
         for lo in range(0, len(order), _CHUNK):
             chunk = order[lo : lo + _CHUNK]
             if self.pg:
                 params = _pg_element_params([records[i] for i in chunk])
-                conn.execute(_PG_INSERT_ELEMENTS, {**params, "layer": layer, "upload_pk": upload_pk, "version_id": version_id})
+                conn.execute(_PG_INSERT_ELEMENTS, {**params, "layer": layer, "version_id": version_id})
             else:
-                conn.execute(_SQLITE_INSERT_ELEMENTS, _sqlite_element_rows(records, chunk, wkbs, bounds, layer, upload_pk, version_id))
+                conn.execute(
+                    _SQLITE_INSERT_ELEMENTS, _sqlite_element_rows(records, chunk, wkbs, bounds, layer, version_id)
+                )
             if progress:
                 progress(len(chunk))
         if not self.pg:
-            owner = "upload_pk = :o" if upload_pk is not None else "version_id = :o"
             conn.execute(
-                text(f"INSERT INTO elements_rtree SELECT id, minx, maxx, miny, maxy FROM elements WHERE {owner}"),
-                {"o": upload_pk if upload_pk is not None else version_id},
+                text(
+                    "INSERT INTO elements_rtree SELECT id, minx, maxx, miny, maxy FROM elements WHERE version_id = :v"
+                ),
+                {"v": version_id},
             )
 
     def map_elements(self, conn: Connection, box: BBox, layers: Iterable[str]) -> list[ElementRow]:
@@ -350,41 +366,110 @@ class Store:
         frm, where = self._bbox_join("elements", "e")
         stmt = self._stmt(
             ("map_elements",),
-            lambda: f"SELECT e.id, e.layer, e.cls, {self._geom_out('e')} AS wkb, e.score, e.attributes, "
-            f"s.name AS source, v.version FROM {frm} JOIN map_versions v ON v.id = e.version_id "
-            f"JOIN map_sources s ON s.latest_version_id = v.id WHERE {where} AND {self._in('e.layer', 'layers')}",
+            lambda: (
+                f"SELECT e.id, e.layer, e.cls, {self._geom_out('e')} AS wkb, e.score, e.attributes, "
+                f"s.name AS source, v.version FROM {frm} JOIN map_versions v ON v.id = e.version_id "
+                f"JOIN map_sources s ON s.latest_version_id = v.id WHERE {where} AND {self._in('e.layer', 'layers')}"
+            ),
         )
         rows = conn.execute(stmt, {**_box(box), "layers": self._list(layers)}).all()
         return [
-            ElementRow(int(r.id), r.layer, r.cls, bytes(r.wkb), r.score, _attrs(r.attributes), None, r.source, r.version)
+            ElementRow(
+                int(r.id), r.layer, r.cls, bytes(r.wkb), r.score, _attrs(r.attributes), None, r.source, r.version
+            )
             for r in rows
         ]
 
     def list_elements(
+        self, conn: Connection, box: BBox, layer: str | None, after: ElementKey, limit: int
+    ) -> list[ElementRow]:
+        """Up to ``limit`` raw elements whose bbox meets ``box``, in key order after ``after``: imported map
+        elements (latest versions only) by id, then upload elements by (upload, position)."""
+        out: list[ElementRow] = []
+        if layer != LAYER_LOCAL and after.phase == 0:
+            out = self._list_map_elements(conn, box, layer, after.id, limit)
+        if layer in (None, LAYER_LOCAL) and len(out) < limit:
+            start = after if after.phase == 1 else ElementKey(1, 0, -1)
+            out += self._list_local_elements(conn, box, start, limit - len(out))
+        return out
+
+    def _list_map_elements(
         self, conn: Connection, box: BBox, layer: str | None, after_id: int, limit: int
     ) -> list[ElementRow]:
-        """Raw elements meeting ``box`` (map layers: latest versions only), by id, after ``after_id``."""
         frm, where = self._bbox_join("elements", "e")
         layer_sql = " AND e.layer = :layer" if layer else ""
         stmt = self._stmt(
             ("list_elements", layer_sql),
-            lambda: f"SELECT e.id, e.layer, e.cls, {self._geom_out('e')} AS wkb, e.score, e.attributes, e.upload_pk, "
-            f"s.name AS source, v.version FROM {frm} LEFT JOIN map_versions v ON v.id = e.version_id "
-            f"LEFT JOIN map_sources s ON s.id = v.source_id WHERE {where}{layer_sql} AND e.id > :after "
-            "AND (e.upload_pk IS NOT NULL OR s.latest_version_id = v.id) ORDER BY e.id LIMIT :lim",
+            lambda: (
+                f"SELECT e.id, e.layer, e.cls, {self._geom_out('e')} AS wkb, e.score, e.attributes, "
+                f"s.name AS source, v.version FROM {frm} JOIN map_versions v ON v.id = e.version_id "
+                f"JOIN map_sources s ON s.latest_version_id = v.id WHERE {where}{layer_sql} AND e.id > :after "
+                "ORDER BY e.id LIMIT :lim"
+            ),
         )
         rows = conn.execute(stmt, {**_box(box), "layer": layer, "after": after_id, "lim": limit}).all()
         return [
             ElementRow(
-                int(r.id), r.layer, r.cls, bytes(r.wkb), r.score, _attrs(r.attributes),
-                None if r.upload_pk is None else int(r.upload_pk), r.source, r.version,
-            )  # fmt: skip
+                int(r.id), r.layer, r.cls, bytes(r.wkb), r.score, _attrs(r.attributes), None, r.source, r.version
+            )
             for r in rows
         ]
 
+    def _list_local_elements(self, conn: Connection, box: BBox, after: ElementKey, limit: int) -> list[ElementRow]:
+        frm, where = self._bbox_join("uploads", "u", extent=True)
+        stmt = self._stmt(
+            ("list_local",),
+            lambda: (
+                f"SELECT u.id, u.upload_id, {self._geom_out('u', 'geoms')} AS wkb, u.classes, u.scores "
+                f"FROM {frm} WHERE {where} AND u.id >= :after ORDER BY u.id LIMIT :lim"
+            ),
+        )
+        out: list[ElementRow] = []
+        first_pk = after.id
+        while len(out) < limit:
+            rows = conn.execute(stmt, {**_box(box), "after": first_pk, "lim": _LOCAL_PAGE_UPLOADS}).all()
+            for r in rows:
+                els = _explode(r)
+                bounds = shapely.bounds(shapely.from_wkb([e.wkb for e in els])) if els else np.zeros((0, 4))
+                meets = ((bounds[:, 2] >= box.minlon) & (bounds[:, 0] <= box.maxlon)
+                         & (bounds[:, 3] >= box.minlat) & (bounds[:, 1] <= box.maxlat))  # fmt: skip
+                out += [e for e, m in zip(els, meets, strict=True) if m and e.key > after]
+            if len(rows) < _LOCAL_PAGE_UPLOADS:
+                break
+            first_pk = int(rows[-1].id) + 1
+        return out[:limit]
+
     def counts(self, conn: Connection) -> dict[str, int]:
         rows = conn.execute(text("SELECT layer, COUNT(*) AS n FROM elements GROUP BY layer")).all()
-        return {r.layer: int(r.n) for r in rows}
+        out = {r.layer: int(r.n) for r in rows}
+        local = conn.execute(text("SELECT COALESCE(SUM(element_count), 0) FROM uploads")).scalar_one()
+        if local:
+            out[LAYER_LOCAL] = int(local)
+        return out
+
+
+def _upload_geoms(records: Sequence[NewElement]) -> tuple[bytes | None, tuple[float, float, float, float] | None]:
+    """An upload's elements as ONE MultiLineString WKB (part i = element i) and its extent."""
+    if not records:
+        return None, None
+    coords = np.concatenate([r.lonlat for r in records])
+    index = np.repeat(np.arange(len(records)), [len(r.lonlat) for r in records])
+    multi = shapely.multilinestrings(shapely.linestrings(coords, indices=index))
+    minx, miny, maxx, maxy = shapely.bounds(multi).tolist()
+    return shapely.to_wkb(multi, output_dimension=2), (minx, miny, maxx, maxy)
+
+
+def _explode(r: Any) -> list[ElementRow]:
+    """The elements of one upload row (``id, upload_id, wkb, classes, scores``)."""
+    if r.wkb is None:
+        return []
+    parts = shapely.get_parts(shapely.from_wkb(bytes(r.wkb)))
+    wkbs = shapely.to_wkb(parts, output_dimension=2)
+    pk = int(r.id)
+    return [
+        ElementRow(pk, LAYER_LOCAL, cls, w, score, None, pk, upload_id=r.upload_id, index=i)
+        for i, (cls, w, score) in enumerate(zip(orjson.loads(r.classes), wkbs, orjson.loads(r.scores), strict=True))
+    ]
 
 
 def _attrs_json(record: NewElement) -> str | None:
@@ -392,24 +477,25 @@ def _attrs_json(record: NewElement) -> str | None:
 
 
 def _pg_element_params(records: Sequence[NewElement]) -> dict[str, Any]:
-    multi = None
-    if records:
-        coords = np.concatenate([r.lonlat for r in records])
-        index = np.repeat(np.arange(len(records)), [len(r.lonlat) for r in records])
-        multi = shapely.to_wkb(shapely.multilinestrings(shapely.linestrings(coords, indices=index)))
     els = [{"cls": r.cls, "score": r.score, "attributes": r.attributes} for r in records]
-    return {"els": orjson.dumps(els).decode(), "multi": multi}
+    return {"els": orjson.dumps(els).decode(), "multi": _upload_geoms(records)[0]}
 
 
 def _sqlite_element_rows(
-    records: Sequence[NewElement], idx: Any, wkbs: Sequence[bytes], bounds: Any, layer: str,
-    upload_pk: int | None, version_id: int | None,
-) -> list[dict[str, Any]]:  # fmt: skip
+    records: Sequence[NewElement], idx: Any, wkbs: Sequence[bytes], bounds: Any, layer: str, version_id: int
+) -> list[dict[str, Any]]:
     return [
         {
-            "layer": layer, "cls": records[i].cls, "wkb": wkbs[i],
-            "minx": float(bounds[i, 0]), "miny": float(bounds[i, 1]), "maxx": float(bounds[i, 2]), "maxy": float(bounds[i, 3]),
-            "score": records[i].score, "attributes": _attrs_json(records[i]), "upload_pk": upload_pk, "version_id": version_id,
+            "layer": layer,
+            "cls": records[i].cls,
+            "wkb": wkbs[i],
+            "minx": float(bounds[i, 0]),
+            "miny": float(bounds[i, 1]),
+            "maxx": float(bounds[i, 2]),
+            "maxy": float(bounds[i, 3]),
+            "score": records[i].score,
+            "attributes": _attrs_json(records[i]),
+            "version_id": version_id,
         }  # fmt: skip
         for i in idx
     ]

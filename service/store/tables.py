@@ -1,8 +1,13 @@
 """Table definitions shared by both backends (PostGIS and embedded SQLite).
 
-Geometry is EPSG:4326. On PostGIS ``geom`` is a GeoAlchemy2 geometry with a GiST index; on SQLite it is WKB in
-a blob, and R*Tree virtual tables (``elements_rtree``, ``uploads_rtree``, created by the migration) index the
-bounding boxes kept in ``minx..maxy``. Exact geometry work happens in shapely on both.
+Geometry is EPSG:4326. On PostGIS geometries are GeoAlchemy2 geometries with GiST indexes; on SQLite they are
+WKB in blobs, and R*Tree virtual tables (created by the migrations) index bounding boxes: ``elements_rtree``
+(the ``minx..maxy`` of map elements), ``uploads_rtree`` (upload poses) and ``upload_extents_rtree`` (the
+extent of each upload's elements). Exact geometry work happens in shapely on both.
+
+Imported map elements are one row each in ``elements``. A vehicle upload's elements are read back only as a
+whole map, so they live in the upload's own row (``geoms``: one MultiLineString, part i = element i;
+``classes`` / ``scores``: JSON arrays in the same order): one row written per upload instead of one per element.
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ from sqlalchemy import (
     MetaData,
     String,
     Table,
+    Text,
     UniqueConstraint,
 )
 from sqlalchemy.dialects.postgresql import JSONB
@@ -91,6 +97,9 @@ uploads = Table(
     Column("received_at", DateTime(timezone=True), nullable=False),
     Column("body_hash", String(64), nullable=False),
     Column("element_count", Integer, nullable=False),
+    Column("geoms", geometry("MULTILINESTRING")),  # NULL when the upload has no elements
+    Column("classes", Text, nullable=False),
+    Column("scores", Text, nullable=False),
     Index("ix_uploads_trip_ts", "trip_id", "ts"),
 )
 
@@ -107,8 +116,6 @@ elements = Table(
     Column("maxy", Float, nullable=False),
     Column("score", Float),
     Column("attributes", Json),
-    Column("upload_pk", BigInteger, ForeignKey("uploads.id", ondelete="CASCADE")),
     Column("version_id", BigInteger, ForeignKey("map_versions.id", ondelete="CASCADE")),
-    Index("ix_elements_upload_pk", "upload_pk"),
     Index("ix_elements_version_id", "version_id"),
 )
