@@ -95,7 +95,9 @@ def main() -> None:
             t = time_frame(model, batch)
             if i >= args.warmup:
                 times.append(t)
-                vectors.append(min(int(batch["prior_mask"].sum()), model.cfg.max_prior_vectors) if model.cfg.uses_priors else 0)
+                vectors.append(
+                    min(int(batch["prior_mask"].sum()), model.cfg.max_prior_vectors) if model.cfg.uses_priors else 0
+                )
         rows[name] = {
             "source": source, "frames": len(times),
             "ms": {k: round(median(t[k] for t in times), 2) for k in (*COMPONENTS, "total")},

@@ -105,7 +105,9 @@ def sequential(base: str, key: str, side: float, n: int, rng: np.random.Generato
     return lat_ms, n / wall, sizes // n
 
 
-async def concurrent(base: str, key: str, side: float, conns: int, seconds: float, seed: int) -> tuple[list[float], float]:
+async def concurrent(
+    base: str, key: str, side: float, conns: int, seconds: float, seed: int
+) -> tuple[list[float], float]:
     rng = np.random.default_rng(seed)
     lat_ms: list[float] = []
     stop = time.perf_counter() + seconds

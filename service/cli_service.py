@@ -93,7 +93,9 @@ def keys_create(
 
 
 @keys_app.command("revoke")
-def keys_revoke(prefix: str = typer.Argument(..., help="the key's first 11 characters"), db: str | None = DbOpt) -> None:
+def keys_revoke(
+    prefix: str = typer.Argument(..., help="the key's first 11 characters"), db: str | None = DbOpt
+) -> None:
     """Revoke keys by prefix."""
     from service.store import unit_of_work
 
@@ -124,7 +126,9 @@ def _open(db: str | None):  # type: ignore[no-untyped-def]
 import_app = typer.Typer(help="Import maps into the store (idempotent per source + version).", no_args_is_help=True)
 
 
-def _import(db: str | None, source: str, layer: str, version: str, load: Callable[[], list], licence: str | None) -> None:  # type: ignore[type-arg]
+def _import(
+    db: str | None, source: str, layer: str, version: str, load: Callable[[], list], licence: str | None
+) -> None:  # type: ignore[type-arg]
     from sqlalchemy.exc import SQLAlchemyError
 
     from service.maps.importers import ImportError_, run_import

@@ -44,14 +44,8 @@ def reference_evaluate(gt: list[Sample], pred: list[Sample], thresholds=(0.5, 1.
             tp = np.zeros((len(pl), len(thresholds)), dtype=bool)
             if gl and pl:
                 sim = np.full((len(pl), len(gl)), -100.0)
-                bp = [
-                    shapely.LineString(x).buffer(BUFFER_RADIUS_M, cap_style="flat", join_style="mitre")
-                    for x in pl
-                ]
-                bg = [
-                    shapely.LineString(x).buffer(BUFFER_RADIUS_M, cap_style="flat", join_style="mitre")
-                    for x in gl
-                ]
+                bp = [shapely.LineString(x).buffer(BUFFER_RADIUS_M, cap_style="flat", join_style="mitre") for x in pl]
+                bg = [shapely.LineString(x).buffer(BUFFER_RADIUS_M, cap_style="flat", join_style="mitre") for x in gl]
                 for i in range(len(pl)):
                     for j in range(len(gl)):
                         if bp[i].intersects(bg[j]):

@@ -39,9 +39,7 @@ def _scene(seed: int, n_samples: int, noise: float, short: bool) -> tuple[list[S
             g_pts.append(pts)
             for _ in range(int(rng.integers(0, 3))):  # 0-2 noisy copies (duplicates included)
                 p_lab.append(cls)
-                p_pts.append(
-                    resample_polyline(pts, 20) + rng.normal(0, noise, 2) + rng.normal(0, noise / 3, (20, 2))
-                )
+                p_pts.append(resample_polyline(pts, 20) + rng.normal(0, noise, 2) + rng.normal(0, noise / 3, (20, 2)))
         for _ in range(int(rng.integers(0, 3))):  # strays
             p_lab.append(str(rng.choice(CLASSES)))
             p_pts.append(rng.uniform(-15, 15, (int(rng.integers(2, 8)), 2)))
@@ -87,9 +85,7 @@ def _shift(samples: list[Sample], d: np.ndarray) -> list[Sample]:
     return [Sample(s.token, s.labels, [np.asarray(p) + d for p in s.points], s.scores) for s in samples]
 
 
-scenes = st.tuples(
-    st.integers(0, 2**32 - 1), st.integers(1, 5), st.sampled_from([0.05, 0.3, 0.8, 2.0]), st.booleans()
-)
+scenes = st.tuples(st.integers(0, 2**32 - 1), st.integers(1, 5), st.sampled_from([0.05, 0.3, 0.8, 2.0]), st.booleans())
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -133,9 +129,7 @@ def test_synthetic_set_agrees_with_reference_and_with_shapely_only(seed):
     assert slow.stats["fast_proofs"] == 0 and slow.stats["shapely_tests"] > 0
     ref = reference_evaluate(gts, preds)
     assert fast.to_dict() == slow.to_dict()
-    assert _flat(fast.to_dict()["AP_per_threshold"]) == pytest.approx(
-        _flat(ref["AP_per_threshold"]), abs=1e-12
-    )
+    assert _flat(fast.to_dict()["AP_per_threshold"]) == pytest.approx(_flat(ref["AP_per_threshold"]), abs=1e-12)
     assert 0.3 < fast.map < 0.8  # noisy predictions: neither trivial nor broken
 
 
@@ -190,9 +184,7 @@ def test_fast_buffer_proof_never_contradicts_shapely():
     rng = np.random.default_rng(7)
     n = 3000
     a = np.stack([resample_polyline(_adversarial_shape(rng, k % 6), NUM_EVAL_POINTS) for k in range(n)])
-    b = np.stack(
-        [resample_polyline(_adversarial_shape(rng, int(rng.integers(6))), NUM_EVAL_POINTS) for _ in range(n)]
-    )
+    b = np.stack([resample_polyline(_adversarial_shape(rng, int(rng.integers(6))), NUM_EVAL_POINTS) for _ in range(n)])
     # Bring a point of b (often an end point) next to a point of a (often an end point, where the flat
     # caps decide), at distances from touching to beyond the 4 m contact distance.
     for i in range(n):

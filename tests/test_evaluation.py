@@ -27,9 +27,7 @@ def gt(token: str, *elements: tuple[str, list]) -> Sample:
 
 
 def pred(token: str, *predictions: tuple[str, list, float]) -> Sample:
-    return Sample(
-        token, [p[0] for p in predictions], [p[1] for p in predictions], [p[2] for p in predictions]
-    )
+    return Sample(token, [p[0] for p in predictions], [p[1] for p in predictions], [p[2] for p in predictions])
 
 
 def ap_at(result, cls: str) -> list[float]:
@@ -62,9 +60,7 @@ def test_perfect_predictions_give_one():
     assert r.to_dict() == {
         "AP": {"ped_crossing": 1.0, "divider": 1.0, "boundary": 1.0},
         "mAP": 1.0,
-        "AP_per_threshold": {
-            k: {"ped_crossing": 1.0, "divider": 1.0, "boundary": 1.0} for k in ("0.5", "1.0", "1.5")
-        },
+        "AP_per_threshold": {k: {"ped_crossing": 1.0, "divider": 1.0, "boundary": 1.0} for k in ("0.5", "1.0", "1.5")},
         "num_gt": {"ped_crossing": 1, "divider": 2, "boundary": 2},
         "num_pred": {"ped_crossing": 1, "divider": 2, "boundary": 2},
         "samples": 2,

@@ -131,7 +131,9 @@ def test_matcher_edge_cases() -> None:
     # the matcher prefers the query whose points lie on the GT, in either direction
     pts = points.clone()
     pts[5] = to_unit(torch.as_tensor(straight(cfg, 1.0)[::-1].copy(), dtype=torch.float32), cfg)
-    qi, gi = match(torch.zeros_like(logits), pts, torch.ones_like(valid), line_targets(cfg, [straight(cfg, 1.0)], [1]), cfg)
+    qi, gi = match(
+        torch.zeros_like(logits), pts, torch.ones_like(valid), line_targets(cfg, [straight(cfg, 1.0)], [1]), cfg
+    )
     assert qi.tolist() == [5] and gi.tolist() == [0]
 
 
@@ -217,7 +219,7 @@ def test_prior_rows_start_at_their_priors(mode: str) -> None:
     # Refinement heads start at the identity, so layer 0's points are the reference points.
     first = 0 if mode != "concat" else cfg.num_queries
     metres = to_metres(out.points[0][0, first : first + 4], cfg)  # (4, P, 2)
-    expect = (priors.xy[0, :4] * torch.tensor([TINY_UVE.range_x, TINY_UVE.range_y]))  # type: ignore[attr-defined]
+    expect = priors.xy[0, :4] * torch.tensor([TINY_UVE.range_x, TINY_UVE.range_y])  # type: ignore[attr-defined]
     lim = torch.tensor([cfg.range_x, cfg.range_y])
     assert torch.allclose(metres, expect.clamp(-lim, lim), atol=1e-3)
     # the rows without a prior (the second sample has none) keep the learned head's reference points

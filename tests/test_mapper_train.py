@@ -82,7 +82,9 @@ def test_train_resume_predict_and_cli(small_bench: Path, tmp_path: Path) -> None
     samples = load_samples(pred, is_pred=True)
     assert len(samples) == json.loads((small_bench / "manifest.json").read_text())["splits"]["val"]["frames"]
     gt = tmp_path / "gt.json"
-    assert runner.invoke(app, ["bench", "export-gt", str(small_bench), "--split", "val", "--out", str(gt)]).exit_code == 0
+    assert (
+        runner.invoke(app, ["bench", "export-gt", str(small_bench), "--split", "val", "--out", str(gt)]).exit_code == 0
+    )
     res = tmp_path / "res.json"
     r = runner.invoke(app, ["eval", "--gt", str(gt), "--pred", str(pred), "--out", str(res), "--workers", "1"])
     assert r.exit_code == 0, r.output
@@ -112,7 +114,10 @@ def test_train_resume_predict_and_cli(small_bench: Path, tmp_path: Path) -> None
     [
         (["train", "--config", "nope", "--data", "X", "--out", "Y"], "unknown experiment"),
         (["train", "--config", "baseline", "--data", "/nonexistent", "--out", "Y"], "not a PriorBench dataset"),
-        (["predict", "--weights", "/nonexistent", "--data", "X", "--split", "val", "--out", "p.json"], "no mapper checkpoint"),
+        (
+            ["predict", "--weights", "/nonexistent", "--data", "X", "--split", "val", "--out", "p.json"],
+            "no mapper checkpoint",
+        ),
     ],
 )
 def test_cli_bad_input(args: list[str], message: str) -> None:
@@ -125,7 +130,15 @@ def test_predict_rejects_foreign_priors(small_bench: Path, tmp_path: Path) -> No
     exp = dataclasses.replace(tiny(), train=dataclasses.replace(SCHEDULE, epochs=1, val_every=5, max_frames=4))
     train(exp, small_bench, tmp_path / "base", seed=0, progress=False)
     runner = CliRunner()
-    base = ["predict", "--weights", str(tmp_path / "base"), "--data", str(small_bench), "--out", str(tmp_path / "p.json")]
+    base = [
+        "predict",
+        "--weights",
+        str(tmp_path / "base"),
+        "--data",
+        str(small_bench),
+        "--out",
+        str(tmp_path / "p.json"),
+    ]
     r = runner.invoke(app, [*base, "--split", "val", "--priors", "sd"])
     assert r.exit_code == 2 and "not among this model's prior layers" in r.output
     r = runner.invoke(app, [*base, "--split", "nosuch"])

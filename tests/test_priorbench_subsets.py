@@ -68,7 +68,9 @@ def test_subsets_command_on_the_small_build(small_bench: Path, tmp_path: Path) -
     r = runner.invoke(app, ["bench", "export-gt", str(small_bench), "--split", "test", "--out", str(gt),
                             "--pred-out", str(pred)])  # fmt: skip
     assert r.exit_code == 0, r.output
-    r = runner.invoke(app, ["eval", "--gt", str(gt), "--pred", str(pred), "--workers", "1", "--out", str(tmp_path / "e.json")])
+    r = runner.invoke(
+        app, ["eval", "--gt", str(gt), "--pred", str(pred), "--workers", "1", "--out", str(tmp_path / "e.json")]
+    )
     assert r.exit_code == 0, r.output
     overall = json.loads((tmp_path / "e.json").read_text())["mAP"]
     r = runner.invoke(app, ["bench", "subsets", str(small_bench), "--pred", str(pred), "--split", "test",

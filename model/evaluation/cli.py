@@ -70,12 +70,8 @@ def result_table(result: EvalResult) -> Table:
 
 def eval_command(
     gt: Path = typer.Option(..., "--gt", help='Ground truth: JSON or .json.gz, {"samples": [...elements]}.'),
-    pred: Path = typer.Option(
-        ..., "--pred", help='Predictions: JSON or .json.gz, {"samples": [...predictions]}.'
-    ),
-    thresholds: str = typer.Option(
-        DEFAULT_THRESHOLDS_TEXT, "--thresholds", help="Chamfer thresholds, metres."
-    ),
+    pred: Path = typer.Option(..., "--pred", help='Predictions: JSON or .json.gz, {"samples": [...predictions]}.'),
+    thresholds: str = typer.Option(DEFAULT_THRESHOLDS_TEXT, "--thresholds", help="Chamfer thresholds, metres."),
     out: Path | None = typer.Option(None, "--out", help="Write the JSON result here instead of stdout."),
     workers: int = typer.Option(0, "--workers", help="Processes for matching; 0 = one per available core."),
 ) -> None:
@@ -105,9 +101,7 @@ def plot_command(
     token: str = typer.Option(..., "--token", help="Sample token to draw."),
     out: Path = typer.Option(..., "--out", help="PNG to write."),
     priors: Path | None = typer.Option(None, "--priors", help="Priors JSON (prior service response shape)."),
-    points: Path | None = typer.Option(
-        None, "--points", help="LiDAR sweep .npy, ego frame, columns x, y, ..."
-    ),
+    points: Path | None = typer.Option(None, "--points", help="LiDAR sweep .npy, ego frame, columns x, y, ..."),
     min_score: float | None = typer.Option(None, "--min-score", help="Hide predictions below this score."),
 ) -> None:
     """Draw one frame in the ego frame (x forward = up): GT and predictions side by side, priors muted."""

@@ -104,11 +104,7 @@ def _match_all(
 ) -> Matched:
     """Match every sample; with ``workers > 1`` contiguous chunks go to forked processes (order kept)."""
     global _FORK_STATE
-    if (
-        workers <= 1
-        or len(pairs) < PARALLEL_MIN_SAMPLES
-        or "fork" not in multiprocessing.get_all_start_methods()
-    ):
+    if workers <= 1 or len(pairs) < PARALLEL_MIN_SAMPLES or "fork" not in multiprocessing.get_all_start_methods():
         return match_chunk(pairs, thresholds, fast)
     bounds = np.linspace(0, len(pairs), workers + 1).astype(int)
     chunks = [pairs[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
@@ -139,9 +135,7 @@ def evaluate(
     thr = check_thresholds(thresholds)
     checked_gt = [check_sample(s, False, i, sources[0]) for i, s in enumerate(gt)]
     checked_pred = [check_sample(s, True, i, sources[1]) for i, s in enumerate(pred)]
-    return evaluate_checked(
-        checked_gt, checked_pred, thr, workers=workers, fast_buffers=fast_buffers, sources=sources
-    )
+    return evaluate_checked(checked_gt, checked_pred, thr, workers=workers, fast_buffers=fast_buffers, sources=sources)
 
 
 def evaluate_checked(

@@ -39,9 +39,7 @@ def read_json(path: Path | str) -> Any:
     except UnicodeDecodeError as exc:
         raise EvalInputError(f"{path}: malformed file: not UTF-8 ({exc})") from None
     except json.JSONDecodeError as exc:
-        raise EvalInputError(
-            f"{path}: malformed file: invalid JSON at line {exc.lineno} column {exc.colno}"
-        ) from None
+        raise EvalInputError(f"{path}: malformed file: invalid JSON at line {exc.lineno} column {exc.colno}") from None
 
 
 def write_json(path: Path | str, doc: Any) -> None:

@@ -65,17 +65,13 @@ def parse_priors(doc: Any, source: str = "priors") -> dict[str, list[tuple[str, 
     out: dict[str, list[tuple[str, F64]]] = {}
     for layer, items in layers.items():
         if layer not in LAYERS:
-            raise EvalInputError(
-                f"{source}: layers.{layer}: unknown layer (expected one of {', '.join(LAYERS)})"
-            )
+            raise EvalInputError(f"{source}: layers.{layer}: unknown layer (expected one of {', '.join(LAYERS)})")
         if not isinstance(items, list):
             raise EvalInputError(f"{source}: layers.{layer}: must be a list")
         flat: list[tuple[str, Any, str]] = []
         for i, item in enumerate(items):
             if isinstance(item, dict) and isinstance(item.get("elements"), list):
-                flat += [
-                    (f"layers.{layer}[{i}].elements[{j}]", e, layer) for j, e in enumerate(item["elements"])
-                ]
+                flat += [(f"layers.{layer}[{i}].elements[{j}]", e, layer) for j, e in enumerate(item["elements"])]
             else:
                 flat.append((f"layers.{layer}[{i}]", item, layer))
         elements = []

@@ -67,11 +67,7 @@ def polyline(points: ArrayLike, loc: str, min_points: int = 0) -> F64:
         raise EvalInputError(f"{loc}: points must be a list of [x, y] pairs") from None
     if raw.size and raw.dtype.kind not in "iuf":  # strings, None, booleans, ragged lists
         raise EvalInputError(f"{loc}: points must be a list of [x, y] pairs of numbers")
-    arr = (
-        raw.astype(np.float64, copy=False).reshape(0, 2)
-        if raw.size == 0
-        else raw.astype(np.float64, copy=False)
-    )
+    arr = raw.astype(np.float64, copy=False).reshape(0, 2) if raw.size == 0 else raw.astype(np.float64, copy=False)
     if arr.ndim != 2 or arr.shape[1] != 2:
         raise EvalInputError(f"{loc}: points must be a list of [x, y] pairs, got shape {arr.shape}")
     if not np.isfinite(arr).all():
@@ -103,9 +99,7 @@ def check_sample(sample: Sample, is_pred: bool, index: int | None = None, source
     labels, points = list(sample.labels), list(sample.points)
     if len(labels) != len(points):
         raise EvalInputError(f"{loc}: {len(labels)} labels but {len(points)} point lists")
-    ids = np.array(
-        [label_id(lab, f"{loc}: {field}[{i}].label") for i, lab in enumerate(labels)], dtype=np.int64
-    )
+    ids = np.array([label_id(lab, f"{loc}: {field}[{i}].label") for i, lab in enumerate(labels)], dtype=np.int64)
     min_points = 0 if is_pred else MIN_GT_POINTS
     arrays = [polyline(p, f"{loc}: {field}[{i}].points", min_points) for i, p in enumerate(points)]
     if not is_pred:

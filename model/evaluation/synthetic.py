@@ -78,9 +78,7 @@ def synthetic_set(
         for _ in range(int(rng.poisson(FALSE_POSITIVES))):
             cls = str(rng.choice(classes))
             base = _ring(rng, window) if cls == PED_CROSSING else _line(rng, window)
-            p_pts.append(
-                resample_polyline(base, NUM_POINTS) + rng.normal(0.0, POINT_SIGMA_M, (NUM_POINTS, 2))
-            )
+            p_pts.append(resample_polyline(base, NUM_POINTS) + rng.normal(0.0, POINT_SIGMA_M, (NUM_POINTS, 2)))
             p_lab.append(cls)
         gts.append(Sample(token, g_lab, g_pts))
         preds.append(Sample(token, p_lab, p_pts, rng.uniform(0.0, 1.0, len(p_lab)).tolist()))

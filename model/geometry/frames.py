@@ -82,9 +82,7 @@ def wgs84_to_ego(pose: Pose, lon: ArrayLike, lat: ArrayLike) -> tuple[F64, F64]:
     lon_a, lat_a = _as_arrays(lon, lat)
     origin, rot = _enu_basis(pose.lat, pose.lon)
     ex, ey, ez = _geodetic_to_ecef().transform(lon_a, lat_a, np.zeros_like(lon_a))
-    d = np.stack(
-        [np.asarray(ex) - origin[0], np.asarray(ey) - origin[1], np.asarray(ez) - origin[2]], axis=-1
-    )
+    d = np.stack([np.asarray(ex) - origin[0], np.asarray(ey) - origin[1], np.asarray(ez) - origin[2]], axis=-1)
     east = d @ rot[0]
     north = d @ rot[1]
     c, s = math.cos(pose.yaw), math.sin(pose.yaw)

@@ -94,7 +94,9 @@ def predict_command(
         layers = [p.strip() for p in priors.split(",") if p.strip()]
         bad = [p for p in layers if p not in cfg.priors]
         if bad:
-            raise _fail(f"--priors: {', '.join(bad)} not among this model's prior layers ({', '.join(cfg.priors) or 'none'})")
+            raise _fail(
+                f"--priors: {', '.join(bad)} not among this model's prior layers ({', '.join(cfg.priors) or 'none'})"
+            )
     layers = [layer for layer in PRIOR_ORDER if layer in layers]
     if out is None and npz is None:
         raise _fail("give --out and/or --npz")

@@ -35,7 +35,6 @@ class TrainConfig(DictConfig):
     balance_worlds: bool = True
 
 
-
 @dataclass(frozen=True)
 class DataConfig(DictConfig):
     hd_mode: str = HDEX_PAPER

@@ -137,7 +137,9 @@ class DecoderLayer(nn.Module):
         self.inter = nn.MultiheadAttention(c, cfg.heads, dropout=cfg.dropout, batch_first=True)
         self.intra = nn.MultiheadAttention(c, cfg.heads, dropout=cfg.dropout, batch_first=True)
         self.cross = DeformableCrossAttention(cfg)
-        self.ffn = nn.Sequential(nn.Linear(c, cfg.ffn_dim), nn.ReLU(), nn.Dropout(cfg.dropout), nn.Linear(cfg.ffn_dim, c))
+        self.ffn = nn.Sequential(
+            nn.Linear(c, cfg.ffn_dim), nn.ReLU(), nn.Dropout(cfg.dropout), nn.Linear(cfg.ffn_dim, c)
+        )
         self.norms = nn.ModuleList(nn.LayerNorm(c) for _ in range(4))
         self.drop = nn.Dropout(cfg.dropout)
 

@@ -233,7 +233,9 @@ def train(
         for epoch in range(state["epoch"], last):
             torch.manual_seed(seed * 1000 + epoch)  # dropout of this epoch
             model.train()
-            order = epoch_order(train_ds, n_frames, torch.Generator().manual_seed(seed * 1000 + epoch), tc.balance_worlds)
+            order = epoch_order(
+                train_ds, n_frames, torch.Generator().manual_seed(seed * 1000 + epoch), tc.balance_worlds
+            )
             loader = _loader(Subset(train_ds, order), tc.batch_size, None)
             t0, seen = time.perf_counter(), 0
             sums: dict[str, float] = {}

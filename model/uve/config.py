@@ -64,7 +64,6 @@ class UVEConfig(DictConfig):
             raise ValueError("dim must be even (2-D position embedding is split in two halves)")
 
 
-
 CorruptionMode = Literal["noise", "mask", "noise+mask"]
 CORRUPTION_MODES: tuple[str, ...] = ("noise", "mask", "noise+mask")
 
@@ -97,7 +96,6 @@ class PretrainConfig(DictConfig):
     def __post_init__(self) -> None:
         if self.mode not in CORRUPTION_MODES:
             raise ValueError(f"mode must be one of {CORRUPTION_MODES}, got {self.mode!r}")
-
 
 
 HPQueryMode = Literal["add", "replace", "concat"]

@@ -34,10 +34,7 @@ from model.worlds.world import MapWorld, Trajectory, WorldMeta
 
 F64 = NDArray[np.float64]
 
-LICENCE = (
-    "CC BY-NC-SA 4.0, (c) 2022 Argo AI, LLC; non-commercial research and evaluation only "
-    "(Argoverse Terms of Use)"
-)
+LICENCE = "CC BY-NC-SA 4.0, (c) 2022 Argo AI, LLC; non-commercial research and evaluation only (Argoverse Terms of Use)"
 # City origins (lat, lon) and UTM zones as published with the av2 API (see the data README).
 CITY_ORIGINS: dict[str, tuple[float, float, int]] = {
     "PIT": (40.44177902989321, -80.01294377242584, 17),

@@ -18,9 +18,7 @@ app = typer.Typer(help="Map worlds from real HD and SD maps.", no_args_is_help=T
 def stats(
     source: Path = typer.Argument(..., help="An AV2 log folder, a Lanelet2 .osm file, or an OSM .osm.pbf"),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
-    synthesize_hd: bool = typer.Option(
-        False, "--synthesize-hd", help="OSM only: add the synthesized HD layer."
-    ),
+    synthesize_hd: bool = typer.Option(False, "--synthesize-hd", help="OSM only: add the synthesized HD layer."),
 ) -> None:
     """Counts per class, total lengths and the bounding box (metres and degrees) of a map source."""
     from model.worlds.loader import load_world

@@ -123,9 +123,7 @@ def _merge_by_owner(pieces: list[F64], owners: list[int]) -> list[F64]:
     multi = np.flatnonzero(~single)
     if len(multi):
         flat = np.concatenate([pcs[i] for i in multi])
-        lines = shapely.linestrings(
-            flat, indices=np.repeat(np.arange(len(multi)), [len(pcs[i]) for i in multi])
-        )
+        lines = shapely.linestrings(flat, indices=np.repeat(np.arange(len(multi)), [len(pcs[i]) for i in multi]))
         _, first_of, g = np.unique(group[multi], return_index=True, return_inverse=True)
         merged = shapely.line_merge(shapely.multilinestrings(lines, indices=g))
         parts, idx = shapely.get_parts(merged, return_index=True)
@@ -150,9 +148,7 @@ def _lines(world: MapWorld, chunks: NDArray, frame: tuple[float, float, float], 
     return _merge_by_owner(pieces, owners) if pieces else []
 
 
-def _crossings(
-    world: MapWorld, chunks: NDArray, frame: tuple[float, float, float], window: Window
-) -> list[F64]:
+def _crossings(world: MapWorld, chunks: NDArray, frame: tuple[float, float, float], window: Window) -> list[F64]:
     if not len(chunks):
         return []
     ego = _to_ego([world.chunk_xy[i] for i in chunks], *frame)
@@ -176,14 +172,10 @@ def _long_enough(polylines: list[F64], labels: list[int]) -> tuple[list[F64], li
     seg = np.append(seg, 0.0)
     seg[starts[1:] - 1] = 0.0  # no segment across two polylines
     ok = np.add.reduceat(seg, starts) >= MIN_LENGTH_M
-    return [p for p, k in zip(polylines, ok, strict=True) if k], [
-        c for c, k in zip(labels, ok, strict=True) if k
-    ]
+    return [p for p, k in zip(polylines, ok, strict=True) if k], [c for c, k in zip(labels, ok, strict=True) if k]
 
 
-def _window_chunks(
-    world: MapWorld, frame: tuple[float, float, float], window: Window, keys: list[str]
-) -> NDArray:
+def _window_chunks(world: MapWorld, frame: tuple[float, float, float], window: Window, keys: list[str]) -> NDArray:
     x0, y0, yaw = frame
     c, s = abs(math.cos(yaw)), abs(math.sin(yaw))
     ex = c * window.range_x + s * window.range_y
@@ -191,18 +183,14 @@ def _window_chunks(
     return world.query_chunks((x0 - ex, y0 - ey, x0 + ex, y0 + ey), keys)
 
 
-def frame_lines(
-    world: MapWorld, pose: Pose, layer: str, cls: str, window: Window = DEFAULT_WINDOW
-) -> list[F64]:
+def frame_lines(world: MapWorld, pose: Pose, layer: str, cls: str, window: Window = DEFAULT_WINDOW) -> list[F64]:
     """Ego-frame pieces of one open-line class of any layer (e.g. SD centerlines) inside the window, before
     resampling: the same clip and chunk merge as the GT dividers."""
     frame = world.pose_to_world(pose)
     return _lines(world, _window_chunks(world, frame, window, [f"{layer}/{cls}"]), frame, window)
 
 
-def frame_gt(
-    world: MapWorld, pose: Pose, window: Window = DEFAULT_WINDOW, num_points: int = NUM_POINTS
-) -> FrameGT:
+def frame_gt(world: MapWorld, pose: Pose, window: Window = DEFAULT_WINDOW, num_points: int = NUM_POINTS) -> FrameGT:
     """MapTR-style ground truth of the HD layer around ``pose`` (see the module docstring)."""
     frame = world.pose_to_world(pose)
     hits = _window_chunks(world, frame, window, [f"{LAYER_HD}/{cls}" for cls in HD_CLASSES])

@@ -42,9 +42,7 @@ NOT_ON_ROAD = frozenset({"wall", "fence", "building"})
 @dataclass
 class _L2:
     points: dict[int, tuple[float, float]] = field(default_factory=dict)  # id -> (lon, lat)
-    lines: dict[int, tuple[dict[str, str], list[int]]] = field(
-        default_factory=dict
-    )  # id -> (tags, point ids)
+    lines: dict[int, tuple[dict[str, str], list[int]]] = field(default_factory=dict)  # id -> (tags, point ids)
     # (id, tags, left point ids, right point ids, left line id, right line id), bounds in travel direction
     lanelets: list[tuple[int, dict[str, str], list[int], list[int], int, int]] = field(default_factory=list)
 

@@ -46,9 +46,7 @@ def load_world(path: str | Path, synthesize_hd: bool = False) -> MapWorld:
     path = Path(path)
     fmt = detect_format(path)
     if synthesize_hd and fmt != "osm":
-        raise WorldSourceError(
-            f"{path}: --synthesize-hd applies to OpenStreetMap sources only, this is {fmt}"
-        )
+        raise WorldSourceError(f"{path}: --synthesize-hd applies to OpenStreetMap sources only, this is {fmt}")
     if fmt == "av2":
         from model.worlds.av2 import load_av2
 

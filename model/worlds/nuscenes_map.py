@@ -65,9 +65,7 @@ def load_nuscenes(location: str = "boston-seaport", dataroot: str | Path | None 
         for rec in getattr(nmap, layer):
             line = nmap.extract_line(rec["line_token"])
             if not line.is_empty:
-                items.append(
-                    (LAYER_HD, DIVIDER, np.asarray(line.coords), {"token": rec["token"], "layer": layer})
-                )
+                items.append((LAYER_HD, DIVIDER, np.asarray(line.coords), {"token": rec["token"], "layer": layer}))
     for rec in nmap.ped_crossing:
         poly = nmap.extract_polygon(rec["polygon_token"])
         if poly.is_valid and not poly.is_empty:

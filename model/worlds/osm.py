@@ -92,9 +92,7 @@ def read_osm(path: Path) -> OsmData:
                     continue
                 tags = {k: obj.tags[k] for k in KEPT_TAGS if k in obj.tags}
                 for ids, ll in _runs(obj):
-                    w = OsmWay(
-                        obj.id, tags, np.asarray(ids, dtype=np.int64), np.asarray(ll, dtype=np.float64)
-                    )
+                    w = OsmWay(obj.id, tags, np.asarray(ids, dtype=np.int64), np.asarray(ll, dtype=np.float64))
                     (roads if road else cways).append(w)
     except RuntimeError as exc:  # osmium's reader errors
         raise WorldSourceError(f"{path}: not a readable OSM file ({exc})") from exc
@@ -129,9 +127,7 @@ def _version(path: Path) -> str:
 
 
 def sd_records(data: OsmData) -> list[MapElementRecord]:
-    return [
-        MapElementRecord(LAYER_SD, CENTERLINE, w.lonlat, {"osm_id": w.osm_id, **w.tags}) for w in data.roads
-    ]
+    return [MapElementRecord(LAYER_SD, CENTERLINE, w.lonlat, {"osm_id": w.osm_id, **w.tags}) for w in data.roads]
 
 
 def load_osm(path: str | Path, synthesize_hd: bool = False) -> MapWorld:

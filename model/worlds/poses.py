@@ -25,6 +25,4 @@ def sample_poses(world: MapWorld, n: int, seed: int = 0) -> list[Pose]:
     pos = seg_a[pick] + (seg_b[pick] - seg_a[pick]) * t[:, None]
     d = seg_b[pick] - seg_a[pick]
     heading = np.arctan2(d[:, 1], d[:, 0])
-    return [
-        world.world_to_pose(float(p[0]), float(p[1]), float(h)) for p, h in zip(pos, heading, strict=True)
-    ]
+    return [world.world_to_pose(float(p[0]), float(p[1]), float(h)) for p, h in zip(pos, heading, strict=True)]

@@ -119,11 +119,7 @@ def _level(tags: dict[str, str]) -> int:
 
 def _offset_parts(line: shapely.LineString, d: float) -> list[F64]:
     off = line if abs(d) < 1e-9 else shapely.offset_curve(line, d, join_style="round")
-    return [
-        np.asarray(g.coords)
-        for g in shapely.get_parts(off)
-        if isinstance(g, shapely.LineString) and g.length > 0
-    ]
+    return [np.asarray(g.coords) for g in shapely.get_parts(off) if isinstance(g, shapely.LineString) and g.length > 0]
 
 
 @dataclass
@@ -196,9 +192,7 @@ def _cut(lines: list[F64], discs: shapely.Geometry) -> list[F64]:
     for i in np.unique(line_i):
         cut = shapely.difference(geoms[i], shapely.union_all(parts[disc_i[line_i == i]]))
         out.extend(
-            np.asarray(g.coords)
-            for g in shapely.get_parts(cut)
-            if isinstance(g, shapely.LineString) and g.length > 0.5
+            np.asarray(g.coords) for g in shapely.get_parts(cut) if isinstance(g, shapely.LineString) and g.length > 0.5
         )
     return out
 
@@ -232,9 +226,7 @@ def _crossings(data: OsmData, roads: shapely.Geometry, road_geoms: list, specs: 
     in_way: set[int] = set()
     for cw in data.crossing_ways:
         in_way.update(cw.node_ids.tolist())
-        band = shapely.intersection(
-            shapely.LineString(cw.xy).buffer(CROSSING_WIDTH_M / 2, cap_style="flat"), roads
-        )
+        band = shapely.intersection(shapely.LineString(cw.xy).buffer(CROSSING_WIDTH_M / 2, cap_style="flat"), roads)
         polys.extend(_keep(band, {"osm_id": cw.osm_id, "from": "footway=crossing"}, items))
     node_way: dict[int, tuple[int, int]] = {}
     for wi, w in enumerate(data.roads):
@@ -263,11 +255,7 @@ def _crossings(data: OsmData, roads: shapely.Geometry, road_geoms: list, specs: 
 
 
 def _keep(band: shapely.Geometry, attrs: dict[str, Any], items: list[Item]) -> list[shapely.Geometry]:
-    parts = [
-        p
-        for p in shapely.get_parts(band)
-        if isinstance(p, shapely.Polygon) and p.area >= MIN_CROSSING_AREA_M2
-    ]
+    parts = [p for p in shapely.get_parts(band) if isinstance(p, shapely.Polygon) and p.area >= MIN_CROSSING_AREA_M2]
     if not parts:
         return []
     best = max(parts, key=lambda p: p.area)

@@ -93,14 +93,9 @@ def _close(points: F64) -> F64:
     return points if np.array_equal(points[0], points[-1]) else np.concatenate([points, points[:1]])
 
 
-def elements_from_records(
-    origin: tuple[float, float], records: Sequence[MapElementRecord]
-) -> list[MapElement]:
+def elements_from_records(origin: tuple[float, float], records: Sequence[MapElementRecord]) -> list[MapElement]:
     xys = _lonlat_to_xy(Pose(origin[0], origin[1], 0.0), [r.lonlat for r in records])
-    return [
-        MapElement(r.layer, r.cls, r.lonlat, xy, dict(r.attributes))
-        for r, xy in zip(records, xys, strict=True)
-    ]
+    return [MapElement(r.layer, r.cls, r.lonlat, xy, dict(r.attributes)) for r, xy in zip(records, xys, strict=True)]
 
 
 def elements_from_xy(
@@ -192,9 +187,7 @@ class MapWorld:
         self.chunk_owner = np.asarray(owner, dtype=np.int64)
         self.element_layer = np.asarray([e.layer for e in self.elements], dtype=object)
         self.element_cls = np.asarray([e.cls for e in self.elements], dtype=object)
-        self.chunk_key = np.asarray(
-            [f"{self.elements[i].layer}/{self.elements[i].cls}" for i in owner], dtype=object
-        )
+        self.chunk_key = np.asarray([f"{self.elements[i].layer}/{self.elements[i].cls}" for i in owner], dtype=object)
         if coords:
             flat = np.concatenate(coords, axis=0)
             idx = np.repeat(np.arange(len(coords)), [len(c) for c in coords])
@@ -222,9 +215,7 @@ class MapWorld:
         return Pose(at.lat, at.lon, math.atan2(float(ey[0]), float(ex[0])))
 
     # ----------------------------------------------------------------------------------------- queries
-    def query_chunks(
-        self, bounds: tuple[float, float, float, float], keys: Sequence[str] | None = None
-    ) -> NDArray:
+    def query_chunks(self, bounds: tuple[float, float, float, float], keys: Sequence[str] | None = None) -> NDArray:
         """Indices of index chunks whose bounding box meets ``bounds`` (world metres), optionally of some
         ``"layer/cls"`` keys only."""
         hits = self.tree.query(shapely.box(*bounds))
@@ -232,9 +223,7 @@ class MapWorld:
             hits = hits[np.isin(self.chunk_key[hits], list(keys))]
         return np.sort(hits)
 
-    def near(
-        self, pose: Pose, radius_m: float, layer: str | None = None, cls: str | None = None
-    ) -> list[MapElement]:
+    def near(self, pose: Pose, radius_m: float, layer: str | None = None, cls: str | None = None) -> list[MapElement]:
         """Elements with any part within ``radius_m`` of the pose, in element order."""
         x, y, _ = self.pose_to_world(pose)
         hits = self.tree.query(shapely.Point(x, y), predicate="dwithin", distance=radius_m)

@@ -28,9 +28,7 @@ class MapImportIn(Strict):
 
 
 @router.post("/maps/import", status_code=201, summary="Import one version of a map source (ops)")
-async def import_map(
-    body: MapImportIn, request: Request, _principal: Principal = require(Role.OPS)
-) -> Response:
+async def import_map(body: MapImportIn, request: Request, _principal: Principal = require(Role.OPS)) -> Response:
     st = state(request)
     try:
         records = geojson_records(body.data, body.layer)

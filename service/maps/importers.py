@@ -59,8 +59,10 @@ def geojson_records(data: Any, layer: str) -> list[NewElement]:
     """Features with a ``class`` property; LineString, MultiLineString, Polygon (exterior ring) geometries."""
     if layer not in MAP_LAYERS:
         raise ImportError_(f"layer must be one of {', '.join(MAP_LAYERS)}")
-    if not isinstance(data, dict) or data.get("type") != "FeatureCollection" or not isinstance(
-        data.get("features"), list
+    if (
+        not isinstance(data, dict)
+        or data.get("type") != "FeatureCollection"
+        or not isinstance(data.get("features"), list)
     ):
         raise ImportError_("not a GeoJSON FeatureCollection (need type and features)")
     allowed = _LAYER_CLASSES[layer]
@@ -138,9 +140,7 @@ def run_world_import(
     for imp in imports:
         _check_names(imp.source, imp.version)
     with unit_of_work(engine, write=True) as conn:
-        return [
-            store.import_map(conn, i.source, i.layer, i.version, i.records, i.licence, progress) for i in imports
-        ]
+        return [store.import_map(conn, i.source, i.layer, i.version, i.records, i.licence, progress) for i in imports]
 
 
 def _check_names(source: str, version: str) -> None:

@@ -114,7 +114,12 @@ def fused_priors(conn: Connection, store: Store, q: PriorQuery) -> dict[str, Any
         ]  # fmt: skip
     return {
         "pose": {"lat": pose.lat, "lon": pose.lon, "yaw": pose.yaw},
-        "frame": {"x": "forward", "y": "left", "range_x": window.range_x, "range_y": window.range_y,
-                  "points": q.points},  # fmt: skip
+        "frame": {
+            "x": "forward",
+            "y": "left",
+            "range_x": window.range_x,
+            "range_y": window.range_y,
+            "points": q.points,
+        },  # fmt: skip
         "layers": layers,
     }

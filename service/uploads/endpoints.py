@@ -16,9 +16,11 @@ router = APIRouter(prefix="/v1", tags=["uploads"])
     "/uploads",
     status_code=201,
     response_model=UploadOut,
-    responses={200: {"model": UploadOut, "description": "stored before with the same body (idempotent retry)"},
-               409: {"description": "upload_id exists with a different body"},
-               415: {"description": "the body is not JSON"}},  # fmt: skip
+    responses={
+        200: {"model": UploadOut, "description": "stored before with the same body (idempotent retry)"},
+        409: {"description": "upload_id exists with a different body"},
+        415: {"description": "the body is not JSON"},
+    },  # fmt: skip
     summary="Upload a vehicle's online local map for one frame, in its ego frame",
     openapi_extra=openapi_body(UploadIn),
 )

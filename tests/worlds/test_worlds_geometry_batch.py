@@ -18,10 +18,7 @@ polyline = st.lists(st.tuples(coord, coord), min_size=1, max_size=8)
 @settings(max_examples=200, deadline=None)
 @given(st.lists(polyline, min_size=1, max_size=5), st.lists(st.booleans(), min_size=5, max_size=5))
 def test_resample_polylines_matches_resample_polyline(lines, close):
-    ps = [
-        np.asarray(p + p[:1] if c and len(p) >= 3 else p, dtype=float)
-        for p, c in zip(lines, close, strict=False)
-    ]
+    ps = [np.asarray(p + p[:1] if c and len(p) >= 3 else p, dtype=float) for p, c in zip(lines, close, strict=False)]
     batch = resample_polylines(ps, 20)
     for p, b in zip(ps, batch, strict=True):
         assert np.allclose(b, resample_polyline(p, 20), atol=1e-9)

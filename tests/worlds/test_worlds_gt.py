@@ -109,9 +109,7 @@ def test_junction_boundaries_are_four_corners():
     w = make_world(items)
     bounds = frame_gt(w, at(w)).of_class(BOUNDARY)
     assert len(bounds) == 4
-    corners = {
-        (float(np.sign(x)), float(np.sign(y))) for x, y in [b[np.argmin(np.abs(b).sum(1))] for b in bounds]
-    }
+    corners = {(float(np.sign(x)), float(np.sign(y))) for x, y in [b[np.argmin(np.abs(b).sum(1))] for b in bounds]}
     assert corners == {(1, 1), (1, -1), (-1, 1), (-1, -1)}
     for b in bounds:  # each an L from one window edge to another, none along the edge
         assert np.abs(b[:, 0]).max() <= EDGE_X + 1e-6 and np.abs(b[:, 1]).max() <= EDGE_Y + 1e-6
@@ -146,9 +144,7 @@ def test_target_orders_open_and_closed():
 def test_empty_frame():
     w = make_world(two_lane_road())
     g = frame_gt(w, at(w, y=500.0))
-    assert (
-        len(g) == 0 and g.points.shape == (0, NUM_POINTS, 2) and g.orders.shape[1:] == (num_orders(), 20, 2)
-    )
+    assert len(g) == 0 and g.points.shape == (0, NUM_POINTS, 2) and g.orders.shape[1:] == (num_orders(), 20, 2)
 
 
 def test_small_window():

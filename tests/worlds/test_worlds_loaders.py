@@ -216,9 +216,7 @@ def test_round_trip_world_records_world():
 def test_round_trip_real_world(lanelet2_world: MapWorld):
     back = MapWorld.from_records(lanelet2_world.to_records(), lanelet2_world.meta)
     assert back.origin == lanelet2_world.origin  # the default origin is the records' bbox centre
-    assert all(
-        np.array_equal(a.xy, b.xy) for a, b in zip(lanelet2_world.elements, back.elements, strict=True)
-    )
+    assert all(np.array_equal(a.xy, b.xy) for a, b in zip(lanelet2_world.elements, back.elements, strict=True))
 
 
 def test_near_query(lanelet2_world: MapWorld):

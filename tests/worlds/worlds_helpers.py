@@ -12,9 +12,7 @@ ORIGIN = (49.0, 8.4)
 META = WorldMeta(name="handmade", source="test", licence="test", version="1")
 
 
-def make_world(
-    items: list[tuple[str, str, Any, dict[str, Any]]], origin: tuple[float, float] = ORIGIN
-) -> MapWorld:
+def make_world(items: list[tuple[str, str, Any, dict[str, Any]]], origin: tuple[float, float] = ORIGIN) -> MapWorld:
     return MapWorld.from_xy(META, origin, [(la, c, np.asarray(xy, dtype=float), a) for la, c, xy, a in items])
 
 
