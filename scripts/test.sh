@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The whole test suite: sets up .venv, installs PostgreSQL 15 + PostGIS 3 when missing, starts a throwaway
-# cluster on a free local port, runs pytest against it (and the embedded SQLite default), stops the cluster.
+# cluster on a free local port, runs ruff (lint + format check), mypy and pytest against it (and the embedded SQLite default), stops the cluster.
 # Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -40,4 +40,6 @@ trap cleanup EXIT
 export PRIORDRIVE_TEST_PG_URL="postgresql+psycopg://postgres@127.0.0.1:$PORT/priordrive_test"
 export PRIORDRIVE_DATA_DIR="${PRIORDRIVE_DATA_DIR:-$(cd .. && pwd)/shared/data}"
 .venv/bin/ruff check .
+.venv/bin/ruff format --check .
+.venv/bin/mypy .
 .venv/bin/python -m pytest -q "$@"
