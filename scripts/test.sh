@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The whole test suite: sets up .venv, installs PostgreSQL 15 + PostGIS 3 when missing, starts a throwaway
-# cluster on a free local port, runs ruff (lint + format check), mypy and pytest against it (and the embedded SQLite default), stops the cluster.
+# cluster on a free local port, runs ruff (lint + format check) and mypy, then pytest against the cluster (and
+# the embedded SQLite default), stops the cluster.
 # Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
