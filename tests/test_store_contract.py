@@ -42,6 +42,16 @@ def test_upload_stored_once_with_elements(backend: Backend, conn: Connection) ->
     assert np.allclose(coords[0], [[9.52, 47.14], [9.5201, 47.14]])
 
 
+def test_upload_without_elements(backend: Backend, conn: Connection) -> None:
+    s = backend.store
+    empty = s.put_upload(conn, upload("u0", n=0))
+    assert empty.created and empty.row.element_count == 0
+    assert s.upload_elements(conn, [empty.row.pk]) == []
+    assert s.list_elements(conn, BOX, "local", ElementKey(0, 0), 10) == []
+    others, _ = s.nearby_uploads(conn, BOX, 9.52, 47.14, 0.68, None, None, 10)
+    assert [u.upload_id for u in others] == ["u0"]
+
+
 def test_upload_same_id_other_body_conflicts(backend: Backend, conn: Connection) -> None:
     backend.store.put_upload(conn, upload("u1"))
     with pytest.raises(StoreConflict):
