@@ -7,18 +7,15 @@ differ only in how the bounding-box index is used (PostGIS ``&&`` on a GiST inde
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Callable, Iterable, Sequence
 from datetime import UTC, datetime
 from typing import Any
 
-import numpy as np
 import orjson
-import shapely
 from sqlalchemy import Connection, TextClause, text
 
 from model.conventions import LAYER_LOCAL
-from service.store.geometry import encode_lines, morton_order
+from service.store.geometry import encode_lines, encode_multiline, morton_order
 from service.store.records import (
     BBox,
     ElementKey,
@@ -31,6 +28,7 @@ from service.store.records import (
     UploadOutcome,
     UploadRow,
 )
+from service.store.rows import content_hash, pg_element_params, sqlite_element_rows, upload_row_elements
 
 _UPLOAD_COLS = "id, upload_id, vehicle_id, trip_id, ts, lat, lon, yaw, model, received_at, body_hash, element_count"
 _CHUNK = 5000
@@ -171,7 +169,7 @@ class Store:
     def put_upload(self, conn: Connection, up: NewUpload) -> UploadOutcome:
         """Store an upload and its elements once. Same id + same body: the stored row; other body: conflict."""
         received = _now()
-        multi, extent = _upload_geoms(up.elements)
+        multi, extent = encode_multiline([e.lonlat for e in up.elements])
         params: dict[str, Any] = {
             "upload_id": up.upload_id, "vehicle_id": up.vehicle_id, "trip_id": up.trip_id, "ts": self._ts(up.ts),
             "lat": up.lat, "lon": up.lon, "yaw": up.yaw, "model": up.model, "received_at": self._ts(received),
@@ -264,7 +262,7 @@ class Store:
             ),
         )
         rows = {int(r.id): r for r in conn.execute(stmt, {"pks": self._list(upload_pks)}).all()}
-        return [el for pk in upload_pks if pk in rows for el in _explode(rows[pk])]
+        return [el for pk in upload_pks if pk in rows for el in upload_row_elements(rows[pk])[0]]
 
     # ---- map sources -----------------------------------------------------------------------------
     def import_map(
@@ -342,11 +340,11 @@ class Store:
         for lo in range(0, len(order), _CHUNK):
             chunk = order[lo : lo + _CHUNK]
             if self.pg:
-                params = _pg_element_params([records[i] for i in chunk])
+                params = pg_element_params([records[i] for i in chunk])
                 conn.execute(_PG_INSERT_ELEMENTS, {**params, "layer": layer, "version_id": version_id})
             else:
                 conn.execute(
-                    _SQLITE_INSERT_ELEMENTS, _sqlite_element_rows(records, chunk, wkbs, bounds, layer, version_id)
+                    _SQLITE_INSERT_ELEMENTS, sqlite_element_rows(records, chunk, wkbs, bounds, layer, version_id)
                 )
             if progress:
                 progress(len(chunk))
@@ -429,8 +427,7 @@ class Store:
         while len(out) < limit:
             rows = conn.execute(stmt, {**_box(box), "after": first_pk, "lim": _LOCAL_PAGE_UPLOADS}).all()
             for r in rows:
-                els = _explode(r)
-                bounds = shapely.bounds(shapely.from_wkb([e.wkb for e in els])) if els else np.zeros((0, 4))
+                els, bounds = upload_row_elements(r)
                 meets = ((bounds[:, 2] >= box.minlon) & (bounds[:, 0] <= box.maxlon)
                          & (bounds[:, 3] >= box.minlat) & (bounds[:, 1] <= box.maxlat))  # fmt: skip
                 out += [e for e, m in zip(els, meets, strict=True) if m and e.key > after]
@@ -448,68 +445,5 @@ class Store:
         return out
 
 
-def _upload_geoms(records: Sequence[NewElement]) -> tuple[bytes | None, tuple[float, float, float, float] | None]:
-    """An upload's elements as ONE MultiLineString WKB (part i = element i) and its extent."""
-    if not records:
-        return None, None
-    coords = np.concatenate([r.lonlat for r in records])
-    index = np.repeat(np.arange(len(records)), [len(r.lonlat) for r in records])
-    multi = shapely.multilinestrings(shapely.linestrings(coords, indices=index))
-    minx, miny, maxx, maxy = shapely.bounds(multi).tolist()
-    return shapely.to_wkb(multi, output_dimension=2), (minx, miny, maxx, maxy)
-
-
-def _explode(r: Any) -> list[ElementRow]:
-    """The elements of one upload row (``id, upload_id, wkb, classes, scores``)."""
-    if r.wkb is None:
-        return []
-    parts = shapely.get_parts(shapely.from_wkb(bytes(r.wkb)))
-    wkbs = shapely.to_wkb(parts, output_dimension=2)
-    pk = int(r.id)
-    return [
-        ElementRow(pk, LAYER_LOCAL, cls, w, score, None, pk, upload_id=r.upload_id, index=i)
-        for i, (cls, w, score) in enumerate(zip(orjson.loads(r.classes), wkbs, orjson.loads(r.scores), strict=True))
-    ]
-
-
-def _attrs_json(record: NewElement) -> str | None:
-    return None if record.attributes is None else orjson.dumps(record.attributes).decode()
-
-
-def _pg_element_params(records: Sequence[NewElement]) -> dict[str, Any]:
-    els = [{"cls": r.cls, "score": r.score, "attributes": r.attributes} for r in records]
-    return {"els": orjson.dumps(els).decode(), "multi": _upload_geoms(records)[0]}
-
-
-def _sqlite_element_rows(
-    records: Sequence[NewElement], idx: Any, wkbs: Sequence[bytes], bounds: Any, layer: str, version_id: int
-) -> list[dict[str, Any]]:
-    return [
-        {
-            "layer": layer,
-            "cls": records[i].cls,
-            "wkb": wkbs[i],
-            "minx": float(bounds[i, 0]),
-            "miny": float(bounds[i, 1]),
-            "maxx": float(bounds[i, 2]),
-            "maxy": float(bounds[i, 3]),
-            "score": records[i].score,
-            "attributes": _attrs_json(records[i]),
-            "version_id": version_id,
-        }  # fmt: skip
-        for i in idx
-    ]
-
-
 def _box(box: BBox) -> dict[str, float]:
     return {"minlon": box.minlon, "minlat": box.minlat, "maxlon": box.maxlon, "maxlat": box.maxlat}
-
-
-def content_hash(records: Sequence[NewElement]) -> str:
-    h = hashlib.sha256()
-    for r in records:
-        h.update(r.cls.encode())
-        h.update(r.lonlat.astype("<f8").tobytes())
-        h.update(orjson.dumps(r.attributes, option=orjson.OPT_SORT_KEYS))
-        h.update(b"" if r.score is None else repr(float(r.score)).encode())
-    return h.hexdigest()
