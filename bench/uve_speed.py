@@ -3,8 +3,13 @@
 128 vectors x 20 points, batch 1 and 16, ``torch.set_num_threads(2)``, CPU, eval mode, ``torch.inference_mode``.
 Medians of many timed runs after warm-up; the versions are timed in alternating rounds (at batch 1: 10 efficient
 runs, 4 dense-mask runs, 2 runs of the dense version with explicit BERT-style attention) so that all see the same
-load on a shared machine. ``speedup`` is dense-mask (SDPA with a dense mask) over efficient. Prints a table, then as the very last
-line one JSON object.
+load on a shared machine. ``speedup`` is dense-mask (SDPA with a dense mask) over efficient.
+
+Roofline: the matmul FLOPs of both versions are counted (``matmul_flops``) and this machine's matmul rate is
+measured on the encoder's own GEMM shapes (and one large square one); FLOPs / best rate is the time the encoder
+would take if every FLOP ran at that rate and softmax, LayerNorm and GELU were free: a lower bound on batch 1.
+The dense / efficient FLOP ratio is the speed-up the two would show at equal FLOP rates.
+Prints a table, then as the very last line one JSON object.
 
     PYTHONPATH=. python bench/uve_speed.py [--rounds 5] [--rounds16 3] [--no-dense-batch16]
 """
@@ -25,7 +30,7 @@ import torch
 from model.uve.config import UVEConfig
 from model.uve.model import UVEOutput, build
 from model.uve.packing import PriorBatch, PriorVector, pack_priors
-from model.uve.reference import dense_forward
+from model.uve.reference import dense_forward, matmul_flops
 
 THREADS = 2
 NUM_VECTORS = 128
@@ -76,6 +81,29 @@ def rounds_ms(fns: dict[str, tuple[Callable[[], object], int]], rounds: int) -> 
     return out
 
 
+def matmul_rates(cfg: UVEConfig, tokens: int) -> dict[str, float]:
+    """GFLOP/s of x @ W for the encoder's linear shapes at ``tokens`` rows, of a 2048^3 product, and of one inter
+    attention call (SDPA, counted as its QK^T and AV products)."""
+    f = cfg.ffn_mult * cfg.dim
+    shapes = {
+        f"{tokens}x{cfg.dim}@{cfg.dim}x{3 * cfg.dim} (qkv)": (tokens, cfg.dim, 3 * cfg.dim),
+        f"{tokens}x{cfg.dim}@{cfg.dim}x{f} (ffn in)": (tokens, cfg.dim, f),
+        f"{tokens}x{f}@{f}x{cfg.dim} (ffn out)": (tokens, f, cfg.dim),
+        "2048x2048@2048x2048": (2048, 2048, 2048),
+    }
+    out = {}
+    gen = torch.Generator().manual_seed(0)
+    for name, (m, k, n) in shapes.items():
+        a, w = torch.randn(m, k, generator=gen), torch.randn(k, n, generator=gen)
+        out[name] = 2 * m * k * n / median_ms(partial(torch.matmul, a, w), 20) / 1e6
+    q = torch.randn(1, cfg.heads, tokens, cfg.dim // cfg.heads, generator=gen)
+    sdpa = partial(torch.nn.functional.scaled_dot_product_attention, q, q, q)
+    out[f"sdpa (1, {cfg.heads}, {tokens}, {cfg.dim // cfg.heads})"] = (
+        4 * tokens * tokens * cfg.dim / median_ms(sdpa, 20) / 1e6
+    )
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=5, help="rounds at batch 1 (10 efficient, 4 + 2 dense runs each)")
@@ -89,6 +117,7 @@ def main() -> None:
     model = build(cfg).eval()
     rows: list[tuple[str, int, float, int]] = []
     res: dict[str, object] = {}
+    batch1_med: dict[str, float] = {}
     with torch.inference_mode():
         for b in BATCHES:
             batch = make_batch(cfg, b)
@@ -114,6 +143,8 @@ def main() -> None:
             for name, ts in times.items():
                 rows.append((name, b, med[name], len(ts)))
             res[f"batch{b}_ms"] = round(med["efficient"], 2)
+            if b == 1:
+                batch1_med = med
             if dense_wanted:
                 res[f"dense_batch{b}_ms"] = round(med["dense-mask"], 2)
                 res[f"speedup_batch{b}"] = round(med["dense-mask"] / med["efficient"], 2)
@@ -131,6 +162,25 @@ def main() -> None:
                     rows.append((f"  {name}", b, t, 30))
                     res[f"stage_{name.split()[0]}_ms"] = round(t, 2)
     res["speedup"] = res["speedup_batch1"]
+
+    # Roofline at batch 1.
+    batch1 = make_batch(cfg, 1)
+    tokens = NUM_VECTORS * (cfg.num_points + 1)
+    flops, dense_flops = matmul_flops(model, batch1), matmul_flops(model, batch1, dense=True)
+    rates = matmul_rates(cfg, tokens)
+    peak = max(rates.values())
+    bound_ms = flops / peak / 1e6
+    res.update(
+        gflop_per_sample=round(flops / 1e9, 3),
+        dense_gflop_per_sample=round(dense_flops / 1e9, 3),
+        flop_ratio=round(dense_flops / flops, 2),
+        matmul_peak_gflops=round(peak, 1),
+        sdpa_gflops=round(rates[next(k for k in rates if k.startswith("sdpa"))], 1),
+        lower_bound_batch1_ms=round(bound_ms, 2),
+        efficient_gflops=round(flops / batch1_med["efficient"] / 1e6, 1),
+        dense_gflops=round(dense_flops / batch1_med["dense-mask"] / 1e6, 1),
+        gflops_needed_for_10ms=round(flops / 10 / 1e6, 1),
+    )
     res.update(
         vectors=NUM_VECTORS,
         points=cfg.num_points,
@@ -151,6 +201,19 @@ def main() -> None:
     print(
         f"speedup (dense / efficient): batch 1 {res['speedup_batch1']}x"
         + (f", batch 16 {res['speedup_batch16']}x" if "speedup_batch16" in res else "")
+    )
+    print()
+    print("roofline at batch 1 (matmul FLOPs; softmax, LayerNorm, GELU not counted)")
+    print(f"{'matmul rate':<40} {'GFLOP/s':>8}")
+    for name, r in rates.items():
+        print(f"{name:<40} {r:>8.1f}")
+    print(
+        f"efficient {res['gflop_per_sample']} GFLOP at {res['efficient_gflops']} GFLOP/s; "
+        f"dense-mask {res['dense_gflop_per_sample']} GFLOP at {res['dense_gflops']} GFLOP/s (ratio {res['flop_ratio']}x)"
+    )
+    print(
+        f"lower bound at the best rate ({res['matmul_peak_gflops']} GFLOP/s): {res['lower_bound_batch1_ms']} ms; "
+        f"10 ms needs {res['gflops_needed_for_10ms']} GFLOP/s"
     )
     print(json.dumps(res))
 

@@ -10,7 +10,7 @@ from model.conventions import CLASS_IDS, LAYER_HD, LAYER_LOCAL, LAYER_SD
 from model.uve.config import UVEConfig, source_id
 from model.uve.model import UVE, build
 from model.uve.packing import PriorBatch, PriorVector, collate, pack_map, pack_priors
-from model.uve.reference import dense_forward
+from model.uve.reference import dense_forward, matmul_flops
 
 TINY = UVEConfig(dim=32, heads=4, intra_layers=1, inter_layers=1, max_vectors=16, num_points=8, pos_bands=8,
                  dir_bands=4)  # fmt: skip
@@ -145,6 +145,26 @@ def test_matches_dense_reference(explicit: bool) -> None:
     with torch.no_grad():
         a, b = model(batch), dense_forward(model, batch, explicit=explicit)
     assert torch.allclose(a.points, b.points, atol=1e-5) and torch.allclose(a.instance, b.instance, atol=1e-5)
+
+
+def test_matmul_flops_match_the_formula() -> None:
+    """The counted work equals the closed form: per block 2 T (4 D^2 + 2 D F) for the linears, attention
+    4 L^2 D per sequence of L tokens (QK^T and AV); intra sequences are P+1 long, inter ones T = V (P+1)."""
+    cfg = UVEConfig(dim=32, heads=4, num_points=6, max_vectors=16)
+    model = model_of(cfg)
+    v, n = 5, cfg.num_points + 1
+    batch = batch_of(cfg, [v])
+    t, d, f = v * n, cfg.dim, cfg.ffn_mult * cfg.dim
+    bands = cfg.pos_bands + cfg.dir_bands
+    # per point: (x, y) @ B (2, bands) for position and direction, then point_proj (2 bands -> D); per vector: meta
+    embed = 2 * v * cfg.num_points * (2 * bands + 2 * bands * d) + 2 * v * 4 * d
+    linears = (cfg.intra_layers + cfg.inter_layers) * 2 * t * (4 * d * d + 2 * d * f)
+    intra_att = 4 * v * n * n * d
+    inter_att = 4 * t * t * d
+    efficient = embed + linears + cfg.intra_layers * intra_att + cfg.inter_layers * inter_att
+    dense = embed + linears + (cfg.intra_layers + cfg.inter_layers) * inter_att
+    assert matmul_flops(model, batch) == efficient
+    assert matmul_flops(model, batch, dense=True) == dense
 
 
 def test_every_parameter_gets_a_gradient() -> None:

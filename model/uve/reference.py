@@ -6,6 +6,8 @@ layers. Quadratic in T for all layers, which is exactly what the efficient encod
 
 ``explicit=True`` computes attention the classic BERT way (scores = QK^T / sqrt(d) + mask, softmax, times V)
 instead of through SDPA: slower still, shown by the benchmark for context only.
+
+``matmul_flops`` counts the work of either version, for the benchmark's lower bound.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ from typing import cast
 
 import torch
 from torch import Tensor
+from torch.nn.attention import SDPBackend, sdpa_kernel
+from torch.utils.flop_counter import FlopCounterMode
 
 from model.uve.model import UVE, Block, UVEOutput
 from model.uve.packing import PriorBatch
@@ -56,3 +60,16 @@ def dense_forward(model: UVE, batch: PriorBatch, explicit: bool = False) -> UVEO
             x = _explicit_block(cast(Block, blk), x, mask) if explicit else blk(x, mask)
     x = model.ln_f(x).view(b, v, n, d) * batch.vec_mask[:, :, None, None].to(x.dtype)
     return UVEOutput(instance=x[:, :, 0], points=x[:, :, 1:], mask=batch.vec_mask)
+
+
+def matmul_flops(model: UVE, batch: PriorBatch, dense: bool = False) -> int:
+    """Matmul FLOPs (2 per multiply-add) of one forward pass of the efficient (or dense-mask) encoder, counted
+    by torch's FlopCounterMode. SDPA runs on its math backend while counting because the counter does not see
+    inside the fused CPU kernel; the products are the same. Softmax, LayerNorm and GELU are not counted."""
+    counter = FlopCounterMode(display=False)
+    with torch.inference_mode(), sdpa_kernel(SDPBackend.MATH), counter:
+        if dense:
+            dense_forward(model, batch)
+        else:
+            model(batch)
+    return int(counter.get_total_flops())
