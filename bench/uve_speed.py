@@ -82,8 +82,7 @@ def rounds_ms(fns: dict[str, tuple[Callable[[], object], int]], rounds: int) -> 
 
 
 def matmul_rates(cfg: UVEConfig, tokens: int) -> dict[str, float]:
-    """GFLOP/s of x @ W for the encoder's linear shapes at ``tokens`` rows, of a 2048^3 product, and of one inter
-    attention call (SDPA, counted as its QK^T and AV products)."""
+    """GFLOP/s of x @ W for the encoder's linear shapes at ``tokens`` rows and of a 2048^3 product."""
     f = cfg.ffn_mult * cfg.dim
     shapes = {
         f"{tokens}x{cfg.dim}@{cfg.dim}x{3 * cfg.dim} (qkv)": (tokens, cfg.dim, 3 * cfg.dim),
@@ -96,12 +95,14 @@ def matmul_rates(cfg: UVEConfig, tokens: int) -> dict[str, float]:
     for name, (m, k, n) in shapes.items():
         a, w = torch.randn(m, k, generator=gen), torch.randn(k, n, generator=gen)
         out[name] = 2 * m * k * n / median_ms(partial(torch.matmul, a, w), 20) / 1e6
-    q = torch.randn(1, cfg.heads, tokens, cfg.dim // cfg.heads, generator=gen)
-    sdpa = partial(torch.nn.functional.scaled_dot_product_attention, q, q, q)
-    out[f"sdpa (1, {cfg.heads}, {tokens}, {cfg.dim // cfg.heads})"] = (
-        4 * tokens * tokens * cfg.dim / median_ms(sdpa, 20) / 1e6
-    )
     return out
+
+
+def sdpa_rate(cfg: UVEConfig, tokens: int) -> float:
+    """GFLOP/s of one inter-layer attention call (SDPA), counted as its QK^T and AV products."""
+    q = torch.randn(1, cfg.heads, tokens, cfg.dim // cfg.heads, generator=torch.Generator().manual_seed(0))
+    sdpa = partial(torch.nn.functional.scaled_dot_product_attention, q, q, q)
+    return 4 * tokens * tokens * cfg.dim / median_ms(sdpa, 20) / 1e6
 
 
 def main() -> None:
@@ -117,7 +118,7 @@ def main() -> None:
     model = build(cfg).eval()
     rows: list[tuple[str, int, float, int]] = []
     res: dict[str, object] = {}
-    batch1_med: dict[str, float] = {}
+    tokens = NUM_VECTORS * (cfg.num_points + 1)
     with torch.inference_mode():
         for b in BATCHES:
             batch = make_batch(cfg, b)
@@ -144,7 +145,7 @@ def main() -> None:
                 rows.append((name, b, med[name], len(ts)))
             res[f"batch{b}_ms"] = round(med["efficient"], 2)
             if b == 1:
-                batch1_med = med
+                batch1, batch1_med = batch, med
             if dense_wanted:
                 res[f"dense_batch{b}_ms"] = round(med["dense-mask"], 2)
                 res[f"speedup_batch{b}"] = round(med["dense-mask"] / med["efficient"], 2)
@@ -164,18 +165,17 @@ def main() -> None:
     res["speedup"] = res["speedup_batch1"]
 
     # Roofline at batch 1.
-    batch1 = make_batch(cfg, 1)
-    tokens = NUM_VECTORS * (cfg.num_points + 1)
     flops, dense_flops = matmul_flops(model, batch1), matmul_flops(model, batch1, dense=True)
     rates = matmul_rates(cfg, tokens)
     peak = max(rates.values())
+    attention = sdpa_rate(cfg, tokens)
     bound_ms = flops / peak / 1e6
     res.update(
         gflop_per_sample=round(flops / 1e9, 3),
         dense_gflop_per_sample=round(dense_flops / 1e9, 3),
         flop_ratio=round(dense_flops / flops, 2),
         matmul_peak_gflops=round(peak, 1),
-        sdpa_gflops=round(rates[next(k for k in rates if k.startswith("sdpa"))], 1),
+        sdpa_gflops=round(attention, 1),
         lower_bound_batch1_ms=round(bound_ms, 2),
         efficient_gflops=round(flops / batch1_med["efficient"] / 1e6, 1),
         dense_gflops=round(dense_flops / batch1_med["dense-mask"] / 1e6, 1),
@@ -184,7 +184,7 @@ def main() -> None:
     res.update(
         vectors=NUM_VECTORS,
         points=cfg.num_points,
-        tokens_per_sample=NUM_VECTORS * (cfg.num_points + 1),
+        tokens_per_sample=tokens,
         threads=THREADS,
         torch=torch.__version__,
         cpu=platform.processor() or platform.machine(),
@@ -207,6 +207,7 @@ def main() -> None:
     print(f"{'matmul rate':<40} {'GFLOP/s':>8}")
     for name, r in rates.items():
         print(f"{name:<40} {r:>8.1f}")
+    print(f"{f'sdpa (1, {cfg.heads}, {tokens}, {cfg.dim // cfg.heads})':<40} {attention:>8.1f}")
     print(
         f"efficient {res['gflop_per_sample']} GFLOP at {res['efficient_gflops']} GFLOP/s; "
         f"dense-mask {res['dense_gflop_per_sample']} GFLOP at {res['dense_gflops']} GFLOP/s (ratio {res['flop_ratio']}x)"
