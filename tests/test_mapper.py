@@ -3,6 +3,7 @@ checkpoint round trip, every HPQuery mode and the MLP prior encoder (timm-style 
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ import torch
 from model.mapper.checkpoint import load_mapper, save_mapper
 from model.mapper.config import MapperConfig
 from model.mapper.criterion import Targets, best_orders, criterion, match, order_distance, seg_targets, targets_from_gt
+from model.mapper.data import augment, draw_augmentation
 from model.mapper.model import build, postprocess, to_metres, to_unit
 from model.uve.config import UVEConfig
 from model.uve.packing import PriorVector, pack_priors
@@ -64,10 +66,12 @@ MODES = [
     dict(priors=("sd", "hd", "local"), hpquery="add"),
     dict(priors=("sd", "hd", "local"), hpquery="replace"),
     dict(priors=("sd", "hd", "local"), hpquery="concat", prior_encoder="mlp"),
+    dict(aux_queries=8, aux_repeat=2),
+    dict(priors=("sd", "hd", "local"), hpquery="concat", aux_queries=8, aux_repeat=3),
 ]
 
 
-@pytest.mark.parametrize("kw", MODES, ids=["baseline", "concat", "add", "replace", "mlp"])
+@pytest.mark.parametrize("kw", MODES, ids=["baseline", "concat", "add", "replace", "mlp", "o2m", "concat-o2m"])
 def test_forward_backward_every_parameter(kw: dict[str, object]) -> None:
     torch.manual_seed(0)
     cfg = tiny(**kw)
@@ -85,6 +89,23 @@ def test_forward_backward_every_parameter(kw: dict[str, object]) -> None:
     missing = [n for n, p in model.named_parameters() if p.grad is None or not torch.isfinite(p.grad).all()]
     # A "replace"/"add" mapper has no concat rows; the sample without priors still trains every other part.
     assert missing == [], missing
+
+
+def test_one_to_many_group_trains_only() -> None:
+    torch.manual_seed(0)
+    cfg = tiny(aux_queries=8, aux_repeat=2)
+    model = build(cfg)
+    out = model([sweep(cfg, 300, 0)])
+    assert out.aux is not None and out.aux.logits[-1].shape == (1, 8, cfg.num_classes) and out.aux.seg is None
+    tg = [line_targets(cfg, [straight(cfg, 1.0), straight(cfg, -2.0), straight(cfg, 3.0)], [1, 2, 1])]
+    parts = criterion(out, tg, cfg)
+    main = cfg.w_cls * parts["cls"] + cfg.w_pts * parts["pts"] + cfg.w_dir * parts["dir"] + cfg.w_seg * parts["seg"]
+    aux = cfg.w_cls * parts["aux_cls"] + cfg.w_pts * parts["aux_pts"] + cfg.w_dir * parts["aux_dir"]
+    assert float(parts["total"].detach()) == pytest.approx(float((main + cfg.w_aux * aux).detach()), rel=1e-5)
+    # 3 GT x 2 repeats = 6 matched aux queries per layer: the point loss is normalised by those 6 elements
+    assert float(parts["aux_pts"]) > 0
+    with torch.no_grad():
+        assert model.eval()([sweep(cfg, 300, 0)]).aux is None  # inference decodes the main group only
 
 
 def test_points_stay_in_window_and_postprocess_in_metres() -> None:
@@ -202,7 +223,8 @@ def test_seg_targets_mark_the_line() -> None:
 
 
 def test_config_rejects_bad_values() -> None:
-    for kw in (dict(hpquery="mix"), dict(prior_encoder="cnn"), dict(priors=("osm",)), dict(dim=30, heads=4)):
+    for kw in (dict(hpquery="mix"), dict(prior_encoder="cnn"), dict(priors=("osm",)), dict(dim=30, heads=4),
+               dict(aux_queries=8), dict(aux_repeat=2), dict(aux_queries=-1, aux_repeat=-1)):  # fmt: skip
         with pytest.raises(ValueError):
             tiny(**kw)
     assert MapperConfig.from_dict(tiny(priors=("sd",)).to_dict()) == tiny(priors=("sd",))
@@ -296,3 +318,32 @@ def test_large_window_experiments_build_with_the_pretrained_uve() -> None:
         model = build(cfg)  # priordrive-large loads weights/uve, pre-trained on 60 x 30 m patches
         out = model([sweep(cfg, 500, 1)], priors_for(cfg, 1, [4]) if cfg.uses_priors else None)
         assert out.logits[-1].shape[1] >= cfg.num_queries and torch.isfinite(out.points[-1]).all()
+
+
+def test_augment_mirrors_everything_and_moves_only_the_priors() -> None:
+    g = torch.Generator().manual_seed(0)
+    batch = {
+        "sweep": torch.randn(2, 7, 5, generator=g), "gt_points": torch.randn(2, 3, 4, 2, generator=g),
+        "gt_orders": torch.randn(2, 3, 6, 4, 2, generator=g), "prior_points": torch.randn(2, 4, 4, 2, generator=g),
+        "prior_mask": torch.tensor([[True, True, False, False], [True, False, False, False]]),
+    }  # fmt: skip
+    orig = {k: v.clone() for k, v in batch.items()}
+    fy, fx = torch.tensor([True, False]), torch.tensor([True, True])
+    none = torch.zeros(2, 2), torch.zeros(2)
+    augment(batch, fy, fx, *none)
+    assert torch.equal(batch["sweep"][0, :, :2], -orig["sweep"][0, :, :2])  # both axes mirrored
+    assert torch.equal(batch["sweep"][1, :, 0], -orig["sweep"][1, :, 0])
+    assert torch.equal(batch["sweep"][1, :, 1], orig["sweep"][1, :, 1])
+    assert torch.equal(batch["sweep"][..., 2:], orig["sweep"][..., 2:])  # z, intensity, lag untouched
+    augment(batch, fy, fx, *none)
+    assert all(torch.equal(batch[k], orig[k]) for k in orig)  # a mirror twice is the identity
+    shift, rot = torch.tensor([[1.0, -2.0], [0.0, 0.0]]), torch.tensor([math.pi / 2, 0.0])
+    augment(batch, torch.zeros(2, dtype=torch.bool), torch.zeros(2, dtype=torch.bool), shift, rot)
+    x, y = orig["prior_points"][0, 0].unbind(-1)
+    assert torch.allclose(batch["prior_points"][0, 0], torch.stack([-y + 1.0, x - 2.0], -1), atol=1e-6)
+    assert torch.equal(batch["prior_points"][0, 2:], orig["prior_points"][0, 2:])  # padding stays
+    assert torch.equal(batch["prior_points"][1], orig["prior_points"][1]) and torch.equal(batch["sweep"], orig["sweep"])
+    assert torch.equal(batch["gt_orders"], orig["gt_orders"])
+    a = draw_augmentation(4, 0.5, 0.3, 1.0, torch.Generator().manual_seed(5))
+    b = draw_augmentation(4, 0.5, 0.3, 1.0, torch.Generator().manual_seed(5))
+    assert all(torch.equal(u, v) for u, v in zip(a, b, strict=True))

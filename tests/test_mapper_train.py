@@ -76,8 +76,15 @@ def test_train_resume_predict_and_cli(small_bench: Path, tmp_path: Path) -> None
 
     runner = CliRunner()
     pred = tmp_path / "pred.json"
-    r = runner.invoke(app, ["predict", "--weights", str(tmp_path / "a"), "--data", str(small_bench), "--split", "val",
-                            "--out", str(pred), "--threads", "1"])  # fmt: skip
+    args = ["predict", "--weights", str(tmp_path / "a"), "--data", str(small_bench), "--split", "val",
+            "--out", str(pred), "--threads", "1"]  # fmt: skip
+    r = runner.invoke(app, args)  # a local layer and no local-prior file: the stand-in is never taken silently
+    assert r.exit_code == 2 and "--local-priors" in r.output and "Traceback" not in r.output, r.output
+    r = runner.invoke(app, [*args, "--standin-local", "--hd-mode", "recent"])
+    assert r.exit_code == 2 and "--hd-mode" in r.output and "Traceback" not in r.output, r.output
+    r = runner.invoke(app, [*args, "--standin-local", "--hd-mode", "outdated", "--other-trips-only"])
+    assert r.exit_code == 0, r.output
+    r = runner.invoke(app, [*args, "--standin-local"])
     assert r.exit_code == 0, r.output
     samples = load_samples(pred, is_pred=True)
     assert len(samples) == json.loads((small_bench / "manifest.json").read_text())["splits"]["val"]["frames"]

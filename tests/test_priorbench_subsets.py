@@ -13,7 +13,8 @@ from typer.testing import CliRunner
 from model.conventions import LABEL_IDS
 from model.evaluation.io import load_samples
 from model.evaluation.samples import Checked
-from model.priorbench.subsets import SubsetConfig, clip_far, shadow_fraction
+from model.priorbench.loader import BenchReader
+from model.priorbench.subsets import WORLD_PREFIX, SubsetConfig, clip_far, shadow_fraction
 from service.cli import app
 
 runner = CliRunner()
@@ -78,8 +79,16 @@ def test_subsets_command_on_the_small_build(small_bench: Path, tmp_path: Path) -
     assert r.exit_code == 0, r.output
     doc = json.loads(r.stdout.strip().splitlines()[-1])
     assert doc == json.loads((tmp_path / "s.json").read_text())
-    assert set(doc) == {"all", "occluded", "rain", "fog", "far"}
+    worlds = {k for k in doc if k.startswith(WORLD_PREFIX)}
+    assert set(doc) - worlds == {"all", "occluded", "rain", "fog", "far"}
     n = len(load_samples(gt, is_pred=False))
+    reader = BenchReader(small_bench)
+    trips = reader.manifest["trips"]
+    expected: dict[str, int] = {}
+    for fid in reader.frame_ids("test"):
+        name = WORLD_PREFIX + trips[reader.meta(int(fid))[2]]["world"]
+        expected[name] = expected.get(name, 0) + 1
+    assert {k: doc[k]["frames"] for k in worlds} == expected and sum(expected.values()) == n
     assert doc["all"]["frames"] == doc["far"]["frames"] == n
     assert doc["all"]["mAP"] == pytest.approx(100 * overall, abs=0.01)
     for name in ("occluded", "rain", "fog"):

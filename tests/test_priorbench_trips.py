@@ -69,23 +69,27 @@ def test_stack_frames_maps_back() -> None:
 
 
 # -------------------------------------------------------------------------------------------------- splits
-@pytest.mark.parametrize("mode", ["trainval", "partial"])
+@pytest.mark.parametrize("mode", ["trainval", "partial", "tiles"])
 def test_splits_keep_a_gap(mode: str) -> None:
     rng = np.random.default_rng(0)
     xy = rng.uniform(-2000, 2000, (20000, 2))
     cfg = SplitConfig(seed=3, tile_m=300.0, gap_m=100.0, val_fraction=0.3)
-    s = assign_splits("w", xy, WorldSplit(mode, test_from_x=0.0), cfg)
+    ws = WorldSplit(mode, test_from_x=0.0, test_fraction=0.3 if mode == "tiles" else 0.0)
+    s = assign_splits("w", xy, ws, cfg)
     kept = s != None  # noqa: E711 (object array)
     assert 0.4 < kept.mean() < 0.95
     names = set(s[kept].tolist())
     assert names == ({TRAIN, VAL} if mode == "trainval" else {TRAIN, VAL, TEST})
+    if mode == "tiles":  # test tiles lie on both sides of x = 0: a draw per tile, not a cut
+        assert (xy[s == TEST][:, 0] < 0).any() and (xy[s == TEST][:, 0] > 0).any()
+        assert 0.15 < (s[kept] == TEST).mean() < 0.45  # about test_fraction of the kept frames
     for a in names:
         for b in names - {a}:
             d, _ = cKDTree(xy[s == b]).query(xy[s == a])
             assert d.min() >= 100.0
     if mode == "partial":
         assert np.all(xy[s == TEST][:, 0] >= 0.0)  # test tiles: those centred east of x = 0 (tile edges at 0)
-    again = assign_splits("w", xy, WorldSplit(mode, test_from_x=0.0), cfg)
+    again = assign_splits("w", xy, ws, cfg)
     assert np.array_equal(s, again)
 
 

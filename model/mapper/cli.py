@@ -68,15 +68,27 @@ def predict_command(
     no_priors: bool = typer.Option(False, "--no-priors", help="feed no prior at all"),
     threads: int = typer.Option(2, help="torch CPU threads"),
     batch_size: int = typer.Option(8, min=1),
+    hd_mode: str | None = typer.Option(None, "--hd-mode", help="HD-EX mode: paper or outdated (default: the weights')"),
+    other_trips_only: bool | None = typer.Option(
+        None, "--other-trips-only/--any-trip", help="local priors only from other trips (default: the weights')"
+    ),
+    standin_local: bool = typer.Option(
+        False, "--standin-local", help="allow the build's stand-in maps (degraded GT) as local priors"
+    ),
 ) -> None:
-    """Run a mapper over a split and write PRED.json (tokens as ``priordrive bench export-gt``)."""
+    """Run a mapper over a split and write PRED.json (tokens as ``priordrive bench export-gt``).
+
+    A model with a local layer takes its local priors from ``--local-priors`` files (a mapper's own maps); the
+    build's stand-in maps are made from ground truth and are used only with ``--standin-local``."""
     import torch
 
+    from model.conventions import LAYER_LOCAL
     from model.evaluation.io import write_json
     from model.mapper.checkpoint import load_mapper
     from model.mapper.data import PRIOR_ORDER
     from model.mapper.train import check_window, predict, prediction_document
-    from model.priorbench.loader import BenchDataError, BenchReader, save_predictions
+    from model.priorbench.config import HDEX_PAPER
+    from model.priorbench.loader import HD_MODES, BenchDataError, BenchReader, save_predictions
     from model.priorbench.torch_data import PriorBenchDataset
 
     torch.set_num_threads(max(1, threads))
@@ -100,14 +112,21 @@ def predict_command(
     layers = [layer for layer in PRIOR_ORDER if layer in layers]
     if out is None and npz is None:
         raise _fail("give --out and/or --npz")
+    if LAYER_LOCAL in layers and not local_priors and not standin_local:
+        raise _fail("--local-priors: this model takes local priors; give prediction files (predict --npz) of a "
+                    "mapper, --priors without local, or --standin-local for the build's stand-in maps")  # fmt: skip
+    if hd_mode is not None and hd_mode not in HD_MODES:
+        raise _fail(f"--hd-mode: expected one of {', '.join(HD_MODES)}, got {hd_mode!r}")
     try:
         reader = BenchReader(data)
         check_window(reader, cfg)
         splits = reader.splits if split == "all" else [split]
         dcfg = meta.get("data", {})  # the experiment's HD-EX mode and local-map count
-        datasets = [PriorBenchDataset(data, s, layers=layers, hd_mode=dcfg.get("hd_mode", "paper"),
+        mode = hd_mode or dcfg.get("hd_mode", HDEX_PAPER)
+        others = dcfg.get("other_trips_only", False) if other_trips_only is None else other_trips_only
+        datasets = [PriorBenchDataset(data, s, layers=layers, hd_mode=mode,
                                       max_local_maps=dcfg.get("max_local_maps"), local_predictions=local_priors,
-                                      search_radius_m=dcfg.get("search_radius_m"))
+                                      search_radius_m=dcfg.get("search_radius_m"), other_trips_only=others)
                     for s in splits]  # fmt: skip
         samples = [s for ds in datasets for s in predict(model, ds, batch_size)]
     except (BenchDataError, ValueError) as e:

@@ -42,6 +42,12 @@ class MapperConfig(DictConfig):
     sample_points: int = 4  # deformable attention: sampling points per head and query point
     num_classes: int = len(HD_CLASSES)
     topk: int = 50  # post-processing: top-k over query x class, as MapTR
+    # MapTRv2's one-to-many auxiliary group (training only): ``aux_queries`` extra learnable queries decoded
+    # apart from the main group (no attention between the groups) and matched to the GT repeated
+    # ``aux_repeat`` times, loss weight ``w_aux``; denser supervision per step. 0 = off (MapTRv2: 300, k = 6).
+    aux_queries: int = 0
+    aux_repeat: int = 0
+    w_aux: float = 1.0
     # Priors. An empty tuple is the baseline (no priors).
     priors: tuple[str, ...] = ()
     hpquery: str = "concat"
@@ -71,6 +77,8 @@ class MapperConfig(DictConfig):
             raise ValueError(f"hpquery must be one of {HPQUERY_MODES}, got {self.hpquery!r}")
         if self.prior_encoder not in PRIOR_ENCODERS:
             raise ValueError(f"prior_encoder must be one of {PRIOR_ENCODERS}, got {self.prior_encoder!r}")
+        if (self.aux_queries > 0) != (self.aux_repeat > 0) or min(self.aux_queries, self.aux_repeat) < 0:
+            raise ValueError("aux_queries and aux_repeat must both be positive (one-to-many on) or both 0 (off)")
         if not 0 < self.max_prior_vectors <= self.uve.max_vectors:
             raise ValueError(f"max_prior_vectors must be in [1, {self.uve.max_vectors}] (the UVE's vector slots)")
         bad = set(self.priors) - set(LAYERS)

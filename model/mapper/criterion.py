@@ -126,8 +126,30 @@ def seg_targets(tgt_list: list[Targets], cfg: MapperConfig, hw: tuple[int, int])
     return out.view(len(tgt_list), cfg.num_classes, h, w)
 
 
+def repeat_targets(t: Targets, k: int) -> Targets:
+    """The GT of a sample repeated ``k`` times (MapTRv2's one-to-many targets)."""
+    return Targets(t.labels.repeat(k), t.orders.repeat(k, 1, 1, 1), t.order_mask.repeat(k, 1))
+
+
 def criterion(out: MapperOutput, targets: list[Targets], cfg: MapperConfig) -> dict[str, Tensor]:
-    """Total loss and its parts (summed over decoder layers, normalised by the number of GT elements)."""
+    """Total loss and its parts (summed over decoder layers, normalised by the number of GT elements); with a
+    one-to-many group (``out.aux``) its parts are added as ``aux_*`` and weighted by ``cfg.w_aux``."""
+    parts = _set_losses(out, targets, cfg)
+    total = cfg.w_cls * parts["cls"] + cfg.w_pts * parts["pts"] + cfg.w_dir * parts["dir"]
+    if out.aux is not None:
+        aux = _set_losses(out.aux, [repeat_targets(t, cfg.aux_repeat) for t in targets], cfg)
+        total = total + cfg.w_aux * (cfg.w_cls * aux["cls"] + cfg.w_pts * aux["pts"] + cfg.w_dir * aux["dir"])
+        parts.update({f"aux_{k}": v for k, v in aux.items()})
+    if out.seg is not None and cfg.w_seg > 0:
+        seg_t = seg_targets(targets, cfg, tuple(out.seg.shape[-2:])).to(out.seg.device)  # type: ignore[arg-type]
+        parts["seg"] = F.binary_cross_entropy_with_logits(out.seg, seg_t, pos_weight=out.seg.new_tensor(4.0))
+        total = total + cfg.w_seg * parts["seg"]
+    parts["total"] = total
+    return parts
+
+
+def _set_losses(out: MapperOutput, targets: list[Targets], cfg: MapperConfig) -> dict[str, Tensor]:
+    """Classification, point and direction losses of one query group, matched one-to-one to ``targets``."""
     b = len(targets)
     num_gt = max(1, sum(len(t.labels) for t in targets))
     parts = {"cls": out.logits[0].new_zeros(()), "pts": out.logits[0].new_zeros(()), "dir": out.logits[0].new_zeros(())}
@@ -147,12 +169,6 @@ def criterion(out: MapperOutput, targets: list[Targets], cfg: MapperConfig) -> d
             parts["pts"] = parts["pts"] + (pred - tgt_pts).abs().sum() / (num_gt * cfg.num_points)
             cos = F.cosine_similarity(_directions(pred), _directions(tgt_pts), dim=-1, eps=1e-8)  # (M, P-1)
             parts["dir"] = parts["dir"] + (1 - cos).sum() / num_gt
-    total = cfg.w_cls * parts["cls"] + cfg.w_pts * parts["pts"] + cfg.w_dir * parts["dir"]
-    if out.seg is not None and cfg.w_seg > 0:
-        seg_t = seg_targets(targets, cfg, tuple(out.seg.shape[-2:])).to(out.seg.device)  # type: ignore[arg-type]
-        parts["seg"] = F.binary_cross_entropy_with_logits(out.seg, seg_t, pos_weight=out.seg.new_tensor(4.0))
-        total = total + cfg.w_seg * parts["seg"]
-    parts["total"] = total
     return parts
 
 

@@ -82,3 +82,38 @@ def priors_of(batch: dict[str, Any], cfg: MapperConfig) -> PriorBatch:
     if m == 0:  # keep one (masked) slot so that shapes stay valid
         return PriorBatch(**{k: torch.zeros((b, 1, *t.shape[2:]), dtype=t.dtype) for k, t in vars(out).items()})
     return out.replace(**{k: t[:, :v] for k, t in vars(out).items()}) if v < m else out
+
+
+def augment(batch: dict[str, Any], flip_y: Tensor, flip_x: Tensor, prior_shift: Tensor, prior_rot: Tensor) -> None:
+    """Training augmentation of a collated batch, in place.
+
+    ``flip_y`` / ``flip_x`` (B,) bool mirror the frame's sweep, GT and priors across the x (left <-> right) or the
+    y axis (front <-> back): the window is symmetric and target orders hold both directions of every element,
+    so a mirrored frame is another valid frame. ``prior_shift`` (B, 2) metres and ``prior_rot`` (B,) radians
+    move the priors alone rigidly about the ego origin, as a localisation error would: the mapper has to place
+    them from the sweep instead of copying them."""
+    sign = torch.ones(len(flip_y), 2)
+    sign[:, 1] = torch.where(flip_y, -1.0, 1.0)
+    sign[:, 0] = torch.where(flip_x, -1.0, 1.0)
+    sw = batch["sweep"]  # (B, N, C): x, y first
+    sw[..., :2] = sw[..., :2] * sign[:, None, :].to(sw.dtype)
+    for key in ("gt_points", "gt_orders", "prior_points"):  # (B, G, P, 2), (B, G, O, P, 2), (B, M, P, 2)
+        t = batch[key]
+        shape = (len(sign),) + (1,) * (t.dim() - 2) + (2,)
+        batch[key] = t * sign.view(shape).to(t.dtype)
+    pts = batch["prior_points"]  # (B, M, P, 2)
+    c, s = prior_rot.cos().to(pts.dtype), prior_rot.sin().to(pts.dtype)
+    rot = torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)  # (B, 2, 2)
+    moved = torch.einsum("bij,bmpj->bmpi", rot, pts) + prior_shift.to(pts.dtype)[:, None, None, :]
+    batch["prior_points"] = torch.where(batch["prior_mask"][..., None, None], moved, pts)
+
+
+def draw_augmentation(
+    b: int, flip_p: float, prior_shift_m: float, prior_rot_deg: float, generator: torch.Generator
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The random draws of :func:`augment` for a batch of ``b`` frames (Gaussian prior shift / rotation sd)."""
+    flip_y = torch.rand(b, generator=generator) < flip_p
+    flip_x = torch.rand(b, generator=generator) < flip_p
+    shift = torch.randn(b, 2, generator=generator) * prior_shift_m
+    rot = torch.randn(b, generator=generator) * (prior_rot_deg * torch.pi / 180.0)
+    return flip_y, flip_x, shift, rot

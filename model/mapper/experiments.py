@@ -33,6 +33,11 @@ class TrainConfig(DictConfig):
     # Draw each epoch's frames with weight 1 / (train frames of their world), with replacement, so that every
     # training map counts the same: Liechtenstein's sparse synthesized roads are otherwise over half the split.
     balance_worlds: bool = True
+    # Augmentation (model/mapper/data.py ``augment``): mirror probability per axis, and a rigid error of the
+    # priors alone (Gaussian sd of the shift per axis in metres, of the rotation in degrees). 0 = off.
+    flip_p: float = 0.0
+    prior_shift_m: float = 0.0
+    prior_rot_deg: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -40,6 +45,7 @@ class DataConfig(DictConfig):
     hd_mode: str = HDEX_PAPER
     max_local_maps: int = LOCAL_MAX_MAPS
     search_radius_m: float = LOCAL_SEARCH_RADIUS_M  # another radius than the build's retrieves the maps again
+    other_trips_only: bool = False  # local priors only from other trips (the realistic setting)
 
 
 @dataclass(frozen=True)

@@ -59,6 +59,7 @@ class MapperOutput:
     points: list[Tensor]  # per decoder layer (B, Q, P, 2) in [0, 1]
     query_mask: Tensor  # (B, Q) bool
     seg: Tensor | None  # (B, K, h, w) auxiliary BEV segmentation logits
+    aux: MapperOutput | None = None  # the one-to-many group's outputs (training only; cfg.aux_queries)
 
 
 class PriorMLP(nn.Module):
@@ -170,6 +171,7 @@ class Mapper(nn.Module):
         self.bev = BEVEncoder(cfg)
         self.q_ins = nn.Parameter(torch.randn(cfg.num_queries, 2 * c) * 0.02)  # (N_ins, 2C)
         self.q_pt = nn.Parameter(torch.randn(cfg.num_points, 2 * c) * 0.02)  # (P, 2C)
+        self.q_aux = nn.Parameter(torch.randn(cfg.aux_queries, 2 * c) * 0.02) if cfg.aux_queries else None
         self.prior_encoder: nn.Module | None = None
         self.hpquery: HPQuery | None = None
         if cfg.uses_priors:
@@ -237,10 +239,21 @@ class Mapper(nn.Module):
         (``cfg.prior_reference``); without it every row uses the linear reference head."""
         cfg = self.cfg
         q, qmask, prior_index = self.queries(prior, bev.shape[0])  # (B, Q, P, 2C), (B, Q), (B, Q)
-        pos, x = q[..., : cfg.dim], q[..., cfg.dim :]  # (B, Q, P, C) each
-        ref = self.ref_point(pos).sigmoid()  # (B, Q, P, 2)
+        ref = self.ref_point(q[..., : cfg.dim]).sigmoid()  # (B, Q, P, 2)
         if cfg.prior_reference and prior_xy is not None and prior_index is not None:
             ref = self.prior_references(ref, prior_xy, prior_index)
+        out = self._decode_group(bev, q, qmask, ref)
+        if self.q_aux is not None and self.training:
+            qa = (self.q_aux[:, None, :] + self.q_pt[None, :, :]).expand(bev.shape[0], -1, -1, -1)  # (B, Qa, P, 2C)
+            amask = torch.ones(qa.shape[:2], dtype=torch.bool, device=qa.device)
+            out.aux = self._decode_group(bev, qa, amask, self.ref_point(qa[..., : cfg.dim]).sigmoid())
+            out.aux.seg = None  # the BEV loss is the main group's
+        return out
+
+    def _decode_group(self, bev: Tensor, q: Tensor, qmask: Tensor, ref: Tensor) -> MapperOutput:
+        """Decoder layers over one query group: q (B, Q, P, 2C), qmask (B, Q), ref (B, Q, P, 2) in [0, 1]."""
+        cfg = self.cfg
+        pos, x = q[..., : cfg.dim], q[..., cfg.dim :]  # (B, Q, P, C) each
         key_pad = None if bool(qmask.all()) else ~qmask
         logits, points = [], []
         for layer, cls_head, reg_head in zip(self.layers, self.cls_heads, self.reg_heads, strict=True):

@@ -29,7 +29,7 @@ from model.evaluation.samples import Sample
 from model.mapper.checkpoint import CONFIG_FILE, WEIGHTS_FILE, load_mapper, save_mapper
 from model.mapper.config import MapperConfig
 from model.mapper.criterion import criterion
-from model.mapper.data import PRIOR_ORDER, priors_of, sweeps_of, targets_of
+from model.mapper.data import PRIOR_ORDER, augment, draw_augmentation, priors_of, sweeps_of, targets_of
 from model.mapper.experiments import Experiment
 from model.mapper.model import Mapper, build, postprocess
 from model.priorbench.loader import BenchReader
@@ -53,7 +53,8 @@ def dataset_for(
     layers = [layer for layer in PRIOR_ORDER if layer in exp.model.priors]
     return PriorBenchDataset(data, split, layers=layers, hd_mode=exp.data.hd_mode,
                              max_local_maps=exp.data.max_local_maps, local_predictions=local_predictions,
-                             search_radius_m=exp.data.search_radius_m)  # fmt: skip
+                             search_radius_m=exp.data.search_radius_m,
+                             other_trips_only=exp.data.other_trips_only)  # fmt: skip
 
 
 def check_window(reader: BenchReader, cfg: MapperConfig) -> None:
@@ -239,8 +240,13 @@ def train(
             loader = _loader(Subset(train_ds, order), tc.batch_size, None)
             t0, seen = time.perf_counter(), 0
             sums: dict[str, float] = {}
+            aug = torch.Generator().manual_seed(seed * 1000 + epoch + 7919)  # its own stream: the order stays
+            augmenting = tc.flip_p > 0 or tc.prior_shift_m > 0 or tc.prior_rot_deg > 0
             for batch in _batches(loader, None):
                 step = state["step"]
+                if augmenting:
+                    augment(batch, *draw_augmentation(len(batch["token"]), tc.flip_p, tc.prior_shift_m,
+                                                      tc.prior_rot_deg, aug))  # fmt: skip
                 for group in opt.param_groups:
                     group["lr"] = lr_at(step, total, tc.lr, tc.warmup_steps, tc.lr_min_ratio)
                 losses = criterion(forward_batch(model, batch), targets_of(batch, model.cfg), model.cfg)

@@ -201,3 +201,52 @@ def subsets_command(
         except OSError as exc:
             raise _fail(f"--out: cannot write {out} ({exc})") from None
     print(json.dumps(doc))
+
+
+@app.command("passthrough")
+def passthrough_command(
+    root: Path = typer.Argument(..., help="A built dataset folder."),
+    split: str = typer.Option("test", "--split", help="Split to score."),
+    rows: str | None = typer.Option(
+        None, "--rows", help="Comma-separated rows: hd-paper, hd-outdated, local, sd (default: all)"
+    ),
+    local_priors: list[Path] = typer.Option(
+        [], "--local-priors", help="prediction files (predict --npz) as the local maps; default: the build's stand-in"
+    ),
+    other_trips_only: bool = typer.Option(
+        True, "--other-trips-only/--any-trip", help="local row: the nearest map of another trip"
+    ),
+    out: Path | None = typer.Option(None, "--out", help="Also write the results as JSON here."),
+) -> None:
+    """Score each prior layer copied as the prediction (HD-EX paper / outdated, the nearest local map, SD
+    centerlines as dividers): what a prior-aware mapper's gain must be read beside.
+
+    A table on stderr; the last line on stdout is one JSON object with every row's mAP and APs."""
+    from rich.table import Table
+
+    from model.conventions import HD_CLASSES
+    from model.evaluation.io import write_json
+    from model.priorbench.loader import BenchDataError, BenchReader
+    from model.priorbench.passthrough import PASSTHROUGH_ROWS, evaluate_passthrough
+
+    names = list(PASSTHROUGH_ROWS) if rows is None else [r.strip() for r in rows.split(",") if r.strip()]
+    try:
+        reader = BenchReader(root, local_priors)
+        reader.frame_ids(split)
+        results = evaluate_passthrough(reader, split, names, other_trips_only)
+    except BenchDataError as exc:
+        raise _fail(str(exc)) from None
+    local = "stand-in (degraded GT)" if not local_priors else ", ".join(str(p) for p in local_priors)
+    table = Table("row", "mAP", *HD_CLASSES, title=f"priors copied as the prediction, {split}; local maps: {local}")
+    doc: dict[str, object] = {"split": split, "local_maps": local}
+    for name, res in results.items():
+        aps = {k: round(100 * v, 2) for k, v in res.ap.items()}
+        table.add_row(name, f"{100 * res.map:.2f}", *[f"{aps[c]:.2f}" for c in HD_CLASSES])
+        doc[name] = {"mAP": round(100 * res.map, 2), "AP": aps, "samples": res.samples}
+    _err.print(table)
+    if out is not None:
+        try:
+            write_json(out, doc)
+        except OSError as exc:
+            raise _fail(f"--out: cannot write {out} ({exc})") from None
+    print(json.dumps(doc))

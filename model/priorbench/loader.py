@@ -218,11 +218,18 @@ class BenchReader:
         return fid
 
     # ---------------------------------------------------------------------------------------- priors
-    def local_maps(self, frame: Frame, max_maps: int | None = None, window: Window | None = None) -> list[LocalMap]:
+    def local_maps(
+        self, frame: Frame, max_maps: int | None = None, window: Window | None = None, other_trips_only: bool = False
+    ) -> list[LocalMap]:
         """The frame's online local priors: each retrieved map in this frame's ego frame, clipped (to the
-        build's window unless ``window`` is given), resampled."""
+        build's window unless ``window`` is given), resampled. ``other_trips_only`` drops the maps of the
+        frame's own trip before the cap (the realistic setting: a vehicle has no map of this trip from later)."""
         window = window or self.window
-        keys = frame.local_keys if max_maps is None else frame.local_keys[:max_maps]
+        keys = frame.local_keys
+        if other_trips_only:
+            trips = self.manifest["trips"]
+            keys = np.array([k for k in keys if trips[self.meta(int(k))[2]]["id"] != frame.trip_id], dtype=np.int64)
+        keys = keys if max_maps is None else keys[:max_maps]
         out = []
         for k, fid in enumerate(keys):
             pts, labels, scores = self.predicted(int(fid))
@@ -326,6 +333,7 @@ def pack_priors(
     hd_mode: str = HDEX_PAPER,
     max_local_maps: int | None = None,
     window: Window | None = None,
+    other_trips_only: bool = False,
 ) -> PackedPriors:
     pts: list[np.ndarray] = []
     cls: list[np.ndarray] = []
@@ -353,7 +361,7 @@ def pack_priors(
             p, lab = frame.hd[hd_mode]
             add(p, lab, layer, -1, np.ones(len(p)), 0.0, False)
         elif layer == LAYER_LOCAL:
-            for m in reader.local_maps(frame, max_local_maps, window):
+            for m in reader.local_maps(frame, max_local_maps, window, other_trips_only):
                 add(m.points, m.labels, layer, m.index, m.scores, m.age_days, True)
         else:
             raise BenchDataError(f"unknown prior layer {layer!r} (expected one of {', '.join(LAYERS)})")

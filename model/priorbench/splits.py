@@ -32,12 +32,23 @@ class SplitConfig:
 @dataclass(frozen=True)
 class WorldSplit:
     """How one world is split: ``mode`` ``trainval`` (tiles train or val), ``test`` (everything test),
-    ``partial`` (tiles whose centre lies east of ``test_from_x`` are test, the rest train or val) or ``fixed``
-    (everything in the split ``fixed``)."""
+    ``partial`` (tiles whose centre lies east of ``test_from_x`` are test, the rest train or val), ``tiles``
+    (each tile test with probability ``test_fraction``, else train or val: a geographic three-way split inside
+    one map) or ``fixed`` (everything in the split ``fixed``)."""
 
     mode: str
     test_from_x: float = float("inf")
     fixed: str = TRAIN
+    test_fraction: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.mode not in SPLIT_MODES:
+            raise ValueError(f"split mode must be one of {SPLIT_MODES}, not {self.mode!r}")
+        if not 0.0 <= self.test_fraction < 1.0:
+            raise ValueError(f"test_fraction must lie in [0, 1), got {self.test_fraction}")
+
+
+SPLIT_MODES = ("trainval", "test", "partial", "tiles", "fixed")
 
 
 def _tile_splits(name: str, ij: NDArray[np.int64], centres_x: F64, ws: WorldSplit, cfg: SplitConfig) -> list[str]:
@@ -48,8 +59,11 @@ def _tile_splits(name: str, ij: NDArray[np.int64], centres_x: F64, ws: WorldSpli
         elif ws.mode == "test" or (ws.mode == "partial" and cx >= ws.test_from_x):
             out.append(TEST)
         else:
+            # One draw per tile: [0, test_fraction) test, then val_fraction of the rest val (trainval and
+            # partial have test_fraction 0, so their tiles split as before).
             u = rng_for(cfg.seed, "split", name, int(i), int(j)).random()
-            out.append(VAL if u < cfg.val_fraction else TRAIN)
+            t = ws.test_fraction if ws.mode == "tiles" else 0.0
+            out.append(TEST if u < t else VAL if (u - t) / (1 - t) < cfg.val_fraction else TRAIN)
     return out
 
 

@@ -9,6 +9,7 @@ Frame subsets come from what a frame stores, so any prediction file can be score
 - ``far``: every frame, with GT and predictions clipped to the bands ``far_x_m <= |x| <= range_x`` (the
   paper's "at range"); the clipped parts are scored as elements of their own, each prediction part keeping
   its score.
+- ``world:NAME``: the frames of one map world (every world of the split gets one), after the fixed subsets.
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ from model.priorbench.lidar_config import LidarConfig
 from model.priorbench.loader import BenchReader, Frame
 
 F64 = NDArray[np.float64]
-SUBSETS: tuple[str, ...] = ("all", "occluded", "rain", "fog", "far")
+SUBSETS: tuple[str, ...] = ("all", "occluded", "rain", "fog", "far")  # then one ``world:NAME`` per world
+WORLD_PREFIX = "world:"
 _RING = LABEL_IDS[PED_CROSSING]
 
 
@@ -87,8 +89,9 @@ def _az_bin(x: F64, y: F64, n: int) -> NDArray[np.int64]:
 def frame_subsets(
     reader: BenchReader, split: str, cfg: SubsetConfig = SubsetConfig()
 ) -> tuple[dict[str, list[int]], dict[int, Checked]]:
-    """Frame ids of ``split`` in each frame subset (``far`` is every frame: it clips instead), and every
-    frame's GT (read in the same pass: a frame read decodes its sweep)."""
+    """Frame ids of ``split`` in each frame subset (``far`` is every frame: it clips instead; ``world:NAME``
+    per world, in order of first appearance), and every frame's GT (read in the same pass: a frame read
+    decodes its sweep)."""
     ids = [int(i) for i in reader.frame_ids(split)]
     trips = reader.manifest["trips"]
     out: dict[str, list[int]] = {"all": ids, "occluded": [], "rain": [], "fog": [], "far": ids}
@@ -96,9 +99,10 @@ def frame_subsets(
     for fid in ids:
         f = reader.frame(fid)
         gt[fid] = gt_checked(f)
-        weather = trips[reader.meta(fid)[2]]["weather"]
-        if weather in ("rain", "fog"):
-            out[weather].append(fid)
+        trip = trips[reader.meta(fid)[2]]
+        if trip["weather"] in ("rain", "fog"):
+            out[trip["weather"]].append(fid)
+        out.setdefault(WORLD_PREFIX + trip["world"], []).append(fid)
         if shadow_fraction(f.sweep, gt[fid].points, cfg) >= cfg.occluded_min_fraction:
             out["occluded"].append(fid)
     return out, gt
@@ -138,8 +142,7 @@ def evaluate_subsets(
     subsets, gt = frame_subsets(reader, split, cfg)
     by_token = {p.token: p for p in pred}
     out: dict[str, tuple[int, EvalResult | None]] = {}
-    for name in SUBSETS:
-        fids = subsets[name]
+    for name, fids in subsets.items():
         g = [gt[f] for f in fids]
         p = [by_token[s.token] for s in g if s.token in by_token]
         if name == "far":

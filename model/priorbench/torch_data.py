@@ -30,7 +30,7 @@ class PriorBenchDataset(Dataset[Item]):
     """Frames of one split of a built dataset. ``layers`` picks the prior layers (in that order), ``hd_mode``
     the HD-EX mode (``paper`` / ``outdated``), ``max_local_maps`` caps the retrieved local maps; ``local_predictions`` (files of
     ``loader.save_predictions``) replace the stored stand-in maps as the local priors; ``search_radius_m``
-    retrieves them again with another radius."""
+    retrieves them again with another radius; ``other_trips_only`` keeps only maps of other trips."""
 
     def __init__(
         self,
@@ -42,6 +42,7 @@ class PriorBenchDataset(Dataset[Item]):
         window: Window | None = None,
         local_predictions: Sequence[Path | str] = (),
         search_radius_m: float | None = None,
+        other_trips_only: bool = False,
     ) -> None:
         if hd_mode not in HD_MODES:
             raise BenchDataError(f"hd_mode must be one of {HD_MODES}, not {hd_mode!r}")
@@ -53,13 +54,15 @@ class PriorBenchDataset(Dataset[Item]):
         self.ids = self.reader.frame_ids(split)
         self.layers, self.hd_mode, self.max_local_maps = tuple(layers), hd_mode, max_local_maps
         self.window = window or self.reader.window  # the build's window unless another is asked for
+        self.other_trips_only = other_trips_only
 
     def __len__(self) -> int:
         return len(self.ids)
 
     def __getitem__(self, i: int) -> Item:
         f = self.reader.frame(int(self.ids[i]))
-        pri = pack_priors(self.reader, f, self.layers, self.hd_mode, self.max_local_maps, self.window)
+        pri = pack_priors(self.reader, f, self.layers, self.hd_mode, self.max_local_maps, self.window,
+                          self.other_trips_only)  # fmt: skip
         closed = f.gt_labels == _LABEL_IDS[PED_CROSSING]
         orders, order_mask = target_orders(f.gt_points.astype(np.float64), closed)
         return {
