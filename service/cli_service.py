@@ -212,6 +212,13 @@ def import_lanelet2(file: Path = typer.Argument(..., help="a Lanelet2 .osm map")
     _import_world(file, db, source)
 
 
+@import_app.command("opendrive")
+def import_opendrive(file: Path = typer.Argument(..., help="an ASAM OpenDRIVE .xodr road network"),
+                     source: str | None = SourceOpt, db: str | None = DbOpt) -> None:  # fmt: skip
+    """OpenDRIVE HD layer (road marks as dividers, carriageway contours, crosswalk objects, lane centerlines)."""
+    _import_world(file, db, source)
+
+
 @import_app.command("geojson")
 def import_geojson(
     file: Path = typer.Argument(..., help="GeoJSON FeatureCollection (WGS84), optionally .gz"),

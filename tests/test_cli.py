@@ -121,6 +121,28 @@ def test_import_hd_worlds_and_serve_them_as_priors(backend: Backend) -> None:
     backend.reset()
 
 
+CARLA_TOWN = DATA_DIR / "opendrive" / "carla" / "Town02.xodr"
+
+
+@pytest.mark.skipif(not CARLA_TOWN.is_file(), reason=f"OpenDRIVE data not found under {DATA_DIR}")
+def test_import_opendrive_idempotent_and_bad_file(backend: Backend, tmp_path: Path) -> None:
+    from model.worlds import load_world
+
+    n = len(load_world(CARLA_TOWN).elements)
+    r = cli("import", "opendrive", str(CARLA_TOWN), "--db", backend.url)
+    assert r.returncode == 0 and f"imported: {n} hd elements of opendrive-Town02-hd" in r.stderr, r.stderr
+    r = cli("import", "opendrive", str(CARLA_TOWN), "--db", backend.url)
+    assert r.returncode == 0 and f"unchanged: {n} hd elements" in r.stderr, r.stderr
+    with unit_of_work(backend.engine) as c:  # the town lies at the file's own geoReference: (0 deg, 0 deg)
+        rows = backend.store.map_elements(c, BBox(-0.01, -0.01, 0.01, 0.01), ["hd"])
+        assert len(rows) == n and {r.cls for r in rows} == {"divider", "boundary", "centerline"}
+    cut = tmp_path / "cut.xodr"
+    cut.write_bytes(CARLA_TOWN.read_bytes()[:30000])
+    r = cli("import", "opendrive", str(cut), "--db", backend.url)
+    assert r.returncode == 2 and "not readable XML" in r.stderr and "Traceback" not in r.stderr
+    backend.reset()
+
+
 def test_db_upgrade_and_unreachable_server(backend: Backend) -> None:
     r = cli("db", "upgrade", "--db", backend.url)
     assert r.returncode == 0 and "schema at head" in r.stderr, r.stderr

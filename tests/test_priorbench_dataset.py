@@ -272,3 +272,23 @@ def test_retrieval_with_another_radius(small_bench: Path) -> None:
 def _lonlat(reader: BenchReader, fid: int) -> tuple[float, float]:
     pose = reader.meta(fid)[0]
     return pose.lon, pose.lat
+
+
+def test_opendrive_source_builds(tmp_path: Path) -> None:
+    """``--source opendrive:FILE`` is accepted (and checked against the file), and a CARLA town builds:
+    trips route along its lane graph and every frame has ground truth."""
+    from model.priorbench.config import BenchBuildError, parse_source
+
+    town = data_dir() / "opendrive/carla/Town02.xodr"
+    if not town.is_file():
+        pytest.skip(f"OpenDRIVE data not found at {town}")
+    assert parse_source(f"opendrive:{town}", "carla").kind == "opendrive"
+    with pytest.raises(BenchBuildError, match="is a opendrive map, not lanelet2"):
+        parse_source(f"lanelet2:{town}", "carla")
+    spec = WorldSpec(str(town), "opendrive", WorldSplit("fixed", fixed="carla"), 1, 1, 60.0)
+    m = build(BuildConfig("tiny", 0, (spec,), shard_frames=16).seeded(), tmp_path / "b").manifest
+    assert m["data_card"]["sources"][0]["source"] == "opendrive" and m["splits"]["carla"]["frames"] > 0
+    assert any("designed HD" in r for r in m["data_card"]["real"])
+    r = BenchReader(tmp_path / "b")
+    f = r.frame(int(r.frame_ids("carla")[0]))
+    assert len(f.gt_labels) > 0

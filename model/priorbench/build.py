@@ -276,6 +276,7 @@ def _shard_meta(ids: list[int], refs: list[_FrameRef], trips: list[Trip], keys: 
 _LICENCE_USE = {
     "av2": "non-commercial research and evaluation only (Argoverse 2 Terms of Use); derived data inherits it",
     "lanelet2": "BSD-3-Clause: keep the notice",
+    "opendrive": "as its licence file (the CARLA towns: MIT, keep the copyright notice)",
     "osm": "ODbL 1.0: attribute OpenStreetMap contributors; derived databases (synthesized HD, frames) are ODbL",
 }
 
@@ -407,6 +408,8 @@ def _data_card(worlds: list[_World], standin: bool) -> dict[str, Any]:
         sources.append({"world": w.name, "source": m.source, "licence": m.licence,
                         "use": _LICENCE_USE.get(w.spec.kind, "see the licence")})  # fmt: skip
     real = ["map geometry of every source (AV2 and Lanelet2 surveyed HD, OpenStreetMap roads)"]
+    if any(w.spec.kind == "opendrive" for w in worlds):
+        real.append("OpenDRIVE worlds: designed HD maps (simulator towns, virtual places), not surveyed")
     if any(w.spec.kind == "av2" for w in worlds):
         real.append("AV2 ego poses, replayed as their own trips ('replayed log')")
         if any(w.tracks is not None for w in worlds):

@@ -31,7 +31,9 @@ def build_command(
     size: str = typer.Option("small", "--size", help="small (seconds, for tests) or full (all maps)."),
     seed: int = typer.Option(0, "--seed", help="Build seed: the same seed gives byte-identical shards."),
     source: list[str] = typer.Option(
-        [], "--source", help="KIND:PATH (av2:DIR, lanelet2:FILE, osm:FILE), repeatable: build from these maps."
+        [],
+        "--source",
+        help="KIND:PATH (av2:DIR, lanelet2:FILE, opendrive:FILE, osm:FILE), repeatable: build from these maps.",
     ),
     split: str = typer.Option("", "--split", help="With --source: the one split all frames go to."),
     window: str = typer.Option("", "--window", help="X,Y half-ranges of the ego window in metres (default 30,15)."),

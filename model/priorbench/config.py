@@ -20,7 +20,7 @@ from model.worlds.loader import detect_format
 FORMAT = "priordrive-bench"
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
-SOURCE_KINDS = ("av2", "lanelet2", "osm")
+SOURCE_KINDS = ("av2", "lanelet2", "opendrive", "osm")
 SIZES = ("small", "full")
 HDEX_PAPER, HDEX_OUTDATED = "paper", "outdated"
 SECONDS_PER_DAY = 86_400.0

@@ -7,11 +7,13 @@ from pathlib import Path
 from model.worlds.errors import WorldSourceError
 from model.worlds.world import MapWorld
 
-FORMATS = "an Argoverse 2 log folder, a Lanelet2 .osm file, or an OpenStreetMap .osm.pbf / .osm file"
+FORMATS = (
+    "an Argoverse 2 log folder, a Lanelet2 .osm file, an OpenDRIVE .xodr file, or an OpenStreetMap .osm.pbf / .osm file"
+)
 
 
 def detect_format(path: Path) -> str:
-    """``"av2"``, ``"lanelet2"`` or ``"osm"``; raises WorldSourceError when it is none of them."""
+    """``"av2"``, ``"lanelet2"``, ``"opendrive"`` or ``"osm"``; raises WorldSourceError when it is none of them."""
     if not path.exists():
         raise WorldSourceError(f"{path}: no such file or folder")
     if path.is_dir():
@@ -19,6 +21,8 @@ def detect_format(path: Path) -> str:
             return "av2"
         raise WorldSourceError(f"{path}: a folder but not an Argoverse 2 log (no map/log_map_archive_*.json)")
     name = path.name.lower()
+    if name.endswith(".xodr"):
+        return "opendrive"
     if name.endswith(".osm.pbf") or name.endswith(".pbf"):
         return "osm"
     if name.endswith(".osm"):
@@ -51,6 +55,10 @@ def load_world(path: str | Path, synthesize_hd: bool = False) -> MapWorld:
         from model.worlds.av2 import load_av2
 
         return load_av2(path)
+    if fmt == "opendrive":
+        from model.worlds.opendrive import load_opendrive
+
+        return load_opendrive(path)
     if fmt == "lanelet2":
         from model.worlds.lanelet2_osm import load_lanelet2
 

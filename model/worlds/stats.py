@@ -17,7 +17,8 @@ def stat_key(layer: str, cls: str) -> str:
 
 
 def world_stats(world: MapWorld) -> dict[str, Any]:
-    """``{"counts": {class: n}, "length_m": {class: m}, "bbox_m": [...], "bbox_deg": [...]}``.
+    """``{"counts": {class: n}, "length_m": {class: m}, "bbox_m": [...], "bbox_deg": [...]}``, plus
+    ``"skipped": {reason: n}`` when the loader left something of the source out.
 
     Lengths are polyline lengths in the world frame (a ped crossing counts its perimeter). ``bbox_m`` is
     [min x, min y, max x, max y] in the world's ENU frame (metres from its origin), ``bbox_deg``
@@ -30,9 +31,12 @@ def world_stats(world: MapWorld) -> dict[str, Any]:
         counts[k] = counts.get(k, 0) + 1
         length[k] = length.get(k, 0.0) + e.length_m
     keys = [k for k in ORDER if k in counts]
-    return {
+    out: dict[str, Any] = {
         "counts": {k: counts[k] for k in keys},
         "length_m": {k: round(length[k], 1) for k in keys},
         "bbox_m": [round(v, 2) for v in world.bbox_m()],
         "bbox_deg": [round(v, 7) for v in world.bbox_deg()],
     }
+    if world.meta.skipped:
+        out["skipped"] = dict(world.meta.skipped)
+    return out

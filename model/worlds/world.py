@@ -32,16 +32,19 @@ _HEADING_PROBE_M = 10.0
 
 SURVEYED = "surveyed HD"
 SYNTHESIZED = "synthesized HD"
+DESIGNED = "designed HD"  # drawn as an HD map for a simulator (OpenDRIVE towns), not surveyed
 NO_HD = "no HD"
 
 
 @dataclass(frozen=True)
 class WorldMeta:
     name: str
-    source: str  # "av2" | "lanelet2" | "osm" | "nuscenes" | "test"
+    source: str  # "av2" | "lanelet2" | "opendrive" | "osm" | "nuscenes" | "test"
     licence: str
     version: str
-    hd_provenance: str = SURVEYED  # SURVEYED, SYNTHESIZED or NO_HD
+    hd_provenance: str = SURVEYED  # SURVEYED, DESIGNED, SYNTHESIZED or NO_HD
+    # What the source holds that the loader did not turn into elements: (reason, count), sorted by reason.
+    skipped: tuple[tuple[str, int], ...] = ()
 
 
 @dataclass
