@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The whole test suite: sets up .venv, installs PostgreSQL 15 + PostGIS 3 when missing, starts a throwaway
+# The whole test suite: sets up .venv, installs PostgreSQL 15 + PostGIS 3 and Chromium when missing, starts a throwaway
 # cluster on a free local port, runs ruff (lint + format check) and mypy, then pytest against the cluster (and
 # the embedded SQLite default), stops the cluster.
 # Extra arguments go to pytest.
@@ -14,6 +14,15 @@ if [ ! -x "$PGBIN/initdb" ] || [ ! -f /usr/share/postgresql/15/extension/postgis
   SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO=sudo
   $SUDO apt-get update -qq
   $SUDO apt-get install -y -qq postgresql-15 postgresql-15-postgis-3 >/dev/null
+fi
+
+# Debian's Chromium for the viewer's browser test (Playwright drives it; no browser is ever downloaded).
+if [ ! -x /usr/bin/chromium ]; then
+  echo "installing chromium ..." >&2
+  export DEBIAN_FRONTEND=noninteractive
+  SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO=sudo
+  $SUDO apt-get update -qq
+  $SUDO apt-get install -y -qq chromium chromium-driver >/dev/null
 fi
 
 # initdb/pg_ctl refuse to run as root: run them as the postgres user on a folder it owns.

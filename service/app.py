@@ -14,6 +14,7 @@ from service.bodylimit import BodyLimit
 from service.deps import AppState
 from service.elements.endpoints import router as elements_router
 from service.maps.endpoints import router as maps_router
+from service.observability.install import install as install_observability
 from service.priors.endpoints import router as priors_router
 from service.routing import add_body_schemas
 from service.settings import Settings, get_settings
@@ -21,6 +22,7 @@ from service.store import Store, make_engine, upgrade_schema
 from service.store.engine import is_sqlite
 from service.system.endpoints import router as system_router
 from service.uploads.endpoints import router as uploads_router
+from service.viewer import install as install_viewer
 
 DESCRIPTION = """Crowd-sourced vector map priors for online HD mapping (PriorDrive).
 
@@ -46,7 +48,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     problems.install(app)
     for router in (uploads_router, priors_router, elements_router, maps_router, system_router):
         app.include_router(router)
+    install_viewer(app)
     app.add_middleware(BodyLimit, max_bytes=settings.limits.max_body_bytes)
+    install_observability(app, settings, engine)  # last: the outermost middleware
     generate = app.openapi
 
     def openapi() -> dict[str, Any]:

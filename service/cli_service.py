@@ -33,18 +33,27 @@ def serve(
     host: str = typer.Option("127.0.0.1", help="bind address"),
     port: int = typer.Option(8000, help="port"),
     workers: int = typer.Option(1, min=1, help="uvicorn worker processes"),
+    log_format: str | None = typer.Option(None, "--log-format", help="request log: json | text (default json)"),
+    metrics_dir: str | None = typer.Option(None, "--metrics-dir", help="prometheus multiprocess folder (emptied)"),
+    metrics_port: int | None = typer.Option(None, "--metrics-port", help="serve /metrics here, without a key"),
 ) -> None:
-    """Run the HTTP API (uvicorn)."""
+    """Run the HTTP API (uvicorn); one log line per request on stderr; Prometheus metrics (docs/api.md)."""
     import uvicorn
 
+    from service.observability.logs import log_config
+    from service.observability.serving import prepare
     from service.store.engine import is_sqlite, upgrade_schema
 
     url = _db(db)
     os.environ["PRIORDRIVE_DB"] = url
+    try:
+        fmt = prepare(host, log_format, metrics_dir, metrics_port)
+    except ValueError as exc:
+        fail(str(exc))
     if is_sqlite(url):
         upgrade_schema(url)  # once here, so that workers do not race on it
     uvicorn.run("service.app:app_from_env", factory=True, host=host, port=port, workers=workers,
-                log_level="warning", access_log=False)  # fmt: skip
+                log_config=log_config(fmt), log_level="warning", access_log=False)  # fmt: skip
 
 
 db_app = typer.Typer(help="Database schema.", no_args_is_help=True)

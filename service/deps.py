@@ -11,6 +11,8 @@ from sqlalchemy import Engine
 from starlette.concurrency import run_in_threadpool
 
 from service.auth.keys import KeyCache, Role, hash_key
+from service.observability.metrics import observe_auth_failure
+from service.observability.middleware import PRINCIPAL_ID, PRINCIPAL_ROLE
 from service.problems import Problem
 from service.settings import Settings
 from service.store import Store, unit_of_work
@@ -75,6 +77,7 @@ async def authenticate(request: Request) -> Principal:
     header = request.headers.get("authorization", "")
     scheme, _, token = header.partition(" ")
     if scheme.lower() != "bearer" or not token.strip():
+        observe_auth_failure("missing_key")
         raise Problem(401, "Unauthorized", "missing bearer API key", field="Authorization", headers=_AUTH_HEADERS)
     st = state(request)
     h = hash_key(token.strip())
@@ -83,9 +86,12 @@ async def authenticate(request: Request) -> Principal:
         # Off the event loop: the database is only asked on a cache miss.
         row = await run_in_threadpool(_find_key, st, h)
         if row is None or row.revoked:
+            observe_auth_failure("unknown_or_revoked_key")
             raise Problem(401, "Unauthorized", "unknown or revoked API key", field="Authorization",
                           headers=_AUTH_HEADERS)  # fmt: skip
         st.key_cache.put(h, row)
+    setattr(request.state, PRINCIPAL_ID, row.id)  # for the request log line
+    setattr(request.state, PRINCIPAL_ROLE, row.role)
     return Principal(row.id, Role(row.role), row.vehicle_id)
 
 
@@ -99,6 +105,7 @@ def require(*roles: Role) -> Depends:  # type: ignore[valid-type]
 
     async def _check(principal: Principal = Depends(authenticate)) -> Principal:
         if principal.role not in allowed:
+            observe_auth_failure("forbidden_role")
             names = ", ".join(sorted(r.value for r in allowed))
             raise Problem(403, "Forbidden", f"role {principal.role.value!r} may not do this (needs {names})",
                           field="Authorization")  # fmt: skip

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import Literal
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -58,6 +59,12 @@ class Settings(BaseSettings):
     # Key lookups are cached this long in each worker: a revoked key stops working within this time.
     key_cache_ttl_s: float = 30.0
     db_pool_size: int = 8
+    # Observability (docs/api.md "Metrics and logs"): prometheus multiprocess folder (emptied at start; a
+    # temporary one when unset), a separate unauthenticated metrics port (else GET /metrics for ops keys),
+    # the request log's format.
+    metrics_dir: str | None = None
+    metrics_port: int | None = None
+    log_format: Literal["json", "text"] = "json"
     limits: Limits = Field(default_factory=Limits)
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import math
+from datetime import UTC, datetime
 from typing import Any
 
 import orjson
@@ -82,6 +83,7 @@ def get_elements(
     more = len(rows) > n
     rows = rows[:n]
     features = []
+    now = datetime.now(UTC)
     for row, coords in zip(rows, decode_lines([r.wkb for r in rows]), strict=True):
         props: dict[str, Any] = {"layer": row.layer, "class": row.cls}
         if row.score is not None:
@@ -90,6 +92,12 @@ def get_elements(
             props["source"], props["version"] = row.source, row.version
         if row.upload_id is not None:
             props["upload_id"], props["index"] = row.upload_id, row.index
+        if row.vehicle_id is not None:
+            props["vehicle_id"], props["trip_id"] = row.vehicle_id, row.trip_id
+        if row.timestamp is not None:
+            # Upload elements: the frame's time; imported ones: when their version was imported.
+            props["timestamp"] = row.timestamp.isoformat()
+            props["age_s"] = round((now - row.timestamp).total_seconds(), 3)
         if row.attributes:
             props["attributes"] = row.attributes
         # Map elements: their row id; upload elements: "<upload_id>/<position in the upload>".

@@ -11,6 +11,7 @@ from starlette.concurrency import run_in_threadpool
 from service.auth.keys import Role
 from service.deps import Principal, require, state
 from service.maps.importers import ImportError_, geojson_records, run_import
+from service.observability.metrics import observe_import
 from service.problems import FastJSON, Problem
 from service.store import StoreConflict
 from service.wire import Strict
@@ -39,6 +40,7 @@ async def import_map(body: MapImportIn, request: Request, _principal: Principal 
         raise Problem(422, "Invalid request", str(exc), field="/data") from exc
     except StoreConflict as exc:
         raise Problem(409, "Conflict", str(exc), field="/version") from exc
+    observe_import(result.layer, result.elements, result.status == "imported")
     out = {"source": result.source, "version": result.version, "layer": result.layer,
            "elements": result.elements, "status": result.status}  # fmt: skip
     return FastJSON(out, status_code=201 if result.status == "imported" else 200)

@@ -75,6 +75,11 @@ class ElementRow:
     version: str | None = None
     upload_id: str | None = None
     index: int = 0
+    # Provenance for GET /v1/elements (set by Store.list_elements): the upload's vehicle, trip and frame time,
+    # or the imported version's import time.
+    vehicle_id: str | None = None
+    trip_id: str | None = None
+    timestamp: datetime | None = None
 
     @property
     def key(self) -> ElementKey:

@@ -8,6 +8,7 @@ differ only in how the bounding-box index is used (PostGIS ``&&`` on a GiST inde
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
+from dataclasses import replace
 from datetime import UTC, datetime
 from typing import Any
 
@@ -400,7 +401,7 @@ class Store:
             ("list_elements", layer_sql),
             lambda: (
                 f"SELECT e.id, e.layer, e.cls, {self._geom_out('e')} AS wkb, e.score, e.attributes, "
-                f"s.name AS source, v.version FROM {frm} JOIN map_versions v ON v.id = e.version_id "
+                f"s.name AS source, v.version, v.imported_at FROM {frm} JOIN map_versions v ON v.id = e.version_id "
                 f"JOIN map_sources s ON s.latest_version_id = v.id WHERE {where}{layer_sql} AND e.id > :after "
                 "ORDER BY e.id LIMIT :lim"
             ),
@@ -408,7 +409,16 @@ class Store:
         rows = conn.execute(stmt, {**_box(box), "layer": layer, "after": after_id, "lim": limit}).all()
         return [
             ElementRow(
-                int(r.id), r.layer, r.cls, bytes(r.wkb), r.score, _attrs(r.attributes), None, r.source, r.version
+                int(r.id),
+                r.layer,
+                r.cls,
+                bytes(r.wkb),
+                r.score,
+                _attrs(r.attributes),
+                None,
+                r.source,
+                r.version,
+                timestamp=_aware(r.imported_at),
             )
             for r in rows
         ]
@@ -418,8 +428,8 @@ class Store:
         stmt = self._stmt(
             ("list_local",),
             lambda: (
-                f"SELECT u.id, u.upload_id, {self._geom_out('u', 'geoms')} AS wkb, u.classes, u.scores "
-                f"FROM {frm} WHERE {where} AND u.id >= :after ORDER BY u.id LIMIT :lim"
+                f"SELECT u.id, u.upload_id, {self._geom_out('u', 'geoms')} AS wkb, u.classes, u.scores, "
+                f"u.vehicle_id, u.trip_id, u.ts FROM {frm} WHERE {where} AND u.id >= :after ORDER BY u.id LIMIT :lim"
             ),
         )
         out: list[ElementRow] = []
@@ -430,7 +440,8 @@ class Store:
                 els, bounds = upload_row_elements(r)
                 meets = ((bounds[:, 2] >= box.minlon) & (bounds[:, 0] <= box.maxlon)
                          & (bounds[:, 3] >= box.minlat) & (bounds[:, 1] <= box.maxlat))  # fmt: skip
-                out += [e for e, m in zip(els, meets, strict=True) if m and e.key > after]
+                seen = {"vehicle_id": r.vehicle_id, "trip_id": r.trip_id, "timestamp": _aware(r.ts)}
+                out += [replace(e, **seen) for e, m in zip(els, meets, strict=True) if m and e.key > after]
             if len(rows) < _LOCAL_PAGE_UPLOADS:
                 break
             first_pk = int(rows[-1].id) + 1

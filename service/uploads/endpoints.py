@@ -2,8 +2,10 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Depends, Request, Response
 
+from model.conventions import LAYER_LOCAL
 from service.auth.keys import Role
 from service.deps import Principal, UnitOfWork, WriteUow, require, state
+from service.observability.metrics import observe_upload
 from service.problems import FastJSON, Problem
 from service.routing import json_body, openapi_body
 from service.uploads.schemas import UploadIn, UploadOut
@@ -36,5 +38,6 @@ def post_upload(
     st = state(request)
     outcome = uow(store_upload, st.store, body, st.settings.limits)
     row = outcome.row
+    observe_upload(outcome.created, row.element_count, LAYER_LOCAL)
     out = {"upload_id": row.upload_id, "elements": row.element_count, "received_at": row.received_at.isoformat()}
     return FastJSON(out, status_code=201 if outcome.created else 200)

@@ -1,0 +1,1 @@
+"""What operators look at while the service runs: Prometheus metrics and one structured log line per request."""
