@@ -172,8 +172,12 @@ def test_elements_geojson_pages_with_cursor(live: Live) -> None:
     assert all(f["properties"]["version"] == "v1" for f in feats[:6])
     assert [f["id"] for f in local] == ["veh42-trip7-000123/0", "veh42-trip7-000123/1"] == [f["id"] for f in feats[6:]]
     assert [f["geometry"]["type"] for f in local] == ["LineString", "Polygon"]
-    assert local[1]["properties"] == {"layer": "local", "class": "ped_crossing", "score": 0.8,
-                                      "upload_id": "veh42-trip7-000123", "index": 1}  # fmt: skip
+    props = local[1]["properties"]
+    assert isinstance(props.pop("age_s"), float)  # seconds since the frame's timestamp
+    assert props == {"layer": "local", "class": "ped_crossing", "score": 0.8, "upload_id": "veh42-trip7-000123",
+                     "index": 1, "vehicle_id": "veh42", "trip_id": "trip7",
+                     "timestamp": "2026-12-12T10:00:00+00:00"}  # fmt: skip
+    assert all("timestamp" in f["properties"] and f["properties"]["age_s"] >= 0 for f in hd)  # the import time
     assert [f["id"] for f in hd] == [f["id"] for f in feats[:6]]
 
 

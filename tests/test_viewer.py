@@ -159,7 +159,7 @@ def test_viewer_draws_layers_shows_properties_and_the_pose_tool(live: Live, page
     page.wait_for_function("window.priordriveViewer.selected !== null")
     sel = page.evaluate("window.priordriveViewer.selected")
     assert sel["layer"] == "local" and sel["vehicle_id"] == "veh42" and sel["upload_id"].startswith("veh42-viewer")
-    assert sel["score"] in (0.8, 0.7) and sel["age_s"] > 0 and "timestamp" in sel
+    assert sel["score"] in (0.8, 0.7) and isinstance(sel["age_s"], float) and "timestamp" in sel
     assert "veh42" in page.inner_text("#props")
 
     # The pose tool: press on the road, drag along it; the page shows exactly what GET /v1/priors returns.
