@@ -15,7 +15,7 @@ from service.deps import AppState
 from service.elements.endpoints import router as elements_router
 from service.maps.endpoints import router as maps_router
 from service.priors.endpoints import router as priors_router
-from service.routing import add_body_schemas
+from service.routing import openapi_document
 from service.settings import Settings, get_settings
 from service.store import Store, make_engine, upgrade_schema
 from service.store.engine import is_sqlite
@@ -51,7 +51,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:
-            app.openapi_schema = add_body_schemas(generate())
+            app.openapi_schema = openapi_document(generate())
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]

@@ -9,6 +9,7 @@ from typing import Any
 import orjson
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
+from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
@@ -36,6 +37,25 @@ class Problem(HTTPException):
         self.field = field
         self.kind = kind or title.lower().replace(" ", "-")
         self.headers = headers
+
+
+class ProblemError(BaseModel):
+    model_config = ConfigDict(populate_by_name=True)
+    field: str = Field(description="JSON pointer into the body, or a parameter / header name")
+    in_: str | None = Field(default=None, alias="in", description="body | query | header | path")
+    message: str
+
+
+class ProblemOut(BaseModel):
+    """The problem+json document (RFC 9457) of every 4xx / 5xx answer."""
+
+    type: str
+    title: str
+    status: int
+    detail: str
+    instance: str | None = None
+    field: str | None = Field(default=None, description="the first field at fault")
+    errors: list[ProblemError] | None = None
 
 
 class FastJSON(Response):

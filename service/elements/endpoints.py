@@ -12,7 +12,9 @@ from fastapi import APIRouter, Query, Request, Response
 from model.conventions import LAYERS, RING_CLASSES
 from service.auth.keys import Role
 from service.deps import Principal, ReadUow, UnitOfWork, require, state
+from service.elements.schemas import FeatureCollection
 from service.problems import Problem
+from service.routing import register_schema
 from service.store import BBox, ElementKey
 from service.store.geometry import decode_lines
 
@@ -59,7 +61,7 @@ def _geometry(cls: str, coords: list[list[float]]) -> dict[str, Any]:
 
 
 @router.get("/elements", summary="Raw elements in a bbox as GeoJSON", response_class=Response,
-            responses={200: {"content": {GEOJSON: {}}}})  # fmt: skip
+            responses={200: {"content": {GEOJSON: {"schema": register_schema(FeatureCollection)}}}})  # fmt: skip
 def get_elements(
     request: Request,
     bbox: str = Query(description="minlon,minlat,maxlon,maxlat (WGS84)"),

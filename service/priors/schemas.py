@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from pydantic import BaseModel
+from pydantic import BaseModel, ConfigDict, Field
 
 from service.wire import AnyClass, HdClass, Point2, Pose
 
@@ -18,8 +18,9 @@ class Frame(BaseModel):
 
 
 class SdElement(BaseModel):
-    model_config = {"populate_by_name": True}
-    cls: AnyClass
+    model_config = ConfigDict(populate_by_name=True)
+    # On the wire the class is "class", as in uploads and GeoJSON properties.
+    cls: AnyClass = Field(alias="class")
     points: list[Point2]
     source: str
     version: str
@@ -31,7 +32,8 @@ class HdElement(SdElement):
 
 
 class LocalElement(BaseModel):
-    cls: HdClass
+    model_config = ConfigDict(populate_by_name=True)
+    cls: HdClass = Field(alias="class")
     points: list[Point2]
     score: float | None = None
 

@@ -6,11 +6,12 @@ from model.conventions import ALL_CLASSES, HD_CLASSES, LAYERS, NUM_POINTS
 from service.deps import state
 from service.problems import FastJSON, problem_response
 from service.store.engine import ping
+from service.system.schemas import CapabilitiesOut, HealthOut
 
 router = APIRouter(prefix="/v1", tags=["system"])
 
 
-@router.get("/health", summary="Database reachable: 200, else 503")
+@router.get("/health", response_model=HealthOut, summary="Database reachable: 200, else 503")
 def health(request: Request) -> Response:
     try:
         ping(state(request).engine)
@@ -20,7 +21,7 @@ def health(request: Request) -> Response:
     return FastJSON({"status": "ok", "database": state(request).engine.dialect.name})
 
 
-@router.get("/capabilities", summary="Every limit the API enforces, in numbers")
+@router.get("/capabilities", response_model=CapabilitiesOut, summary="Every limit the API enforces, in numbers")
 def capabilities(request: Request) -> Response:
     limits = state(request).settings.limits.model_dump()
     return FastJSON(

@@ -1,0 +1,106 @@
+"""Real answers of every endpoint validate against the server's own /openapi.json (both backends, real HTTP).
+
+Each response is checked against the schema the document gives for its status (or ``default``) and media type,
+with JSON Schema 2020-12 (what OpenAPI 3.1 uses), so the published schema cannot drift from what is sent.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import httpx
+from jsonschema import Draft202012Validator
+
+from tests.conftest import Live
+from tests.helpers import upload_body
+
+_METHODS = ("get", "post", "put", "patch", "delete")
+
+
+class Contract:
+    def __init__(self, document: dict[str, Any]) -> None:
+        self.document = document
+        self.seen: set[tuple[str, str]] = set()
+
+    def check(self, template: str, r: httpx.Response) -> httpx.Response:
+        method = r.request.method.lower()
+        op = self.document["paths"][template][method]
+        responses = op["responses"]
+        response = responses.get(str(r.status_code), responses.get("default"))
+        assert response is not None, f"{method} {template}: status {r.status_code} is not documented"
+        media = r.headers["content-type"].split(";")[0].strip()
+        content = response.get("content", {})
+        assert media in content, f"{method} {template} {r.status_code}: {media} not documented ({list(content)})"
+        schema = {**content[media]["schema"], "components": self.document["components"]}
+        errors = sorted(Draft202012Validator(schema).iter_errors(r.json()), key=lambda e: list(e.path))
+        assert not errors, f"{method} {template} {r.status_code}: " + "; ".join(
+            f"{'/'.join(map(str, e.path))}: {e.message}" for e in errors[:5]
+        )
+        self.seen.add((method, template))
+        return r
+
+    def operations(self) -> set[tuple[str, str]]:
+        return {(m, p) for p, ops in self.document["paths"].items() for m in ops if m in _METHODS}
+
+
+def _feature_collection(cls: str, lon: float, lat: float) -> dict[str, Any]:
+    line = [[lon - 0.0002, lat], [lon + 0.0002, lat + 0.00005]]
+    ring = [[lon, lat], [lon + 0.00005, lat], [lon + 0.00005, lat + 0.00005], [lon, lat]]
+    geometry = {"type": "Polygon", "coordinates": [ring]} if cls == "ped_crossing" else {
+        "type": "LineString", "coordinates": line}  # fmt: skip
+    return {"type": "FeatureCollection",
+            "features": [{"type": "Feature", "geometry": geometry, "properties": {"class": cls, "ref": "a1"}}]}  # fmt: skip
+
+
+def test_every_endpoint_answers_what_openapi_says(live: Live) -> None:
+    lat, lon = 47.14, 9.52
+    with live.client(None) as anon:
+        contract = Contract(anon.get("/openapi.json").json())
+        contract.check("/v1/health", anon.get("/v1/health"))
+        contract.check("/v1/capabilities", anon.get("/v1/capabilities"))
+        contract.check("/v1/priors", anon.get("/v1/priors", params={"lat": lat, "lon": lon, "yaw": 0}))  # 401
+    with live.client("ops") as ops:
+        for layer, cls in (("sd", "centerline"), ("hd", "divider"), ("hd", "ped_crossing")):
+            body = {"source": f"contract-{layer}-{cls}", "layer": layer, "version": "v1",
+                    "data": _feature_collection(cls, lon, lat)}  # fmt: skip
+            assert contract.check("/v1/maps/import", ops.post("/v1/maps/import", json=body)).status_code == 201
+        again = contract.check("/v1/maps/import", ops.post("/v1/maps/import", json=body))
+        assert again.status_code == 200
+        body["data"] = _feature_collection("divider", lon + 0.001, lat)
+        assert contract.check("/v1/maps/import", ops.post("/v1/maps/import", json=body)).status_code == 409
+        body["data"] = {"type": "FeatureCollection", "features": [{"type": "Feature"}]}
+        assert contract.check("/v1/maps/import", ops.post("/v1/maps/import", json=body)).status_code == 422
+    with live.client("vehicle") as veh:
+        for i, trip in enumerate(("trip1", "trip2")):
+            r = contract.check("/v1/uploads", veh.post("/v1/uploads", json=upload_body(f"u{i}", trip_id=trip)))
+            assert r.status_code == 201
+        assert (
+            contract.check("/v1/uploads", veh.post("/v1/uploads", json=upload_body("u0", trip_id="trip1"))).status_code
+            == 200
+        )
+        assert (
+            contract.check("/v1/uploads", veh.post("/v1/uploads", json=upload_body("u0", yaw=1.0))).status_code == 409
+        )
+        bad = veh.post("/v1/uploads", json=upload_body("u3", timestamp="2026-12-12T10:00:00"))
+        assert contract.check("/v1/uploads", bad).status_code == 422
+        other = veh.post("/v1/uploads", json=upload_body("u4", vehicle_id="veh7"))
+        assert contract.check("/v1/uploads", other).status_code == 403
+        raw = veh.post("/v1/uploads", content=b"x", headers={"content-type": "text/plain"})
+        assert contract.check("/v1/uploads", raw).status_code == 415
+        r = contract.check("/v1/priors", veh.get("/v1/priors", params={"lat": lat, "lon": lon, "yaw": 0.3,
+                                                                         "trip_id": "trip1"}))  # fmt: skip
+        layers = r.json()["layers"]
+        assert layers["sd"] and layers["hd"] and layers["local"] and layers["local"][0]["elements"]
+        assert contract.check("/v1/priors", veh.get("/v1/priors", params={"lat": lat, "lon": lon, "yaw": 0,
+                                                                            "points": 1})).status_code == 422  # fmt: skip
+    with live.client("researcher") as res:
+        box = f"{lon - 0.01},{lat - 0.01},{lon + 0.01},{lat + 0.01}"
+        page = contract.check("/v1/elements", res.get("/v1/elements", params={"bbox": box, "limit": 2}))
+        assert page.status_code == 200 and "next" in page.json()
+        last = contract.check(
+            "/v1/elements", res.get("/v1/elements", params={"bbox": box, "cursor": page.json()["next"]})
+        )
+        assert last.status_code == 200 and "next" not in last.json()
+        assert contract.check("/v1/elements", res.get("/v1/elements", params={"bbox": "1,2"})).status_code == 400
+        assert contract.check("/v1/maps/import", res.post("/v1/maps/import", json=body)).status_code == 403
+    assert contract.seen == contract.operations()
