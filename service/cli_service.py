@@ -132,7 +132,7 @@ def _import(
     from sqlalchemy.exc import SQLAlchemyError
 
     from service.maps.importers import ImportError_, run_import
-    from service.store import StoreConflict
+    from service.store import StoreConflict, unit_of_work
 
     store, engine = _open(db)
     t0 = time.perf_counter()
@@ -141,8 +141,9 @@ def _import(
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                       TimeElapsedColumn(), console=err, transient=not sys.stderr.isatty()) as bar:  # fmt: skip
             task = bar.add_task(f"importing {source}@{version}", total=len(records))
-            result = run_import(engine, store, source, layer, version, records, licence,
-                                progress=lambda n: bar.advance(task, n))  # fmt: skip
+            with unit_of_work(engine, write=True) as conn:
+                result = run_import(conn, store, source, layer, version, records, licence,
+                                    progress=lambda n: bar.advance(task, n))  # fmt: skip
     except (ImportError_, StoreConflict, OSError) as exc:
         fail(str(exc))
     except SQLAlchemyError as exc:
@@ -163,7 +164,7 @@ def _import_world(path: Path, db: str | None, source: str | None, synthesize_hd:
     from model.worlds import load_world
     from model.worlds.errors import WorldSourceError
     from service.maps.importers import ImportError_, run_world_import, world_imports
-    from service.store import StoreConflict
+    from service.store import StoreConflict, unit_of_work
 
     store, engine = _open(db)
     t0 = time.perf_counter()
@@ -173,7 +174,8 @@ def _import_world(path: Path, db: str | None, source: str | None, synthesize_hd:
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                       TimeElapsedColumn(), console=err, transient=not sys.stderr.isatty()) as bar:  # fmt: skip
             task = bar.add_task(f"importing {path.name}", total=total)
-            results = run_world_import(engine, store, imports, progress=lambda n: bar.advance(task, n))
+            with unit_of_work(engine, write=True) as conn:
+                results = run_world_import(conn, store, imports, progress=lambda n: bar.advance(task, n))
     except (WorldSourceError, ImportError_, StoreConflict, OSError) as exc:
         fail(str(exc))
     except SQLAlchemyError as exc:

@@ -1,13 +1,14 @@
-"""Request-scoped dependencies: the unit of work (commit or roll back) and the authenticated principal."""
+"""Request-scoped dependencies: the unit of work (a connection in one transaction) and the principal."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from functools import partial
 
 from fastapi import Depends, Request
-from sqlalchemy import Engine
+from sqlalchemy import Connection, Engine
 from starlette.concurrency import run_in_threadpool
 
 from service.auth.keys import KeyCache, Role, hash_key
@@ -29,36 +30,31 @@ def state(request: Request) -> AppState:
     return request.app.state.priordrive  # type: ignore[no-any-return]
 
 
-T = TypeVar("T")
+Transactions = Callable[..., AbstractContextManager[Connection]]
+"""``tx(write=...)`` opens one unit of work: a transaction that commits when its block ends, rolls back on error."""
 
 
-@dataclass(frozen=True)
-class UnitOfWork:
-    """The request's transaction: ``uow(fn, ...)`` runs ``fn(conn, ...)`` in one transaction that commits when
-    ``fn`` returns and rolls back when it raises, before the response is built.
-
-    Handed out by an async dependency that does no I/O; the work runs inside the (sync) endpoint's own
-    worker thread, so a request costs one thread hop rather than one per dependency step.
-    """
-
-    engine: Engine
-    write: bool
-
-    def __call__(self, fn: Callable[..., T], *args: Any) -> T:
-        with unit_of_work(self.engine, write=self.write) as conn:
-            return fn(conn, *args)
+async def transactions(request: Request) -> Transactions:
+    """How this app opens units of work (no I/O here). The one dependency to override: the tests run every
+    request of a test in a savepoint of one connection whose transaction is rolled back afterwards."""
+    return partial(unit_of_work, state(request).engine)
 
 
-async def read_uow(request: Request) -> UnitOfWork:
-    return UnitOfWork(state(request).engine, write=False)
+def _connection(write: bool) -> Callable[..., Iterator[Connection]]:
+    def connection(tx: Transactions = Depends(transactions)) -> Iterator[Connection]:
+        with tx(write=write) as conn:
+            yield conn
+
+    connection.__name__ = "write_connection" if write else "read_connection"
+    return connection
 
 
-async def write_uow(request: Request) -> UnitOfWork:
-    return UnitOfWork(state(request).engine, write=True)
-
-
-ReadUow = Depends(read_uow)
-WriteUow = Depends(write_uow)
+read_connection = _connection(write=False)
+write_connection = _connection(write=True)
+# scope="function": the transaction commits (or rolls back) when the endpoint returns, BEFORE the response is
+# sent, so a client that got 201 finds its upload stored, and a failing commit is answered as an error.
+ReadConn = Depends(read_connection, scope="function")
+WriteConn = Depends(write_connection, scope="function")
 
 
 @dataclass(frozen=True)
@@ -71,7 +67,7 @@ class Principal:
 _AUTH_HEADERS = {"WWW-Authenticate": 'Bearer realm="priordrive"'}
 
 
-async def authenticate(request: Request) -> Principal:
+async def authenticate(request: Request, tx: Transactions = Depends(transactions)) -> Principal:
     header = request.headers.get("authorization", "")
     scheme, _, token = header.partition(" ")
     if scheme.lower() != "bearer" or not token.strip():
@@ -81,7 +77,7 @@ async def authenticate(request: Request) -> Principal:
     row = st.key_cache.get(h)
     if row is None:
         # Off the event loop: the database is only asked on a cache miss.
-        row = await run_in_threadpool(_find_key, st, h)
+        row = await run_in_threadpool(_find_key, tx, st.store, h)
         if row is None or row.revoked:
             raise Problem(401, "Unauthorized", "unknown or revoked API key", field="Authorization",
                           headers=_AUTH_HEADERS)  # fmt: skip
@@ -89,9 +85,9 @@ async def authenticate(request: Request) -> Principal:
     return Principal(row.id, Role(row.role), row.vehicle_id)
 
 
-def _find_key(st: AppState, key_hash: str) -> KeyRow | None:
-    with unit_of_work(st.engine) as conn:
-        return st.store.find_key(conn, key_hash)
+def _find_key(tx: Transactions, store: Store, key_hash: str) -> KeyRow | None:
+    with tx(write=False) as conn:
+        return store.find_key(conn, key_hash)
 
 
 def require(*roles: Role) -> Depends:  # type: ignore[valid-type]

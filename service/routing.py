@@ -18,6 +18,7 @@ from typing import Any, TypeVar
 from fastapi import Request
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
+from starlette.concurrency import run_in_threadpool
 
 from service.problems import MEDIA_TYPE, Problem, ProblemOut
 
@@ -32,7 +33,8 @@ def _is_json(content_type: str) -> bool:
     return media == "application/json" or (media.startswith("application/") and media.endswith("+json"))
 
 
-def json_body(model: type[M]) -> Callable[[Request], Awaitable[M]]:
+def json_body(model: type[M], in_thread: bool = False) -> Callable[[Request], Awaitable[M]]:
+    """``in_thread``: validate in the threadpool (large bodies), not on the event loop (small, hot ones)."""
     register_schema(model)
 
     async def parse(request: Request) -> M:
@@ -42,6 +44,8 @@ def json_body(model: type[M]) -> Callable[[Request], Awaitable[M]]:
                           field="Content-Type")  # fmt: skip
         raw = await request.body()
         try:
+            if in_thread:
+                return await run_in_threadpool(model.model_validate_json, raw)
             return model.model_validate_json(raw)
         except ValidationError as exc:
             errors = [{**e, "loc": ("body", *e["loc"])} for e in exc.errors(include_url=False)]

@@ -11,18 +11,22 @@ import socket
 import threading
 import time
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import httpx
 import pytest
 import uvicorn
+from fastapi import FastAPI
 from sqlalchemy import Connection, Engine, create_engine, text
 from sqlalchemy.engine import make_url
 
 from service.app import create_app
 from service.auth.keys import Role, create_key
+from service.deps import transactions
 from service.settings import Settings
 from service.store import Store, make_engine, unit_of_work, upgrade_schema
 
@@ -99,8 +103,8 @@ def backend(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFac
 
 @pytest.fixture
 def conn(backend: Backend) -> Iterator[Connection]:
-    """A transaction rolled back after the test, over an emptied store: contract tests leave nothing behind."""
-    backend.reset()
+    """A transaction rolled back after the test: contract tests leave nothing behind. (The few tests that commit
+    -- ``live_committed``, the CLI's -- empty the store after themselves, so every test starts from empty.)"""
     with backend.engine.connect() as c:
         tx = c.begin()
         try:
@@ -121,18 +125,41 @@ class Live:
     base_url: str
     keys: dict[str, str]
     settings: Settings
+    transactions: Callable[..., AbstractContextManager[Connection]]
 
     def client(self, role: str | None = "vehicle", **kw: object) -> httpx.Client:
         headers = {"Authorization": f"Bearer {self.keys[role]}"} if role else {}
         return httpx.Client(base_url=self.base_url, headers=headers, timeout=30, **kw)  # type: ignore[arg-type]
 
+    def tx(self, write: bool = True) -> AbstractContextManager[Connection]:
+        """A unit of work as the server's requests see it (in ``live``: a savepoint of the test's transaction)."""
+        return self.transactions(write=write)
+
     def new_key(self, role: Role, vehicle_id: str | None = None) -> str:
-        with unit_of_work(self.backend.engine, write=True) as c:
+        with self.tx() as c:
             return create_key(self.backend.store, c, role, vehicle_id)[0]
+
+    def with_keys(self) -> Live:
+        """One key per role (vehicle key bound to veh42)."""
+        self.keys = {
+            "vehicle": self.new_key(Role.VEHICLE, "veh42"),
+            "vehicle2": self.new_key(Role.VEHICLE, "veh7"),
+            "researcher": self.new_key(Role.RESEARCHER),
+            "ops": self.new_key(Role.OPS),
+        }
+        return self
+
+
+@dataclass
+class LiveServer:
+    backend: Backend
+    base_url: str
+    settings: Settings
+    app: FastAPI
 
 
 @pytest.fixture(scope="session")
-def live_server(backend: Backend) -> Iterator[tuple[Backend, str, Settings]]:
+def live_server(backend: Backend) -> Iterator[LiveServer]:
     """A real uvicorn server on a free loopback port, in a thread, over the backend's database."""
     settings = Settings(db=backend.url)
     app = create_app(settings)
@@ -145,24 +172,46 @@ def live_server(backend: Backend) -> Iterator[tuple[Backend, str, Settings]]:
         if time.monotonic() > deadline:
             raise RuntimeError("test server did not start")
         time.sleep(0.02)
-    yield backend, f"http://127.0.0.1:{port}", settings
+    yield LiveServer(backend, f"http://127.0.0.1:{port}", settings, app)
     server.should_exit = True
     thread.join(10)
 
 
 @pytest.fixture
-def live(live_server: tuple[Backend, str, Settings]) -> Live:
-    """The live server over an emptied database, with one key per role (vehicle key bound to veh42)."""
-    backend, url, settings = live_server
-    backend.reset()
-    lv = Live(backend, url, {}, settings)
-    lv.keys = {
-        "vehicle": lv.new_key(Role.VEHICLE, "veh42"),
-        "vehicle2": lv.new_key(Role.VEHICLE, "veh7"),
-        "researcher": lv.new_key(Role.RESEARCHER),
-        "ops": lv.new_key(Role.OPS),
-    }
-    return lv
+def live(live_server: LiveServer) -> Iterator[Live]:
+    """The live server (real HTTP) with every request of the test in a savepoint of ONE transaction that is rolled
+    back afterwards: nothing to delete between tests. Requests take turns on that connection (a lock), so tests of
+    truly concurrent transactions use ``live_committed``."""
+    srv = live_server
+    with srv.backend.engine.connect() as conn:
+        outer = conn.begin()
+        turn = threading.Lock()
+
+        @contextmanager
+        def savepoint(write: bool = False) -> Iterator[Connection]:
+            # Entered and left in different worker threads; a plain Lock may be released by another thread.
+            with turn, conn.begin_nested():
+                yield conn
+
+        async def transactions_override() -> Callable[..., AbstractContextManager[Connection]]:
+            return savepoint
+
+        srv.app.dependency_overrides[transactions] = transactions_override
+        try:
+            yield Live(srv.backend, srv.base_url, {}, srv.settings, savepoint).with_keys()
+        finally:
+            srv.app.dependency_overrides.pop(transactions, None)
+            outer.rollback()
+
+
+@pytest.fixture
+def live_committed(live_server: LiveServer) -> Iterator[Live]:
+    """The live server with real, committed, concurrent transactions; the store is emptied afterwards."""
+    srv = live_server
+    try:
+        yield Live(srv.backend, srv.base_url, {}, srv.settings, partial(unit_of_work, srv.backend.engine)).with_keys()
+    finally:
+        srv.backend.reset()
 
 
 @pytest.fixture(scope="session")

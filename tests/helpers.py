@@ -23,12 +23,13 @@ def upload_body(
     }  # fmt: skip
 
 
-def table_counts(backend: Any) -> dict[str, int]:
-    """Stored uploads, and stored elements: imported rows plus the parts of every upload's geometry."""
+def table_counts(live: Any) -> dict[str, int]:
+    """Stored uploads, and stored elements: imported rows plus the parts of every upload's geometry, as the
+    live server's requests see them."""
     from sqlalchemy import text
 
-    parts = "ST_NumGeometries(geoms)" if backend.name == "postgis" else "json_array_length(classes)"
-    with backend.engine.connect() as c:
+    parts = "ST_NumGeometries(geoms)" if live.backend.name == "postgis" else "json_array_length(classes)"
+    with live.tx(write=False) as c:
         uploads = int(c.execute(text("SELECT COUNT(*) FROM uploads")).scalar_one())
         local = int(c.execute(text(f"SELECT COALESCE(SUM({parts}), 0) FROM uploads")).scalar_one())
         imported = int(c.execute(text("SELECT COUNT(*) FROM elements")).scalar_one())

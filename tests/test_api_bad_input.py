@@ -58,14 +58,14 @@ def test_bad_upload_is_a_named_4xx_and_stores_nothing(live: Live, case: str) -> 
     problem = r.json()
     assert problem["status"] == status and problem["title"] and problem["type"].startswith("https://")
     assert problem["field"] == field, problem
-    assert table_counts(live.backend) == {"uploads": 0, "elements": 0}
+    assert table_counts(live) == {"uploads": 0, "elements": 0}
 
 
 def test_upload_that_is_not_json_is_415(live: Live) -> None:
     r = _post_raw(live, json.dumps(upload_body()).encode(), content_type="text/plain")
     assert r.status_code == 415 and r.json()["field"] == "Content-Type"
     assert _post_raw(live, json.dumps(upload_body()).encode(), "application/json; charset=utf-8").status_code == 201
-    assert table_counts(live.backend) == {"uploads": 1, "elements": 1}
+    assert table_counts(live) == {"uploads": 1, "elements": 1}
 
 
 def test_too_many_elements_and_points(live: Live) -> None:
@@ -76,7 +76,7 @@ def test_too_many_elements_and_points(live: Live) -> None:
     long = [{"class": "divider", "points": [[i * 1e-3, 0.0] for i in range(lim.max_points_per_element + 1)]}]
     r = _post_raw(live, json.dumps(upload_body(elements=long)).encode())
     assert r.status_code == 422 and r.json()["field"] == "/elements/0/points"
-    assert table_counts(live.backend) == {"uploads": 0, "elements": 0}
+    assert table_counts(live) == {"uploads": 0, "elements": 0}
 
 
 def test_body_over_the_cap_is_413(live: Live) -> None:
@@ -91,7 +91,7 @@ def test_body_over_the_cap_is_413(live: Live) -> None:
     with live.client() as c:
         r = c.post("/v1/uploads", content=chunks(), headers={"content-type": "application/json"})
     assert r.status_code == 413 and r.headers["content-type"] == "application/problem+json"
-    assert table_counts(live.backend) == {"uploads": 0, "elements": 0}
+    assert table_counts(live) == {"uploads": 0, "elements": 0}
 
 
 def test_a_failing_element_rolls_back_the_whole_upload(live: Live) -> None:
@@ -99,7 +99,7 @@ def test_a_failing_element_rolls_back_the_whole_upload(live: Live) -> None:
     bad = {"class": "divider", "points": [[0.0, 0.0], [0.0, 99.0]]}
     r = _post_raw(live, json.dumps(upload_body(elements=[good] * 10 + [bad])).encode())
     assert r.status_code == 422 and r.json()["field"] == "/elements/10/points/1"
-    assert table_counts(live.backend) == {"uploads": 0, "elements": 0}
+    assert table_counts(live) == {"uploads": 0, "elements": 0}
 
 
 @pytest.mark.parametrize(
@@ -155,4 +155,4 @@ def test_bad_map_import(live: Live) -> None:
         assert r.status_code == 422 and r.json()["field"] == "/source"
         r = c.post("/v1/maps/import", json={"source": "x", "layer": "local", "version": "1", "data": {}})
         assert r.status_code == 422 and r.json()["field"] == "/layer"
-    assert table_counts(live.backend)["elements"] == 0
+    assert table_counts(live)["elements"] == 0

@@ -56,10 +56,8 @@ def test_vehicle_uploads_only_as_itself(live: Live) -> None:
 
 
 def test_revoked_key_is_refused(live: Live) -> None:
-    from service.store import unit_of_work
-
     key = live.keys["researcher"]
-    with unit_of_work(live.backend.engine, write=True) as c:
+    with live.tx() as c:
         live.backend.store.revoke_key(c, key[:11])
     with live.client("researcher") as c:
         # This worker never cached the key (first use), so revocation applies at once.

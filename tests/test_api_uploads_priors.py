@@ -17,7 +17,8 @@ from tests.helpers import table_counts, upload_body
 
 
 def _import_hd(live: Live, version: str, elements: list[NewElement], source: str = "vendor") -> None:
-    run_import(live.backend.engine, live.backend.store, source, "hd", version, elements)
+    with live.tx() as conn:
+        run_import(conn, live.backend.store, source, "hd", version, elements)
 
 
 def _wgs(pose: Pose, pts: Sequence[Sequence[float]]) -> np.ndarray:
@@ -38,10 +39,11 @@ def test_upload_201_then_200_then_409(live: Live) -> None:
         r3 = c.post("/v1/uploads", json=other)
         assert r3.status_code == 409 and r3.headers["content-type"] == "application/problem+json"
         assert r3.json()["field"] == "/upload_id"
-    assert table_counts(live.backend) == {"uploads": 1, "elements": 1}
+    assert table_counts(live) == {"uploads": 1, "elements": 1}
 
 
-def test_concurrent_duplicates_store_exactly_once(live: Live) -> None:
+def test_concurrent_duplicates_store_exactly_once(live_committed: Live) -> None:
+    live = live_committed  # eight real transactions racing on the database
     body = upload_body(elements=[{"class": "divider", "points": [[float(i), 0.0], [float(i), 5.0]]} for i in range(20)])
     codes: list[int] = []
     barrier = threading.Barrier(8)
@@ -57,7 +59,7 @@ def test_concurrent_duplicates_store_exactly_once(live: Live) -> None:
     for t in threads:
         t.join()
     assert sorted(codes) == [200] * 7 + [201]
-    assert table_counts(live.backend) == {"uploads": 1, "elements": 20}
+    assert table_counts(live) == {"uploads": 1, "elements": 20}
 
 
 def test_hd_line_due_north_seen_facing_north_is_on_plus_x(live: Live) -> None:

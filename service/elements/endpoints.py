@@ -8,10 +8,11 @@ from typing import Any
 
 import orjson
 from fastapi import APIRouter, Query, Request, Response
+from sqlalchemy import Connection
 
 from model.conventions import LAYERS, RING_CLASSES
 from service.auth.keys import Role
-from service.deps import Principal, ReadUow, UnitOfWork, require, state
+from service.deps import Principal, ReadConn, require, state
 from service.elements.schemas import FeatureCollection
 from service.problems import Problem
 from service.routing import register_schema
@@ -69,7 +70,7 @@ def get_elements(
     limit: int | None = Query(None, description="features per page (default 100, max 10000)"),
     cursor: str | None = Query(None, description="the `next` cursor of the previous page"),
     _principal: Principal = require(Role.RESEARCHER, Role.OPS),
-    uow: UnitOfWork = ReadUow,
+    conn: Connection = ReadConn,
 ) -> Response:
     st = state(request)
     lim = st.settings.limits
@@ -80,7 +81,7 @@ def get_elements(
     if not 1 <= n <= lim.elements_max_limit:
         raise Problem(422, "Invalid request", f"limit must be in [1, {lim.elements_max_limit}]", field="limit")
     after = decode_cursor(cursor) if cursor else ElementKey(0, 0)
-    rows = uow(st.store.list_elements, box, layer, after, n + 1)
+    rows = st.store.list_elements(conn, box, layer, after, n + 1)
     more = len(rows) > n
     rows = rows[:n]
     features = []

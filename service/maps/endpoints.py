@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request, Response
-from starlette.concurrency import run_in_threadpool
+from fastapi import APIRouter, Depends, Request, Response
+from sqlalchemy import Connection
 
 from service.auth.keys import Role
-from service.deps import Principal, require, state
+from service.deps import Principal, WriteConn, require, state
 from service.maps.importers import ImportError_, geojson_records, run_import
 from service.maps.schemas import MapImportIn, MapImportOut
 from service.problems import FastJSON, Problem
+from service.routing import json_body, openapi_body
 from service.store import StoreConflict
 
 router = APIRouter(prefix="/v1", tags=["maps"])
@@ -21,14 +22,19 @@ router = APIRouter(prefix="/v1", tags=["maps"])
     response_model=MapImportOut,
     responses={200: {"model": MapImportOut, "description": "this version was imported before with the same content"}},
     summary="Import one version of a map source (ops)",
+    openapi_extra=openapi_body(MapImportIn),
 )
-async def import_map(body: MapImportIn, request: Request, _principal: Principal = require(Role.OPS)) -> Response:
+def import_map(
+    request: Request,
+    _principal: Principal = require(Role.OPS),
+    # Parsed in the threadpool: a large FeatureCollection never blocks the event loop.
+    body: MapImportIn = Depends(json_body(MapImportIn, in_thread=True)),
+    conn: Connection = WriteConn,
+) -> Response:
     st = state(request)
     try:
         records = geojson_records(body.data, body.layer)
-        result = await run_in_threadpool(
-            run_import, st.engine, st.store, body.source, body.layer, body.version, records, body.licence
-        )
+        result = run_import(conn, st.store, body.source, body.layer, body.version, records, body.licence)
     except ImportError_ as exc:
         raise Problem(422, "Invalid request", str(exc), field="/data") from exc
     except StoreConflict as exc:

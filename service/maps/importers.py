@@ -15,12 +15,12 @@ from typing import Any
 
 import numpy as np
 import orjson
-from sqlalchemy import Engine
+from sqlalchemy import Connection
 
 from model.conventions import ALL_CLASSES, LAYER_HD, LAYER_SD, RING_CLASSES, SD_CLASSES
 from model.worlds import MapWorld
 from model.worlds.world import SYNTHESIZED
-from service.store import NewElement, Store, unit_of_work
+from service.store import NewElement, Store
 from service.store.records import ImportResult
 
 MAP_LAYERS = (LAYER_SD, LAYER_HD)
@@ -134,13 +134,12 @@ def world_imports(world: MapWorld, source: str | None = None) -> list[LayerImpor
 
 
 def run_world_import(
-    engine: Engine, store: Store, imports: list[LayerImport], progress: Callable[[int], None] | None = None
+    conn: Connection, store: Store, imports: list[LayerImport], progress: Callable[[int], None] | None = None
 ) -> list[ImportResult]:
-    """Every layer of one world in one transaction: all of them land, or none."""
+    """Every layer of one world in the caller's transaction: all of them land, or none."""
     for imp in imports:
         _check_names(imp.source, imp.version)
-    with unit_of_work(engine, write=True) as conn:
-        return [store.import_map(conn, i.source, i.layer, i.version, i.records, i.licence, progress) for i in imports]
+    return [store.import_map(conn, i.source, i.layer, i.version, i.records, i.licence, progress) for i in imports]
 
 
 def _check_names(source: str, version: str) -> None:
@@ -151,7 +150,7 @@ def _check_names(source: str, version: str) -> None:
 
 
 def run_import(
-    engine: Engine,
+    conn: Connection,
     store: Store,
     source: str,
     layer: str,
@@ -164,5 +163,4 @@ def run_import(
     if not recs:
         raise ImportError_("nothing to import: no elements found")
     _check_names(source, version)
-    with unit_of_work(engine, write=True) as conn:
-        return store.import_map(conn, source, layer, version, recs, licence, progress)
+    return store.import_map(conn, source, layer, version, recs, licence, progress)

@@ -1,11 +1,12 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Query, Request, Response
+from sqlalchemy import Connection
 
 from model.conventions import LAYERS, Window
 from model.geometry import Pose
 from service.auth.keys import Role
-from service.deps import Principal, ReadUow, UnitOfWork, require, state
+from service.deps import Principal, ReadConn, require, state
 from service.priors.schemas import PriorsOut
 from service.priors.service import PriorQuery, fused_priors
 from service.problems import FastJSON, Problem
@@ -66,9 +67,9 @@ def get_priors(
     max_age_s: float | None = Query(None, allow_inf_nan=False, description="ignore uploads older than this"),
     trip_id: str | None = Query(None, max_length=64, description="the caller's trip, for local prior ordering"),
     _principal: Principal = require(Role.VEHICLE, Role.RESEARCHER, Role.OPS),
-    uow: UnitOfWork = ReadUow,
+    conn: Connection = ReadConn,
 ) -> Response:
     st = state(request)
     q = build_query(st.settings.limits, lat, lon, yaw, layers, range_x, range_y, search_radius, max_local, points,
                     max_age_s, trip_id)  # fmt: skip
-    return FastJSON(uow(fused_priors, st.store, q))
+    return FastJSON(fused_priors(conn, st.store, q))

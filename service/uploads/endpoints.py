@@ -1,9 +1,10 @@
 from __future__ import annotations
 
 from fastapi import APIRouter, Depends, Request, Response
+from sqlalchemy import Connection
 
 from service.auth.keys import Role
-from service.deps import Principal, UnitOfWork, WriteUow, require, state
+from service.deps import Principal, WriteConn, require, state
 from service.problems import FastJSON, Problem
 from service.routing import json_body, openapi_body
 from service.uploads.schemas import UploadIn, UploadOut
@@ -27,14 +28,14 @@ router = APIRouter(prefix="/v1", tags=["uploads"])
 def post_upload(
     request: Request,
     principal: Principal = require(Role.VEHICLE),
-    uow: UnitOfWork = WriteUow,
     body: UploadIn = Depends(json_body(UploadIn)),  # after the key check: no key is a 401 whatever the body
+    conn: Connection = WriteConn,  # after the body: a bad body never takes the (SQLite) write lock
 ) -> Response:
     if body.vehicle_id != principal.vehicle_id:
         raise Problem(403, "Forbidden", f"this key uploads only as vehicle {principal.vehicle_id!r}",
                       field="/vehicle_id")  # fmt: skip
     st = state(request)
-    outcome = uow(store_upload, st.store, body, st.settings.limits)
+    outcome = store_upload(conn, st.store, body, st.settings.limits)
     row = outcome.row
     out = {"upload_id": row.upload_id, "elements": row.element_count, "received_at": row.received_at.isoformat()}
     return FastJSON(out, status_code=201 if outcome.created else 200)
