@@ -37,7 +37,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from model.conventions import DEFAULT_WINDOW, HD_CLASSES, NUM_POINTS  # noqa: E402
 from model.geometry import Pose, ego_to_wgs84  # noqa: E402
 from service.auth.keys import Role, create_key  # noqa: E402
-from service.store import NewElement, Store, make_engine, unit_of_work, upgrade_schema  # noqa: E402
+from service.repositories import Store  # noqa: E402
+from service.store import NewElement, make_engine, unit_of_work, upgrade_schema  # noqa: E402
 from service.store.engine import is_sqlite  # noqa: E402
 
 ORIGIN = Pose(47.0, 9.0, 0.0)
@@ -271,7 +272,7 @@ def main() -> None:
     gen_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     with unit_of_work(engine, write=True) as conn:
-        result = store.import_map(conn, f"bench-{args.elements}", "hd", f"seed{args.seed}", records)
+        result = store.maps.import_map(conn, f"bench-{args.elements}", "hd", f"seed{args.seed}", records)
         key, _ = create_key(store, conn, Role.RESEARCHER, None)
         vkey, _ = create_key(store, conn, Role.VEHICLE, "bench")
     load_s = time.perf_counter() - t0

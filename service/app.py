@@ -15,9 +15,10 @@ from service.deps import AppState
 from service.elements.endpoints import router as elements_router
 from service.maps.endpoints import router as maps_router
 from service.priors.endpoints import router as priors_router
+from service.repositories import Store
 from service.routing import openapi_document
 from service.settings import Settings, get_settings
-from service.store import Store, make_engine, upgrade_schema
+from service.store import make_engine, upgrade_schema
 from service.store.engine import is_sqlite
 from service.system.endpoints import router as system_router
 from service.uploads.endpoints import router as uploads_router

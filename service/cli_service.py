@@ -101,7 +101,7 @@ def keys_revoke(
 
     store, engine = _open(db)
     with unit_of_work(engine, write=True) as conn:
-        n = store.revoke_key(conn, prefix)
+        n = store.keys.revoke_key(conn, prefix)
     if not n:
         fail(f"no key with prefix {prefix!r}")
     err.print(f"revoked {n} key(s)")
@@ -110,7 +110,8 @@ def keys_revoke(
 def _open(db: str | None):  # type: ignore[no-untyped-def]
     from sqlalchemy.exc import SQLAlchemyError
 
-    from service.store import Store, make_engine, upgrade_schema
+    from service.repositories import Store
+    from service.store import make_engine, upgrade_schema
     from service.store.engine import is_sqlite
 
     url = _db(db)

@@ -13,8 +13,9 @@ from starlette.concurrency import run_in_threadpool
 
 from service.auth.keys import KeyCache, Role, hash_key
 from service.problems import Problem
+from service.repositories import Store
 from service.settings import Settings
-from service.store import Store, unit_of_work
+from service.store import unit_of_work
 from service.store.records import KeyRow
 
 
@@ -87,7 +88,7 @@ async def authenticate(request: Request, tx: Transactions = Depends(transactions
 
 def _find_key(tx: Transactions, store: Store, key_hash: str) -> KeyRow | None:
     with tx(write=False) as conn:
-        return store.find_key(conn, key_hash)
+        return store.keys.find_key(conn, key_hash)
 
 
 def require(*roles: Role) -> Depends:  # type: ignore[valid-type]

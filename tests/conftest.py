@@ -27,8 +27,9 @@ from sqlalchemy.engine import make_url
 from service.app import create_app
 from service.auth.keys import Role, create_key
 from service.deps import transactions
+from service.repositories import Store
 from service.settings import Settings
-from service.store import Store, make_engine, unit_of_work, upgrade_schema
+from service.store import make_engine, unit_of_work, upgrade_schema
 
 BACKENDS = ["sqlite", "postgis"]
 REPO = Path(__file__).resolve().parent.parent

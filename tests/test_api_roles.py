@@ -58,7 +58,7 @@ def test_vehicle_uploads_only_as_itself(live: Live) -> None:
 def test_revoked_key_is_refused(live: Live) -> None:
     key = live.keys["researcher"]
     with live.tx() as c:
-        live.backend.store.revoke_key(c, key[:11])
+        live.backend.store.keys.revoke_key(c, key[:11])
     with live.client("researcher") as c:
         # This worker never cached the key (first use), so revocation applies at once.
         assert c.get("/v1/priors", params={"lat": 47.14, "lon": 9.52, "yaw": 0}).status_code == 401

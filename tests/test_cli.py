@@ -11,8 +11,8 @@ from typing import Any
 
 import pytest
 
+from service.repositories import Store
 from service.store import BBox, make_engine, unit_of_work
-from service.store.store import Store
 from tests.conftest import DATA_DIR, Backend
 
 LIECHTENSTEIN = DATA_DIR / "osm" / "liechtenstein.osm.pbf"
@@ -35,7 +35,7 @@ def test_keys_create_prints_the_key_last(tmp_path: Path) -> None:
     from service.auth.keys import hash_key
 
     with unit_of_work(engine) as c:
-        row = Store("sqlite").find_key(c, hash_key(key))
+        row = Store("sqlite").keys.find_key(c, hash_key(key))
     assert row is not None and row.role == "vehicle" and row.vehicle_id == "veh42"
     assert key not in (tmp_path / "k.db").read_bytes().decode("latin-1")  # stored hashed only
 
@@ -88,7 +88,7 @@ def test_import_osm_liechtenstein(backend: Backend) -> None:
     r = cli("import", "osm", str(LIECHTENSTEIN), "--db", backend.url)
     assert "unchanged: 3942" in r.stderr
     with unit_of_work(backend.engine) as c:
-        rows = backend.store.map_elements(c, BBox(9.50, 47.13, 9.53, 47.15), ["sd"])  # Vaduz
+        rows = backend.store.maps.map_elements(c, BBox(9.50, 47.13, 9.53, 47.15), ["sd"])  # Vaduz
         assert len(rows) > 50
         assert all(r.cls == "centerline" and r.attributes and "highway" in r.attributes for r in rows)
     backend.reset()

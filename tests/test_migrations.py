@@ -78,21 +78,21 @@ def test_upgrade_moves_upload_elements_into_the_upload_row_and_downgrade_restore
     _write_0001(old)
     upgrade_schema(old.url)
     with unit_of_work(old.engine) as c:
-        els = old.store.upload_elements(c, [7])
+        els = old.store.uploads.upload_elements(c, [7])
         assert [(e.cls, e.score, e.index, e.upload_id) for e in els] == [("divider", 0.9, 0, "u7"),
                                                                           ("ped_crossing", 0.4, 1, "u7")]  # fmt: skip
         got = decode_lines([e.wkb for e in els])
         assert np.allclose(got[0], LINES[0]) and np.allclose(got[1], LINES[1])
-        listed = old.store.list_elements(c, BOX, None, ElementKey(0, 0), 10)
+        listed = old.store.maps.list_elements(c, BOX, None, ElementKey(0, 0), 10)
         assert [(r.layer, r.cls) for r in listed] == [
             ("hd", "boundary"),
             ("local", "divider"),
             ("local", "ped_crossing"),
         ]
-        assert old.store.counts(c) == {"hd": 1, "local": 2}
+        assert old.store.maps.counts(c) == {"hd": 1, "local": 2}
     # new uploads land in the migrated schema
     with unit_of_work(old.engine, write=True) as c:
-        assert old.store.put_upload(c, upload("u8")).created
+        assert old.store.uploads.put_upload(c, upload("u8")).created
     command.downgrade(alembic_config(old.url), "0001")
     with old.engine.connect() as c:
         rows = c.execute(text("SELECT cls, score, upload_pk FROM elements WHERE layer = 'local' ORDER BY id")).all()
@@ -100,8 +100,8 @@ def test_upgrade_moves_upload_elements_into_the_upload_row_and_downgrade_restore
     assert {r.upload_pk for r in rows[:2]} == {7}
     upgrade_schema(old.url)  # and up again
     with unit_of_work(old.engine) as c:
-        assert old.store.counts(c) == {"hd": 1, "local": 4}
-        assert [e.cls for e in old.store.upload_elements(c, [7])] == ["divider", "ped_crossing"]
+        assert old.store.maps.counts(c) == {"hd": 1, "local": 4}
+        assert [e.cls for e in old.store.uploads.upload_elements(c, [7])] == ["divider", "ped_crossing"]
 
 
 def test_head_has_no_per_element_upload_rows(old: Backend) -> None:
@@ -113,3 +113,16 @@ def test_head_has_no_per_element_upload_rows(old: Backend) -> None:
     with old.engine.connect() as c:
         nullable = {r[0]: bool(r[1]) for r in c.execute(text(sql))}
     assert "upload_pk" not in nullable and nullable["version_id"] is False and nullable["geom"] is False
+
+
+def test_tables_py_is_what_the_migrations_build(backend: Backend) -> None:
+    """service/store/tables.py describes the head schema exactly: alembic autogenerate finds nothing to change."""
+    from alembic.autogenerate import compare_metadata
+    from alembic.migration import MigrationContext
+
+    from service.store.tables import autogenerate_includes, metadata
+
+    with backend.engine.connect() as c:
+        opts = {"compare_type": True, "include_object": autogenerate_includes(c.dialect.name)}
+        diff = compare_metadata(MigrationContext.configure(c, opts=opts), metadata)
+    assert diff == [], diff

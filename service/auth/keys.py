@@ -14,7 +14,7 @@ from enum import StrEnum
 
 from sqlalchemy import Connection
 
-from service.store import Store
+from service.repositories import Store
 from service.store.records import KeyRow
 
 KEY_PREFIX = "pd_"
@@ -40,7 +40,7 @@ def create_key(store: Store, conn: Connection, role: Role, vehicle_id: str | Non
     if role is not Role.VEHICLE and vehicle_id:
         raise ValueError("only vehicle keys are bound to a vehicle id")
     key = new_key()
-    key_id = store.add_key(conn, hash_key(key), key[: len(KEY_PREFIX) + 8], role.value, vehicle_id)
+    key_id = store.keys.add_key(conn, hash_key(key), key[: len(KEY_PREFIX) + 8], role.value, vehicle_id)
     return key, key_id
 
 

@@ -81,7 +81,7 @@ def get_elements(
     if not 1 <= n <= lim.elements_max_limit:
         raise Problem(422, "Invalid request", f"limit must be in [1, {lim.elements_max_limit}]", field="limit")
     after = decode_cursor(cursor) if cursor else ElementKey(0, 0)
-    rows = st.store.list_elements(conn, box, layer, after, n + 1)
+    rows = st.store.maps.list_elements(conn, box, layer, after, n + 1)
     more = len(rows) > n
     rows = rows[:n]
     features = []

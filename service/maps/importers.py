@@ -20,7 +20,8 @@ from sqlalchemy import Connection
 from model.conventions import ALL_CLASSES, LAYER_HD, LAYER_SD, RING_CLASSES, SD_CLASSES
 from model.worlds import MapWorld
 from model.worlds.world import SYNTHESIZED
-from service.store import NewElement, Store
+from service.repositories import Store
+from service.store import NewElement
 from service.store.records import ImportResult
 
 MAP_LAYERS = (LAYER_SD, LAYER_HD)
@@ -139,7 +140,7 @@ def run_world_import(
     """Every layer of one world in the caller's transaction: all of them land, or none."""
     for imp in imports:
         _check_names(imp.source, imp.version)
-    return [store.import_map(conn, i.source, i.layer, i.version, i.records, i.licence, progress) for i in imports]
+    return [store.maps.import_map(conn, i.source, i.layer, i.version, i.records, i.licence, progress) for i in imports]
 
 
 def _check_names(source: str, version: str) -> None:
@@ -163,4 +164,4 @@ def run_import(
     if not recs:
         raise ImportError_("nothing to import: no elements found")
     _check_names(source, version)
-    return store.import_map(conn, source, layer, version, recs, licence, progress)
+    return store.maps.import_map(conn, source, layer, version, recs, licence, progress)

@@ -15,7 +15,8 @@ from model.geometry import Pose, clip_elements, lonlat_bbox_of_window, wgs84_to_
 from model.geometry.frames import metres_to_degrees_lat, metres_to_degrees_lon
 from model.geometry.resample import resample_polylines
 from model.priorbench import retrieval
-from service.store import BBox, Store, UploadRow
+from service.repositories import Store
+from service.store import BBox, UploadRow
 from service.store.geometry import decode_lines
 
 # Coordinates are served to the millimetre.
@@ -70,7 +71,9 @@ def fused_priors(conn: Connection, store: Store, q: PriorQuery) -> dict[str, Any
     layers: dict[str, list[Any]] = {name: [] for name in (LAYER_SD, LAYER_HD, LAYER_LOCAL) if name in q.layers}
 
     map_layers = [name for name in (LAYER_SD, LAYER_HD) if name in q.layers]
-    map_rows = store.map_elements(conn, BBox(*lonlat_bbox_of_window(pose, window)), map_layers) if map_layers else []
+    map_rows = (
+        store.maps.map_elements(conn, BBox(*lonlat_bbox_of_window(pose, window)), map_layers) if map_layers else []
+    )
 
     picked: list[tuple[UploadRow, float]] = []
     local_rows = []
@@ -81,11 +84,11 @@ def fused_priors(conn: Connection, store: Store, q: PriorQuery) -> dict[str, Any
         box = BBox(pose.lon - dlon, pose.lat - dlat, pose.lon + dlon, pose.lat + dlat)
         min_ts = now - timedelta(seconds=q.max_age_s) if q.max_age_s is not None else None
         lon_scale = math.cos(math.radians(pose.lat))
-        others, same = store.nearby_uploads(
+        others, same = store.uploads.nearby_uploads(
             conn, box, pose.lon, pose.lat, lon_scale, q.trip_id, min_ts, limit=2 * q.max_local + 4
         )
         picked = rank_local(pose, others, same, q.search_radius_m, q.max_local)
-        local_rows = store.upload_elements(conn, [u.pk for u, _ in picked])
+        local_rows = store.uploads.upload_elements(conn, [u.pk for u, _ in picked])
 
     rows = list(map_rows) + list(local_rows)
     ego = _to_ego(pose, decode_lines([r.wkb for r in rows]))

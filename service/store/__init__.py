@@ -1,8 +1,9 @@
-"""The prior store: PostGIS in production, embedded SQLite by default, one interface (``Store``)."""
+"""The store's shared parts: engines and migrations, records, geometry encoding, the PostGIS / SQLite dialect seam.
+
+The repositories live beside their domains; ``service.repositories.Store`` holds them all."""
 
 from service.store.engine import make_engine, unit_of_work, upgrade_schema
 from service.store.records import BBox, ElementKey, ElementRow, NewElement, NewUpload, StoreConflict, UploadRow
-from service.store.store import Store
 
 __all__ = [
     "BBox",
@@ -10,7 +11,6 @@ __all__ = [
     "ElementRow",
     "NewElement",
     "NewUpload",
-    "Store",
     "StoreConflict",
     "UploadRow",
     "make_engine",

@@ -51,7 +51,7 @@ class UploadRow:
 
 
 class ElementKey(NamedTuple):
-    """Where an element sits in ``Store.list_elements`` order: imported map elements (phase 0) by id, then
+    """Where an element sits in ``MapRepository.list_elements`` order: imported map elements (phase 0) by id, then
     upload elements (phase 1) by (upload row id, position in the upload)."""
 
     phase: int

@@ -1,6 +1,7 @@
 """Table definitions shared by both backends (PostGIS and embedded SQLite).
 
-Geometry is EPSG:4326. On PostGIS geometries are GeoAlchemy2 geometries with GiST indexes; on SQLite they are
+The migrations' ``target_metadata`` (``tests/test_migrations.py`` checks that autogenerate finds no difference
+on either backend). Geometry is EPSG:4326. On PostGIS geometries are GeoAlchemy2 geometries with GiST indexes; on SQLite they are
 WKB in blobs, and R*Tree virtual tables (created by the migrations) index bounding boxes: ``elements_rtree``
 (the ``minx..maxy`` of map elements), ``uploads_rtree`` (upload poses) and ``upload_extents_rtree`` (the
 extent of each upload's elements). Exact geometry work happens in shapely on both.
@@ -11,6 +12,9 @@ whole map, so they live in the upload's own row (``geoms``: one MultiLineString,
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
 
 from geoalchemy2 import Geometry
 from sqlalchemy import (
@@ -35,6 +39,21 @@ from sqlalchemy.dialects.postgresql import JSONB
 from model.conventions import STORAGE_EPSG
 
 metadata = MetaData()
+# Made by the migrations (or PostGIS) and not described here: SQLite's R*Tree tables and their shadow tables.
+_UNMANAGED_TABLE_PREFIXES = ("elements_rtree", "uploads_rtree", "upload_extents_rtree", "spatial_ref_sys")
+
+
+def autogenerate_includes(dialect: str) -> Callable[..., bool]:
+    """Alembic's ``include_object`` on this dialect: every table here, no R*Tree tables, GiST only on PostGIS."""
+
+    def include(obj: Any, name: str | None, type_: str, reflected: bool, compare_to: Any) -> bool:
+        table = name if type_ == "table" else getattr(getattr(obj, "table", None), "name", "")
+        if table and table.startswith(_UNMANAGED_TABLE_PREFIXES):
+            return False
+        return not (type_ == "index" and dialect != "postgresql" and obj.dialect_options["postgresql"].get("using"))
+
+    return include
+
 
 # BIGINT keys on PostGIS; SQLite needs INTEGER PRIMARY KEY to alias its rowid (and the R*Tree id).
 Id = BigInteger().with_variant(Integer(), "sqlite")
@@ -101,6 +120,8 @@ uploads = Table(
     Column("classes", Text, nullable=False),
     Column("scores", Text, nullable=False),
     Index("ix_uploads_trip_ts", "trip_id", "ts"),
+    Index("ix_uploads_pose", "pose", postgresql_using="gist"),
+    Index("ix_uploads_geoms", "geoms", postgresql_using="gist"),
 )
 
 elements = Table(
@@ -116,6 +137,7 @@ elements = Table(
     Column("maxy", Float, nullable=False),
     Column("score", Float),
     Column("attributes", Json),
-    Column("version_id", BigInteger, ForeignKey("map_versions.id", ondelete="CASCADE")),
+    Column("version_id", BigInteger, ForeignKey("map_versions.id", ondelete="CASCADE"), nullable=False),
     Index("ix_elements_version_id", "version_id"),
+    Index("ix_elements_geom", "geom", postgresql_using="gist"),
 )

@@ -12,8 +12,9 @@ from sqlalchemy import Connection
 
 from model.geometry import Pose, ego_to_wgs84
 from service.problems import Problem
+from service.repositories import Store
 from service.settings import Limits
-from service.store import NewElement, NewUpload, Store, StoreConflict
+from service.store import NewElement, NewUpload, StoreConflict
 from service.store.records import UploadOutcome
 from service.uploads.schemas import UploadIn
 
@@ -87,6 +88,6 @@ def store_upload(conn: Connection, store: Store, body: UploadIn, limits: Limits)
     flat, counts = _points(body)
     check_limits(body, limits, flat, counts)
     try:
-        return store.put_upload(conn, to_new_upload(body, flat, counts))
+        return store.uploads.put_upload(conn, to_new_upload(body, flat, counts))
     except StoreConflict as exc:
         raise Problem(409, "Conflict", str(exc), field="/upload_id") from exc

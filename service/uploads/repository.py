@@ -1,0 +1,137 @@
+"""Vehicle uploads in the store: ONE row per upload (its elements as one MultiLineString plus class and score
+arrays, see service/store/tables.py), found again by pose (nearby uploads) or by extent (their elements)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from datetime import datetime
+from typing import Any
+
+import orjson
+from sqlalchemy import Connection, text
+
+from service.store.dialect import Dialect, aware, now
+from service.store.geometry import encode_multiline
+from service.store.records import BBox, ElementRow, NewUpload, StoreConflict, UploadOutcome, UploadRow
+from service.store.rows import upload_row_elements
+
+UPLOAD_COLS = "id, upload_id, vehicle_id, trip_id, ts, lat, lon, yaw, model, received_at, body_hash, element_count"
+_UPLOAD_INSERT = (
+    "INSERT INTO uploads (upload_id, vehicle_id, trip_id, ts, lat, lon, yaw, pose, model, received_at, body_hash, "
+    "element_count, geoms, classes, scores) VALUES (:upload_id, :vehicle_id, :trip_id, :ts, :lat, :lon, :yaw, "
+    "{pose}, :model, :received_at, :body_hash, :n, {geoms}, :classes, :scores) "
+    "ON CONFLICT (upload_id) DO NOTHING RETURNING id"
+)
+
+
+def upload_row(r: Any) -> UploadRow:
+    return UploadRow(
+        pk=int(r.id),
+        upload_id=r.upload_id,
+        vehicle_id=r.vehicle_id,
+        trip_id=r.trip_id,
+        ts=aware(r.ts),
+        lat=float(r.lat),
+        lon=float(r.lon),
+        yaw=float(r.yaw),
+        model=r.model,
+        received_at=aware(r.received_at),
+        body_hash=r.body_hash,
+        element_count=int(r.element_count),
+    )
+
+
+class UploadRepository:
+    def __init__(self, dialect: Dialect) -> None:
+        self.dialect = dialect
+        self._put = dialect.stmt(
+            ("put_upload",),
+            lambda: _UPLOAD_INSERT.format(pose=dialect.point_in("lon", "lat"), geoms=dialect.geom_in("geoms")),
+        )
+
+    def put_upload(self, conn: Connection, up: NewUpload) -> UploadOutcome:
+        """Store an upload and its elements once. Same id + same body: the stored row; other body: conflict."""
+        received = now()
+        multi, extent = encode_multiline([e.lonlat for e in up.elements])
+        params: dict[str, Any] = {
+            "upload_id": up.upload_id, "vehicle_id": up.vehicle_id, "trip_id": up.trip_id, "ts": self.dialect.ts(up.ts),
+            "lat": up.lat, "lon": up.lon, "yaw": up.yaw, "model": up.model, "received_at": self.dialect.ts(received),
+            "body_hash": up.body_hash, "n": len(up.elements), "geoms": multi,
+            "classes": orjson.dumps([e.cls for e in up.elements]).decode(),
+            "scores": orjson.dumps([e.score for e in up.elements]).decode(),
+        }  # fmt: skip
+        row = conn.execute(self._put, params).first()
+        if row is None:
+            existing = self.get_upload(conn, up.upload_id)
+            if existing is None:  # deleted between the two statements; let the client retry
+                raise StoreConflict(f"upload {up.upload_id!r} is being written concurrently")
+            if existing.body_hash != up.body_hash:
+                raise StoreConflict(f"upload_id {up.upload_id!r} exists with a different body")
+            return UploadOutcome(existing, created=False)
+        pk = int(row.id)
+        self.dialect.after_put_upload(conn, pk, up.lon, up.lat, extent)
+        stored = UploadRow(
+            pk, up.upload_id, up.vehicle_id, up.trip_id, up.ts, up.lat, up.lon, up.yaw, up.model,
+            received, up.body_hash, len(up.elements),
+        )  # fmt: skip
+        return UploadOutcome(stored, created=True)
+
+    def get_upload(self, conn: Connection, upload_id: str) -> UploadRow | None:
+        r = conn.execute(text(f"SELECT {UPLOAD_COLS} FROM uploads WHERE upload_id = :u"), {"u": upload_id}).first()
+        return None if r is None else upload_row(r)
+
+    def nearby_uploads(
+        self,
+        conn: Connection,
+        box: BBox,
+        lon: float,
+        lat: float,
+        lon_scale: float,
+        trip_id: str | None,
+        min_ts: datetime | None,
+        limit: int,
+    ) -> tuple[list[UploadRow], list[UploadRow]]:
+        """Candidates in ``box``: (other trips by approximate distance, same trip latest first).
+
+        ``lon_scale`` = metres per degree of longitude / metres per degree of latitude at the query, so the
+        SQL ordering is by (nearly) metric distance; callers re-rank exactly.
+        """
+        frm, where = self.dialect.bbox_join("uploads", "u")
+        params: dict[str, Any] = {
+            "minlon": box.minlon, "minlat": box.minlat, "maxlon": box.maxlon, "maxlat": box.maxlat,
+            "lon": lon, "lat": lat, "k": lon_scale**2, "n": limit, "trip": trip_id or "", "min_ts": self.dialect.ts(min_ts),
+        }  # fmt: skip
+        age = " AND u.ts >= :min_ts" if min_ts is not None else ""
+        cols = ", ".join(f"u.{c.strip()}" for c in UPLOAD_COLS.split(","))
+        dist = "(u.lon - :lon) * (u.lon - :lon) * :k + (u.lat - :lat) * (u.lat - :lat)"
+        frm_where = f"FROM {frm} WHERE {where}{age}"
+        others = conn.execute(
+            self.dialect.stmt(
+                ("others", age), lambda: f"SELECT {cols} {frm_where} AND u.trip_id <> :trip ORDER BY {dist} LIMIT :n"
+            ),
+            params,
+        ).all()
+        same: Sequence[Any] = []
+        if trip_id:
+            same = conn.execute(
+                self.dialect.stmt(
+                    ("same", age),
+                    lambda: f"SELECT {cols} {frm_where} AND u.trip_id = :trip ORDER BY u.ts DESC LIMIT :n",
+                ),
+                params,
+            ).all()
+        return [upload_row(r) for r in others], [upload_row(r) for r in same]
+
+    def upload_elements(self, conn: Connection, upload_pks: Sequence[int]) -> list[ElementRow]:
+        """The elements of these uploads, in upload order as given, each upload's in its upload order."""
+        if not upload_pks:
+            return []
+        stmt = self.dialect.stmt(
+            ("upload_elements",),
+            lambda: (
+                f"SELECT u.id, u.upload_id, {self.dialect.geom_out('u', 'geoms')} AS wkb, u.classes, u.scores "
+                f"FROM uploads u WHERE {self.dialect.in_list('u.id', 'pks')}"
+            ),
+        )
+        rows = {int(r.id): r for r in conn.execute(stmt, {"pks": self.dialect.list_param(upload_pks)}).all()}
+        return [el for pk in upload_pks if pk in rows for el in upload_row_elements(rows[pk])[0]]
