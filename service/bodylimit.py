@@ -4,9 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-import orjson
-
-from service.problems import MEDIA_TYPE, PROBLEM_TYPE_BASE, Problem
+from service.problems import Problem, problem_response
 
 
 class BodyLimit:
@@ -14,7 +12,7 @@ class BodyLimit:
         self.app = app
         self.max_bytes = max_bytes
 
-    def _problem(self, path: str) -> Problem:
+    def _problem(self) -> Problem:
         return Problem(413, "Payload too large", f"request body over {self.max_bytes} bytes", field="/")
 
     async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
@@ -23,7 +21,7 @@ class BodyLimit:
             return
         declared = dict(scope.get("headers") or []).get(b"content-length")
         if declared is not None and declared.isdigit() and int(declared) > self.max_bytes:
-            await self._send_413(scope, send)
+            await self._send_413(scope, receive, send)
             return
         seen = 0
 
@@ -34,20 +32,12 @@ class BodyLimit:
                 seen += len(message.get("body", b""))
                 if seen > self.max_bytes:
                     # An HTTPException passes FastAPI's body parsing untouched and reaches the Problem handler.
-                    raise self._problem(scope["path"])
+                    raise self._problem()
             return message
 
         await self.app(scope, limited, send)
 
-    async def _send_413(self, scope: dict[str, Any], send: Any) -> None:
-        body = orjson.dumps(
-            {
-                "type": PROBLEM_TYPE_BASE + "payload-too-large", "title": "Payload too large", "status": 413,
-                "detail": f"request body over {self.max_bytes} bytes", "field": "/",
-                "errors": [{"field": "/", "message": f"request body over {self.max_bytes} bytes"}],
-                "instance": scope["path"],
-            }
-        )  # fmt: skip
-        await send({"type": "http.response.start", "status": 413,
-                    "headers": [(b"content-type", MEDIA_TYPE.encode()), (b"content-length", str(len(body)).encode())]})  # fmt: skip
-        await send({"type": "http.response.body", "body": body})
+    async def _send_413(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
+        p = self._problem()
+        errors = [{"field": "/", "message": p.detail}]
+        await problem_response(413, p.title, p.detail, p.kind, errors, scope["path"])(scope, receive, send)

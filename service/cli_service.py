@@ -132,7 +132,7 @@ def _import(
 ) -> None:  # type: ignore[type-arg]
     from sqlalchemy.exc import SQLAlchemyError
 
-    from service.maps.importers import ImportError_, run_import
+    from service.maps.importers import MapImportError, run_import
     from service.store import StoreConflict, unit_of_work
 
     store, engine = _open(db)
@@ -145,7 +145,7 @@ def _import(
             with unit_of_work(engine, write=True) as conn:
                 result = run_import(conn, store, source, layer, version, records, licence,
                                     progress=lambda n: bar.advance(task, n))  # fmt: skip
-    except (ImportError_, StoreConflict, OSError) as exc:
+    except (MapImportError, StoreConflict, OSError) as exc:
         fail(str(exc))
     except SQLAlchemyError as exc:
         fail(f"database error: {str(exc).splitlines()[0]}")
@@ -164,7 +164,7 @@ def _import_world(path: Path, db: str | None, source: str | None, synthesize_hd:
 
     from model.worlds import load_world
     from model.worlds.errors import WorldSourceError
-    from service.maps.importers import ImportError_, run_world_import, world_imports
+    from service.maps.importers import MapImportError, run_world_import, world_imports
     from service.store import StoreConflict, unit_of_work
 
     store, engine = _open(db)
@@ -177,7 +177,7 @@ def _import_world(path: Path, db: str | None, source: str | None, synthesize_hd:
             task = bar.add_task(f"importing {path.name}", total=total)
             with unit_of_work(engine, write=True) as conn:
                 results = run_world_import(conn, store, imports, progress=lambda n: bar.advance(task, n))
-    except (WorldSourceError, ImportError_, StoreConflict, OSError) as exc:
+    except (WorldSourceError, MapImportError, StoreConflict, OSError) as exc:
         fail(str(exc))
     except SQLAlchemyError as exc:
         fail(f"database error: {str(exc).splitlines()[0]}")

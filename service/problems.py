@@ -14,6 +14,8 @@ from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
 
+from service.errors import Conflict, DomainError, InvalidInput
+
 PROBLEM_TYPE_BASE = "https://priordrive.dev/problems/"
 MEDIA_TYPE = "application/problem+json"
 
@@ -99,7 +101,20 @@ _STATUS_TITLES = {
 }  # fmt: skip
 
 
+_DOMAIN_STATUS: dict[type[DomainError], tuple[int, str]] = {
+    InvalidInput: (422, "Invalid request"),
+    Conflict: (409, "Conflict"),
+}
+
+
 def install(app: FastAPI) -> None:
+    @app.exception_handler(DomainError)
+    async def _domain(request: Request, exc: DomainError) -> Response:
+        """The one mapping of domain errors to problem+json."""
+        status, title = next((v for k, v in _DOMAIN_STATUS.items() if isinstance(exc, k)), (422, "Invalid request"))
+        errors = [{"field": exc.field, "message": exc.message}] if exc.field else None
+        return problem_response(status, title, exc.message, title.lower().replace(" ", "-"), errors, request.url.path)
+
     @app.exception_handler(Problem)
     async def _problem(request: Request, exc: Problem) -> Response:
         errors = [{"field": exc.field, "message": exc.detail}] if exc.field else None

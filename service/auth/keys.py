@@ -36,7 +36,7 @@ def new_key() -> str:
 
 def create_key(store: Store, conn: Connection, role: Role, vehicle_id: str | None) -> tuple[str, int]:
     if role is Role.VEHICLE and not vehicle_id:
-        raise ValueError("a vehicle key needs --vehicle-id")
+        raise ValueError("a vehicle key needs the vehicle id it uploads as")
     if role is not Role.VEHICLE and vehicle_id:
         raise ValueError("only vehicle keys are bound to a vehicle id")
     key = new_key()

@@ -7,9 +7,10 @@ from sqlalchemy import Connection
 
 from service.auth.keys import Role
 from service.deps import Principal, WriteConn, require, state
-from service.maps.importers import ImportError_, geojson_records, run_import
+from service.errors import Conflict, InvalidInput
+from service.maps.importers import MapImportError, geojson_records, run_import
 from service.maps.schemas import MapImportIn, MapImportOut
-from service.problems import FastJSON, Problem
+from service.problems import FastJSON
 from service.routing import json_body, openapi_body
 from service.store import StoreConflict
 
@@ -35,10 +36,10 @@ def import_map(
     try:
         records = geojson_records(body.data, body.layer)
         result = run_import(conn, st.store, body.source, body.layer, body.version, records, body.licence)
-    except ImportError_ as exc:
-        raise Problem(422, "Invalid request", str(exc), field="/data") from exc
+    except MapImportError as exc:
+        raise InvalidInput(exc.message, field="/data") from exc
     except StoreConflict as exc:
-        raise Problem(409, "Conflict", str(exc), field="/version") from exc
+        raise Conflict(str(exc), field="/version") from exc
     out = {"source": result.source, "version": result.version, "layer": result.layer,
            "elements": result.elements, "status": result.status}  # fmt: skip
     return FastJSON(out, status_code=201 if result.status == "imported" else 200)

@@ -20,6 +20,7 @@ from sqlalchemy import Connection
 from model.conventions import ALL_CLASSES, LAYER_HD, LAYER_SD, RING_CLASSES, SD_CLASSES
 from model.worlds import MapWorld
 from model.worlds.world import SYNTHESIZED
+from service.errors import InvalidInput
 from service.repositories import Store
 from service.store import NewElement
 from service.store.records import ImportResult
@@ -29,8 +30,8 @@ MAP_LAYERS = (LAYER_SD, LAYER_HD)
 _LAYER_CLASSES = {LAYER_SD: SD_CLASSES, LAYER_HD: ALL_CLASSES}
 
 
-class ImportError_(ValueError):
-    """A map file that cannot be imported; the message names the feature and field."""
+class MapImportError(InvalidInput):
+    """A map that cannot be imported; the message names the feature and field."""
 
 
 def file_digest(path: Path) -> str:
@@ -45,37 +46,37 @@ def _coords(raw: Any, where: str) -> np.ndarray:
     try:
         arr = np.asarray(raw, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ImportError_(f"{where}: coordinates must be numbers") from None
+        raise MapImportError(f"{where}: coordinates must be numbers") from None
     if arr.ndim != 2 or arr.shape[1] < 2 or len(arr) < 2:
-        raise ImportError_(f"{where}: need at least 2 positions of [lon, lat]")
+        raise MapImportError(f"{where}: need at least 2 positions of [lon, lat]")
     arr = arr[:, :2]
     if not np.isfinite(arr).all():
-        raise ImportError_(f"{where}: non-finite coordinate")
+        raise MapImportError(f"{where}: non-finite coordinate")
     if (np.abs(arr[:, 0]) > 180).any() or (np.abs(arr[:, 1]) > 90).any():
-        raise ImportError_(f"{where}: longitude/latitude out of range")
+        raise MapImportError(f"{where}: longitude/latitude out of range")
     return arr
 
 
 def geojson_records(data: Any, layer: str) -> list[NewElement]:
     """Features with a ``class`` property; LineString, MultiLineString, Polygon (exterior ring) geometries."""
     if layer not in MAP_LAYERS:
-        raise ImportError_(f"layer must be one of {', '.join(MAP_LAYERS)}")
+        raise MapImportError(f"layer must be one of {', '.join(MAP_LAYERS)}")
     if (
         not isinstance(data, dict)
         or data.get("type") != "FeatureCollection"
         or not isinstance(data.get("features"), list)
     ):
-        raise ImportError_("not a GeoJSON FeatureCollection (need type and features)")
+        raise MapImportError("not a GeoJSON FeatureCollection (need type and features)")
     allowed = _LAYER_CLASSES[layer]
     out: list[NewElement] = []
     for i, feat in enumerate(data["features"]):
         where = f"features[{i}]"
         if not isinstance(feat, dict) or not isinstance(feat.get("geometry"), dict):
-            raise ImportError_(f"{where}: not a Feature with a geometry")
+            raise MapImportError(f"{where}: not a Feature with a geometry")
         props = feat.get("properties") or {}
         cls = props.get("class")
         if cls not in allowed:
-            raise ImportError_(f"{where}.properties.class: {cls!r} is not a {layer} class ({', '.join(allowed)})")
+            raise MapImportError(f"{where}.properties.class: {cls!r} is not a {layer} class ({', '.join(allowed)})")
         attrs = {k: v for k, v in props.items() if k != "class"} or None
         geom = feat["geometry"]
         kind, coords = geom.get("type"), geom.get("coordinates")
@@ -86,10 +87,12 @@ def geojson_records(data: Any, layer: str) -> list[NewElement]:
         elif kind == "Polygon" and isinstance(coords, list) and coords:
             ring = _coords(coords[0], f"{where}.geometry exterior ring")
             if len(ring) < 4 or not np.array_equal(ring[0], ring[-1]):
-                raise ImportError_(f"{where}.geometry: a polygon ring needs >= 4 positions, first = last")
+                raise MapImportError(f"{where}.geometry: a polygon ring needs >= 4 positions, first = last")
             lines = [ring]
         else:
-            raise ImportError_(f"{where}.geometry.type: {kind!r} not supported (LineString, MultiLineString, Polygon)")
+            raise MapImportError(
+                f"{where}.geometry.type: {kind!r} not supported (LineString, MultiLineString, Polygon)"
+            )
         for line in lines:
             if cls in RING_CLASSES and not np.array_equal(line[0], line[-1]):
                 line = np.concatenate([line, line[:1]])
@@ -102,7 +105,7 @@ def read_geojson(path: Path) -> Any:
     try:
         return orjson.loads(raw)
     except orjson.JSONDecodeError as exc:
-        raise ImportError_(f"{path}: malformed JSON ({exc})") from None
+        raise MapImportError(f"{path}: malformed JSON ({exc})") from None
 
 
 @dataclass(frozen=True)
@@ -145,9 +148,9 @@ def run_world_import(
 
 def _check_names(source: str, version: str) -> None:
     if not (1 <= len(source) <= 64) or not all(c.isalnum() or c in "._-" for c in source):
-        raise ImportError_("source must be 1-64 characters of letters, digits, '.', '_' or '-'")
+        raise MapImportError("source must be 1-64 characters of letters, digits, '.', '_' or '-'")
     if not (1 <= len(version) <= 64):
-        raise ImportError_("version must be 1-64 characters")
+        raise MapImportError("version must be 1-64 characters")
 
 
 def run_import(
@@ -162,6 +165,6 @@ def run_import(
 ) -> ImportResult:
     recs = list(records)
     if not recs:
-        raise ImportError_("nothing to import: no elements found")
+        raise MapImportError("nothing to import: no elements found")
     _check_names(source, version)
     return store.maps.import_map(conn, source, layer, version, recs, licence, progress)

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-from datetime import datetime
-
-from pydantic import Field
+from pydantic import AwareDatetime, Field
 
 from service.wire import Finite, HdClass, Identifier, Point2, Pose, ShortId, Strict
 
@@ -19,7 +17,7 @@ class UploadIn(Strict):
     upload_id: Identifier = Field(description="idempotency key; globally unique")
     vehicle_id: ShortId
     trip_id: ShortId
-    timestamp: datetime = Field(description="RFC 3339 with a time zone")
+    timestamp: AwareDatetime = Field(description="RFC 3339 with a time zone")
     pose: Pose
     model: str = Field(min_length=1, max_length=128, description="producing model")
     elements: list[UploadElement]
@@ -28,4 +26,4 @@ class UploadIn(Strict):
 class UploadOut(Strict):
     upload_id: str
     elements: int
-    received_at: datetime
+    received_at: AwareDatetime

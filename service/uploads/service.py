@@ -11,7 +11,7 @@ import orjson
 from sqlalchemy import Connection
 
 from model.geometry import Pose, ego_to_wgs84
-from service.problems import Problem
+from service.errors import Conflict, InvalidInput
 from service.repositories import Store
 from service.settings import Limits
 from service.store import NewElement, NewUpload, StoreConflict
@@ -29,15 +29,12 @@ def _points(body: UploadIn) -> tuple[np.ndarray, np.ndarray]:
 
 
 def check_limits(body: UploadIn, limits: Limits, flat: np.ndarray, counts: np.ndarray) -> None:
-    if body.timestamp.tzinfo is None:
-        raise Problem(422, "Invalid request", "timestamp needs a time zone (e.g. 'Z')", field="/timestamp")
     if len(body.elements) > limits.max_elements_per_upload:
-        raise Problem(422, "Invalid request", f"more than {limits.max_elements_per_upload} elements",
-                      field="/elements")  # fmt: skip
+        raise InvalidInput(f"more than {limits.max_elements_per_upload} elements", field="/elements")
     for i in np.flatnonzero((counts < limits.min_points_per_element) | (counts > limits.max_points_per_element))[:1]:
         few = counts[i] < limits.min_points_per_element
         msg = f"fewer than {limits.min_points_per_element}" if few else f"more than {limits.max_points_per_element}"
-        raise Problem(422, "Invalid request", f"{msg} points", field=f"/elements/{i}/points")
+        raise InvalidInput(f"{msg} points", field=f"/elements/{i}/points")
     max_x = limits.upload_window_x_m + limits.upload_window_slack_m
     max_y = limits.upload_window_y_m + limits.upload_window_slack_m
     bad = np.flatnonzero((np.abs(flat[:, 0]) > max_x) | (np.abs(flat[:, 1]) > max_y))
@@ -45,8 +42,7 @@ def check_limits(body: UploadIn, limits: Limits, flat: np.ndarray, counts: np.nd
         k = int(bad[0])
         i = int(np.searchsorted(np.cumsum(counts), k, side="right"))
         j = k - int(np.cumsum(counts)[i - 1] if i else 0)
-        raise Problem(
-            422, "Invalid request",
+        raise InvalidInput(
             f"point {flat[k].tolist()} lies more than {limits.upload_window_slack_m} m outside the ego window "
             f"|x| <= {limits.upload_window_x_m}, |y| <= {limits.upload_window_y_m}",
             field=f"/elements/{i}/points/{j}",
@@ -90,4 +86,4 @@ def store_upload(conn: Connection, store: Store, body: UploadIn, limits: Limits)
     try:
         return store.uploads.put_upload(conn, to_new_upload(body, flat, counts))
     except StoreConflict as exc:
-        raise Problem(409, "Conflict", str(exc), field="/upload_id") from exc
+        raise Conflict(str(exc), field="/upload_id") from exc
