@@ -30,15 +30,22 @@ def fail(msg: str) -> NoReturn:
 
 def serve(
     db: str | None = DbOpt,
-    host: str = typer.Option("127.0.0.1", help="bind address"),
-    port: int = typer.Option(8000, help="port"),
-    workers: int = typer.Option(1, min=1, help="uvicorn worker processes"),
+    host: str | None = typer.Option(None, help="bind address (default: $PRIORDRIVE_HOST or 127.0.0.1)"),
+    port: int | None = typer.Option(None, help="port (default: $PRIORDRIVE_PORT or 8000)"),
+    workers: int | None = typer.Option(
+        None, min=1, help="uvicorn worker processes (default: $PRIORDRIVE_WORKERS or 1)"
+    ),
 ) -> None:
     """Run the HTTP API (uvicorn)."""
     import uvicorn
 
+    from service.settings import Settings
     from service.store.engine import is_sqlite, upgrade_schema
 
+    settings = Settings()
+    host = settings.host if host is None else host
+    port = settings.port if port is None else port
+    workers = settings.workers if workers is None else workers
     url = _db(db)
     os.environ["PRIORDRIVE_DB"] = url
     if is_sqlite(url):

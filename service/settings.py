@@ -52,9 +52,10 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="PRIORDRIVE_", env_nested_delimiter="__")
 
     db: str = Field(default=DEFAULT_DB_URL, description="SQLAlchemy URL: sqlite:///file.db or postgresql+psycopg://...")
+    # Where `priordrive serve` listens (its --host / --port / --workers override these).
     host: str = "127.0.0.1"
     port: int = 8000
-    workers: int = 1
+    workers: int = Field(default=1, ge=1)
     # Key lookups are cached this long in each worker: a revoked key stops working within this time.
     key_cache_ttl_s: float = 30.0
     db_pool_size: int = 8

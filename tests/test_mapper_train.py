@@ -13,7 +13,7 @@ import torch
 from typer.testing import CliRunner
 
 from model.evaluation.io import load_samples
-from model.mapper.checkpoint import SHIPPED_DIR, load_mapper, save_mapper
+from model.mapper.checkpoint import load_mapper, save_mapper
 from model.mapper.config import MapperConfig
 from model.mapper.data import priors_of, sweeps_of, targets_of
 from model.mapper.experiments import Experiment, TrainConfig
@@ -21,6 +21,7 @@ from model.mapper.model import build
 from model.mapper.train import dataset_for, epoch_order, predict, train
 from model.priorbench.torch_data import collate
 from model.uve.config import UVEConfig
+from model.weights import weights_dir
 from service.cli import app
 
 TINY = MapperConfig(
@@ -174,7 +175,7 @@ def test_world_balanced_epoch_order(small_bench: Path) -> None:
 @pytest.mark.parametrize("name", ["baseline", "priordrive"])
 def test_shipped_weights_load_and_predict(name: str, small_bench: Path) -> None:
     model, meta = load_mapper(name)  # from weights/, no network
-    assert meta["seed"] == 0 and (SHIPPED_DIR / name / "MODEL_CARD.md").exists()
+    assert meta["seed"] == 0 and (weights_dir() / name / "MODEL_CARD.md").exists()
     exp = Experiment(name, model.cfg, SCHEDULE)
     ds = dataset_for(exp, small_bench, "test")
     out = predict(model, torch.utils.data.Subset(ds, range(4)), batch_size=2)

@@ -11,10 +11,10 @@ from safetensors.torch import load_file, save_file
 
 from model.mapper.config import MapperConfig
 from model.mapper.model import Mapper
+from model.weights import shipped_path, weights_dir
 
 WEIGHTS_FILE = "mapper.safetensors"
 CONFIG_FILE = "config.json"
-SHIPPED_DIR = Path(__file__).resolve().parents[2] / "weights"
 
 
 def save_mapper(out: str | Path, model: Mapper, meta: dict[str, Any] | None = None) -> Path:
@@ -33,10 +33,11 @@ def resolve(name_or_path: str | Path) -> Path:
     p = Path(name_or_path)
     if (p / WEIGHTS_FILE).exists():
         return p
-    shipped = SHIPPED_DIR / str(name_or_path)
+    shipped = shipped_path(name_or_path)
     if (shipped / WEIGHTS_FILE).exists():
         return shipped
-    names = sorted(d.name for d in SHIPPED_DIR.iterdir() if (d / WEIGHTS_FILE).exists()) if SHIPPED_DIR.exists() else []
+    root = weights_dir()
+    names = sorted(d.name for d in root.iterdir() if (d / WEIGHTS_FILE).exists()) if root.exists() else []
     raise FileNotFoundError(f"no mapper checkpoint at {name_or_path!r} (shipped: {', '.join(names) or 'none'})")
 
 

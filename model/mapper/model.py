@@ -17,7 +17,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import torch
 import torch.nn.functional as F
@@ -30,9 +29,9 @@ from model.uve.hpquery import HPQuery
 from model.uve.model import UVE, UVEOutput
 from model.uve.model import build as build_uve
 from model.uve.packing import PriorBatch
+from model.weights import shipped_path
 
 EPS = 1e-5
-REPO = Path(__file__).resolve().parents[2]
 
 
 def inverse_sigmoid(x: Tensor) -> Tensor:
@@ -283,9 +282,7 @@ def build(cfg: MapperConfig | None = None) -> Mapper:
     if cfg.uses_priors and cfg.prior_encoder == "uve" and cfg.uve_weights:
         from model.uve.pretrain import load_encoder
 
-        path = Path(cfg.uve_weights)
-        if not path.is_absolute() and not path.exists():  # shipped weights are named relative to the repository
-            path = REPO / path
+        path = shipped_path(cfg.uve_weights)  # shipped weights are named weights/<name>/...
         encoder = load_encoder(path)
         # Dropout is a training choice of each stage, and the window only scales the inputs (positions are
         # normalised by it): neither is part of the pre-trained weights' architecture.

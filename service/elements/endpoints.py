@@ -67,7 +67,10 @@ def get_elements(
     request: Request,
     bbox: str = Query(description="minlon,minlat,maxlon,maxlat (WGS84)"),
     layer: str | None = Query(None, description="sd | hd | local"),
-    limit: int | None = Query(None, description="features per page (default 100, max 10000)"),
+    limit: int | None = Query(
+        None,
+        description="features per page (default and cap: limits.elements_default_limit, elements_max_limit of GET /v1/capabilities)",
+    ),
     cursor: str | None = Query(None, description="the `next` cursor of the previous page"),
     _principal: Principal = require(Role.RESEARCHER, Role.OPS),
     conn: Connection = ReadConn,

@@ -86,15 +86,6 @@ class MapRepository:
         conn.execute(text("UPDATE map_sources SET latest_version_id = :v WHERE id = :s"), {"v": ver_id, "s": src_id})
         return ImportResult(source, version, layer, len(records), "imported", ver_id)
 
-    def list_sources(self, conn: Connection) -> list[dict[str, Any]]:
-        rows = conn.execute(
-            text(
-                "SELECT s.name, s.layer, v.version, v.element_count, v.imported_at FROM map_sources s "
-                "LEFT JOIN map_versions v ON v.id = s.latest_version_id ORDER BY s.name"
-            )
-        ).all()
-        return [dict(r._mapping) for r in rows]
-
     # ---- elements --------------------------------------------------------------------------------
     def _insert_elements(
         self,

@@ -13,6 +13,8 @@ from service.problems import FastJSON, Problem
 from service.settings import Limits
 
 router = APIRouter(prefix="/v1", tags=["priors"])
+# Defaults are settings (PRIORDRIVE_LIMIT_*): the document names them; GET /v1/capabilities has the numbers.
+_DEFAULT = " (default: limits.{} of GET /v1/capabilities)"
 
 
 def _bounded(name: str, value: float, lo: float, hi: float) -> None:
@@ -59,11 +61,19 @@ def get_priors(
     lon: float = Query(ge=-180, le=180, allow_inf_nan=False, description="WGS84 longitude, degrees"),
     yaw: float = Query(allow_inf_nan=False, description="radians, ENU (0 = east, counter-clockwise)"),
     layers: str = Query(",".join(LAYERS), description="comma list of sd, hd, local"),
-    range_x: float | None = Query(None, allow_inf_nan=False, description="half-range forward, metres (default 30)"),
-    range_y: float | None = Query(None, allow_inf_nan=False, description="half-range left, metres (default 15)"),
-    search_radius: float | None = Query(None, allow_inf_nan=False, description="local prior radius, m (default 5)"),
-    max_local: int | None = Query(None, description="at most this many local prior maps (default 5)"),
-    points: int | None = Query(None, description="points per element (default 20)"),
+    range_x: float | None = Query(
+        None, allow_inf_nan=False, description="half-range forward, metres" + _DEFAULT.format("default_range_x_m")
+    ),
+    range_y: float | None = Query(
+        None, allow_inf_nan=False, description="half-range left, metres" + _DEFAULT.format("default_range_y_m")
+    ),
+    search_radius: float | None = Query(
+        None, allow_inf_nan=False, description="local prior radius, m" + _DEFAULT.format("default_search_radius_m")
+    ),
+    max_local: int | None = Query(
+        None, description="at most this many local prior maps" + _DEFAULT.format("default_max_local")
+    ),
+    points: int | None = Query(None, description="points per element" + _DEFAULT.format("default_points")),
     max_age_s: float | None = Query(None, allow_inf_nan=False, description="ignore uploads older than this"),
     trip_id: str | None = Query(None, max_length=64, description="the caller's trip, for local prior ordering"),
     _principal: Principal = require(Role.VEHICLE, Role.RESEARCHER, Role.OPS),
