@@ -39,3 +39,20 @@ def test_clients_share_only_wire_schemas() -> None:
         if m.startswith("service") and not (m in allowed or m.endswith(".schemas"))
     ]  # fmt: skip
     assert not bad, bad
+
+
+def _domain_modules() -> list[Path]:
+    service = REPO / "service"
+    return sorted(
+        [*service.glob("*/service.py"), *service.glob("*/repository.py"), *(service / "store").glob("*.py"),
+         service / "repositories.py", service / "errors.py"]
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("web", ["fastapi", "starlette", "typer"])
+def test_domain_modules_speak_neither_http_nor_cli(web: str) -> None:
+    """Services, repositories and the store raise domain errors; only endpoints and the CLI know HTTP / flags."""
+    domain = set(_domain_modules())
+    assert len(domain) >= 8, domain
+    bad = [(p, m) for p, m in _imports("service") if p in domain and (m == web or m.startswith(web + "."))]
+    assert not bad, bad
