@@ -1,7 +1,8 @@
-"""Map imports: files -> ``NewElement`` records -> one transaction through the store.
+"""Map imports: GeoJSON or a ``MapWorld`` (model/worlds: OSM, Argoverse 2, Lanelet2) -> ``NewElement`` records
+-> the store, in the caller's transaction.
 
 Idempotent per (source, version): re-importing the same content is a no-op, other content under an existing
-version is refused. HD formats (Argoverse 2, Lanelet2) plug in here as further readers yielding records.
+version is refused. A new file format is a loader in model/worlds/, not a reader here.
 """
 
 from __future__ import annotations
