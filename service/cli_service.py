@@ -30,9 +30,11 @@ def fail(msg: str) -> NoReturn:
 
 def serve(
     db: str | None = DbOpt,
-    host: str = typer.Option("127.0.0.1", help="bind address"),
-    port: int = typer.Option(8000, help="port"),
-    workers: int = typer.Option(1, min=1, help="uvicorn worker processes"),
+    host: str | None = typer.Option(None, help="bind address (default: $PRIORDRIVE_HOST or 127.0.0.1)"),
+    port: int | None = typer.Option(None, help="port (default: $PRIORDRIVE_PORT or 8000)"),
+    workers: int | None = typer.Option(
+        None, min=1, help="uvicorn worker processes (default: $PRIORDRIVE_WORKERS or 1)"
+    ),
     log_format: str | None = typer.Option(None, "--log-format", help="request log: json | text (default json)"),
     metrics_dir: str | None = typer.Option(None, "--metrics-dir", help="prometheus multiprocess folder (emptied)"),
     metrics_port: int | None = typer.Option(None, "--metrics-port", help="serve /metrics here, without a key"),
@@ -42,8 +44,13 @@ def serve(
 
     from service.observability.logs import log_config
     from service.observability.serving import prepare
+    from service.settings import Settings
     from service.store.engine import is_sqlite, upgrade_schema
 
+    settings = Settings()
+    host = settings.host if host is None else host
+    port = settings.port if port is None else port
+    workers = settings.workers if workers is None else workers
     url = _db(db)
     os.environ["PRIORDRIVE_DB"] = url
     try:
@@ -110,7 +117,7 @@ def keys_revoke(
 
     store, engine = _open(db)
     with unit_of_work(engine, write=True) as conn:
-        n = store.revoke_key(conn, prefix)
+        n = store.keys.revoke_key(conn, prefix)
     if not n:
         fail(f"no key with prefix {prefix!r}")
     err.print(f"revoked {n} key(s)")
@@ -119,7 +126,8 @@ def keys_revoke(
 def _open(db: str | None):  # type: ignore[no-untyped-def]
     from sqlalchemy.exc import SQLAlchemyError
 
-    from service.store import Store, make_engine, upgrade_schema
+    from service.repositories import Store
+    from service.store import make_engine, upgrade_schema
     from service.store.engine import is_sqlite
 
     url = _db(db)
@@ -140,8 +148,8 @@ def _import(
 ) -> None:  # type: ignore[type-arg]
     from sqlalchemy.exc import SQLAlchemyError
 
-    from service.maps.importers import ImportError_, run_import
-    from service.store import StoreConflict
+    from service.maps.importers import MapImportError, run_import
+    from service.store import StoreConflict, unit_of_work
 
     store, engine = _open(db)
     t0 = time.perf_counter()
@@ -150,9 +158,10 @@ def _import(
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                       TimeElapsedColumn(), console=err, transient=not sys.stderr.isatty()) as bar:  # fmt: skip
             task = bar.add_task(f"importing {source}@{version}", total=len(records))
-            result = run_import(engine, store, source, layer, version, records, licence,
-                                progress=lambda n: bar.advance(task, n))  # fmt: skip
-    except (ImportError_, StoreConflict, OSError) as exc:
+            with unit_of_work(engine, write=True) as conn:
+                result = run_import(conn, store, source, layer, version, records, licence,
+                                    progress=lambda n: bar.advance(task, n))  # fmt: skip
+    except (MapImportError, StoreConflict, OSError) as exc:
         fail(str(exc))
     except SQLAlchemyError as exc:
         fail(f"database error: {str(exc).splitlines()[0]}")
@@ -171,8 +180,8 @@ def _import_world(path: Path, db: str | None, source: str | None, synthesize_hd:
 
     from model.worlds import load_world
     from model.worlds.errors import WorldSourceError
-    from service.maps.importers import ImportError_, run_world_import, world_imports
-    from service.store import StoreConflict
+    from service.maps.importers import MapImportError, run_world_import, world_imports
+    from service.store import StoreConflict, unit_of_work
 
     store, engine = _open(db)
     t0 = time.perf_counter()
@@ -182,8 +191,9 @@ def _import_world(path: Path, db: str | None, source: str | None, synthesize_hd:
         with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                       TimeElapsedColumn(), console=err, transient=not sys.stderr.isatty()) as bar:  # fmt: skip
             task = bar.add_task(f"importing {path.name}", total=total)
-            results = run_world_import(engine, store, imports, progress=lambda n: bar.advance(task, n))
-    except (WorldSourceError, ImportError_, StoreConflict, OSError) as exc:
+            with unit_of_work(engine, write=True) as conn:
+                results = run_world_import(conn, store, imports, progress=lambda n: bar.advance(task, n))
+    except (WorldSourceError, MapImportError, StoreConflict, OSError) as exc:
         fail(str(exc))
     except SQLAlchemyError as exc:
         fail(f"database error: {str(exc).splitlines()[0]}")

@@ -9,9 +9,12 @@ from typing import Any
 import orjson
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
+from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
+
+from service.errors import Conflict, DomainError, InvalidInput
 
 PROBLEM_TYPE_BASE = "https://priordrive.dev/problems/"
 MEDIA_TYPE = "application/problem+json"
@@ -36,6 +39,25 @@ class Problem(HTTPException):
         self.field = field
         self.kind = kind or title.lower().replace(" ", "-")
         self.headers = headers
+
+
+class ProblemError(BaseModel):
+    model_config = ConfigDict(populate_by_name=True)
+    field: str = Field(description="JSON pointer into the body, or a parameter / header name")
+    in_: str | None = Field(default=None, alias="in", description="body | query | header | path")
+    message: str
+
+
+class ProblemOut(BaseModel):
+    """The problem+json document (RFC 9457) of every 4xx / 5xx answer."""
+
+    type: str
+    title: str
+    status: int
+    detail: str
+    instance: str | None = None
+    field: str | None = Field(default=None, description="the first field at fault")
+    errors: list[ProblemError] | None = None
 
 
 class FastJSON(Response):
@@ -79,7 +101,20 @@ _STATUS_TITLES = {
 }  # fmt: skip
 
 
+_DOMAIN_STATUS: dict[type[DomainError], tuple[int, str]] = {
+    InvalidInput: (422, "Invalid request"),
+    Conflict: (409, "Conflict"),
+}
+
+
 def install(app: FastAPI) -> None:
+    @app.exception_handler(DomainError)
+    async def _domain(request: Request, exc: DomainError) -> Response:
+        """The one mapping of domain errors to problem+json."""
+        status, title = next((v for k, v in _DOMAIN_STATUS.items() if isinstance(exc, k)), (422, "Invalid request"))
+        errors = [{"field": exc.field, "message": exc.message}] if exc.field else None
+        return problem_response(status, title, exc.message, title.lower().replace(" ", "-"), errors, request.url.path)
+
     @app.exception_handler(Problem)
     async def _problem(request: Request, exc: Problem) -> Response:
         errors = [{"field": exc.field, "message": exc.detail}] if exc.field else None

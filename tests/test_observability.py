@@ -40,7 +40,9 @@ def sample(samples: Samples, name: str, **labels: str) -> float:
     return samples.get((name, frozenset(labels.items())), 0.0)
 
 
-def test_metrics_count_requests_sizes_queries_uploads_and_auth_failures(live: Live) -> None:
+def test_metrics_count_requests_sizes_queries_uploads_and_auth_failures(live_committed: Live) -> None:
+    # Committed transactions on the app's own engine: its statement timings are what is counted.
+    live = live_committed
     ops = live.client("ops")
     before = scrape(ops)
     route = {"method": "GET", "route": "/v1/priors", "status": "200"}
@@ -167,7 +169,8 @@ def _access(lines: list[str]) -> list[dict[str, object]]:
 
 
 @pytest.fixture
-def served_two_workers(live: Live, tmp_path: Path) -> Iterator[tuple[Served, Live, Path]]:
+def served_two_workers(live_committed: Live, tmp_path: Path) -> Iterator[tuple[Served, Live, Path]]:
+    live = live_committed  # keys committed: the served processes have their own connections
     mdir = tmp_path / "metrics"
     mdir.mkdir()
     (mdir / "counter_999999.db").write_bytes(b"stale")  # an earlier run's file: must be removed at start
@@ -218,7 +221,8 @@ def test_two_workers_metrics_sum_and_json_logs(served_two_workers: tuple[Served,
     assert "Bearer" not in text and "authorization" not in text.lower()
 
 
-def test_metrics_port_and_text_logs(live: Live, tmp_path: Path) -> None:
+def test_metrics_port_and_text_logs(live_committed: Live, tmp_path: Path) -> None:
+    live = live_committed  # keys committed: the served process has its own connections
     mport = free_port()
     for served in _serve(tmp_path, "--db", live.backend.url, "--metrics-port", str(mport), "--log-format", "text"):
         r = httpx.get(f"{served.base}/v1/priors", params={"lat": 47.1, "lon": 9.5, "yaw": 0.0},

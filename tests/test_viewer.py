@@ -75,9 +75,10 @@ def _import_maps(live: Live) -> tuple[float, float, float, float]:
     if not LIECHTENSTEIN.exists() or not LANELET2.exists():
         pytest.skip(f"map data missing under {DATA_DIR}")
     be = live.backend
-    run_world_import(be.engine, be.store, world_imports(load_world(LIECHTENSTEIN)))
     hd = world_imports(load_world(LANELET2))
-    run_world_import(be.engine, be.store, hd)
+    with live.tx() as c:  # the requests' own unit of work: a savepoint of the test's transaction in ``live``
+        run_world_import(c, be.store, world_imports(load_world(LIECHTENSTEIN)))
+        run_world_import(c, be.store, hd)
     pts = np.concatenate([r.lonlat for imp in hd for r in imp.records])
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])

@@ -14,7 +14,7 @@ from enum import StrEnum
 
 from sqlalchemy import Connection
 
-from service.store import Store
+from service.repositories import Store
 from service.store.records import KeyRow
 
 KEY_PREFIX = "pd_"
@@ -36,11 +36,11 @@ def new_key() -> str:
 
 def create_key(store: Store, conn: Connection, role: Role, vehicle_id: str | None) -> tuple[str, int]:
     if role is Role.VEHICLE and not vehicle_id:
-        raise ValueError("a vehicle key needs --vehicle-id")
+        raise ValueError("a vehicle key needs the vehicle id it uploads as")
     if role is not Role.VEHICLE and vehicle_id:
         raise ValueError("only vehicle keys are bound to a vehicle id")
     key = new_key()
-    key_id = store.add_key(conn, hash_key(key), key[: len(KEY_PREFIX) + 8], role.value, vehicle_id)
+    key_id = store.keys.add_key(conn, hash_key(key), key[: len(KEY_PREFIX) + 8], role.value, vehicle_id)
     return key, key_id
 
 

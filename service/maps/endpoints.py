@@ -2,44 +2,45 @@
 
 from __future__ import annotations
 
-from typing import Any, Literal
-
-from fastapi import APIRouter, Request, Response
-from pydantic import Field
-from starlette.concurrency import run_in_threadpool
+from fastapi import APIRouter, Depends, Request, Response
+from sqlalchemy import Connection
 
 from service.auth.keys import Role
-from service.deps import Principal, require, state
-from service.maps.importers import ImportError_, geojson_records, run_import
+from service.deps import Principal, WriteConn, require, state
+from service.errors import Conflict, InvalidInput
+from service.maps.importers import MapImportError, geojson_records, run_import
+from service.maps.schemas import MapImportIn, MapImportOut
 from service.observability.metrics import observe_import
-from service.problems import FastJSON, Problem
+from service.problems import FastJSON
+from service.routing import json_body, openapi_body
 from service.store import StoreConflict
-from service.wire import Strict
 
 router = APIRouter(prefix="/v1", tags=["maps"])
 
 
-class MapImportIn(Strict):
-    format: Literal["geojson"] = "geojson"
-    source: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9._\-]+$")
-    layer: Literal["sd", "hd"]
-    version: str = Field(min_length=1, max_length=64)
-    licence: str | None = Field(default=None, max_length=200)
-    data: dict[str, Any] = Field(description="a GeoJSON FeatureCollection in WGS84; features carry `class`")
-
-
-@router.post("/maps/import", status_code=201, summary="Import one version of a map source (ops)")
-async def import_map(body: MapImportIn, request: Request, _principal: Principal = require(Role.OPS)) -> Response:
+@router.post(
+    "/maps/import",
+    status_code=201,
+    response_model=MapImportOut,
+    responses={200: {"model": MapImportOut, "description": "this version was imported before with the same content"}},
+    summary="Import one version of a map source (ops)",
+    openapi_extra=openapi_body(MapImportIn),
+)
+def import_map(
+    request: Request,
+    _principal: Principal = require(Role.OPS),
+    # Parsed in the threadpool: a large FeatureCollection never blocks the event loop.
+    body: MapImportIn = Depends(json_body(MapImportIn, in_thread=True)),
+    conn: Connection = WriteConn,
+) -> Response:
     st = state(request)
     try:
         records = geojson_records(body.data, body.layer)
-        result = await run_in_threadpool(
-            run_import, st.engine, st.store, body.source, body.layer, body.version, records, body.licence
-        )
-    except ImportError_ as exc:
-        raise Problem(422, "Invalid request", str(exc), field="/data") from exc
+        result = run_import(conn, st.store, body.source, body.layer, body.version, records, body.licence)
+    except MapImportError as exc:
+        raise InvalidInput(exc.message, field="/data") from exc
     except StoreConflict as exc:
-        raise Problem(409, "Conflict", str(exc), field="/version") from exc
+        raise Conflict(str(exc), field="/version") from exc
     observe_import(result.layer, result.elements, result.status == "imported")
     out = {"source": result.source, "version": result.version, "layer": result.layer,
            "elements": result.elements, "status": result.status}  # fmt: skip

@@ -1,7 +1,8 @@
-"""Map imports: files -> ``NewElement`` records -> one transaction through the store.
+"""Map imports: GeoJSON or a ``MapWorld`` (model/worlds: OSM, Argoverse 2, Lanelet2) -> ``NewElement`` records
+-> the store, in the caller's transaction.
 
 Idempotent per (source, version): re-importing the same content is a no-op, other content under an existing
-version is refused. HD formats (Argoverse 2, Lanelet2) plug in here as further readers yielding records.
+version is refused. A new file format is a loader in model/worlds/, not a reader here.
 """
 
 from __future__ import annotations
@@ -15,12 +16,14 @@ from typing import Any
 
 import numpy as np
 import orjson
-from sqlalchemy import Engine
+from sqlalchemy import Connection
 
 from model.conventions import ALL_CLASSES, LAYER_HD, LAYER_SD, RING_CLASSES, SD_CLASSES
 from model.worlds import MapWorld
 from model.worlds.world import SYNTHESIZED
-from service.store import NewElement, Store, unit_of_work
+from service.errors import InvalidInput
+from service.repositories import Store
+from service.store import NewElement
 from service.store.records import ImportResult
 
 MAP_LAYERS = (LAYER_SD, LAYER_HD)
@@ -28,8 +31,8 @@ MAP_LAYERS = (LAYER_SD, LAYER_HD)
 _LAYER_CLASSES = {LAYER_SD: SD_CLASSES, LAYER_HD: ALL_CLASSES}
 
 
-class ImportError_(ValueError):
-    """A map file that cannot be imported; the message names the feature and field."""
+class MapImportError(InvalidInput):
+    """A map that cannot be imported; the message names the feature and field."""
 
 
 def file_digest(path: Path) -> str:
@@ -44,37 +47,37 @@ def _coords(raw: Any, where: str) -> np.ndarray:
     try:
         arr = np.asarray(raw, dtype=np.float64)
     except (TypeError, ValueError):
-        raise ImportError_(f"{where}: coordinates must be numbers") from None
+        raise MapImportError(f"{where}: coordinates must be numbers") from None
     if arr.ndim != 2 or arr.shape[1] < 2 or len(arr) < 2:
-        raise ImportError_(f"{where}: need at least 2 positions of [lon, lat]")
+        raise MapImportError(f"{where}: need at least 2 positions of [lon, lat]")
     arr = arr[:, :2]
     if not np.isfinite(arr).all():
-        raise ImportError_(f"{where}: non-finite coordinate")
+        raise MapImportError(f"{where}: non-finite coordinate")
     if (np.abs(arr[:, 0]) > 180).any() or (np.abs(arr[:, 1]) > 90).any():
-        raise ImportError_(f"{where}: longitude/latitude out of range")
+        raise MapImportError(f"{where}: longitude/latitude out of range")
     return arr
 
 
 def geojson_records(data: Any, layer: str) -> list[NewElement]:
     """Features with a ``class`` property; LineString, MultiLineString, Polygon (exterior ring) geometries."""
     if layer not in MAP_LAYERS:
-        raise ImportError_(f"layer must be one of {', '.join(MAP_LAYERS)}")
+        raise MapImportError(f"layer must be one of {', '.join(MAP_LAYERS)}")
     if (
         not isinstance(data, dict)
         or data.get("type") != "FeatureCollection"
         or not isinstance(data.get("features"), list)
     ):
-        raise ImportError_("not a GeoJSON FeatureCollection (need type and features)")
+        raise MapImportError("not a GeoJSON FeatureCollection (need type and features)")
     allowed = _LAYER_CLASSES[layer]
     out: list[NewElement] = []
     for i, feat in enumerate(data["features"]):
         where = f"features[{i}]"
         if not isinstance(feat, dict) or not isinstance(feat.get("geometry"), dict):
-            raise ImportError_(f"{where}: not a Feature with a geometry")
+            raise MapImportError(f"{where}: not a Feature with a geometry")
         props = feat.get("properties") or {}
         cls = props.get("class")
         if cls not in allowed:
-            raise ImportError_(f"{where}.properties.class: {cls!r} is not a {layer} class ({', '.join(allowed)})")
+            raise MapImportError(f"{where}.properties.class: {cls!r} is not a {layer} class ({', '.join(allowed)})")
         attrs = {k: v for k, v in props.items() if k != "class"} or None
         geom = feat["geometry"]
         kind, coords = geom.get("type"), geom.get("coordinates")
@@ -85,10 +88,12 @@ def geojson_records(data: Any, layer: str) -> list[NewElement]:
         elif kind == "Polygon" and isinstance(coords, list) and coords:
             ring = _coords(coords[0], f"{where}.geometry exterior ring")
             if len(ring) < 4 or not np.array_equal(ring[0], ring[-1]):
-                raise ImportError_(f"{where}.geometry: a polygon ring needs >= 4 positions, first = last")
+                raise MapImportError(f"{where}.geometry: a polygon ring needs >= 4 positions, first = last")
             lines = [ring]
         else:
-            raise ImportError_(f"{where}.geometry.type: {kind!r} not supported (LineString, MultiLineString, Polygon)")
+            raise MapImportError(
+                f"{where}.geometry.type: {kind!r} not supported (LineString, MultiLineString, Polygon)"
+            )
         for line in lines:
             if cls in RING_CLASSES and not np.array_equal(line[0], line[-1]):
                 line = np.concatenate([line, line[:1]])
@@ -101,7 +106,7 @@ def read_geojson(path: Path) -> Any:
     try:
         return orjson.loads(raw)
     except orjson.JSONDecodeError as exc:
-        raise ImportError_(f"{path}: malformed JSON ({exc})") from None
+        raise MapImportError(f"{path}: malformed JSON ({exc})") from None
 
 
 @dataclass(frozen=True)
@@ -134,24 +139,23 @@ def world_imports(world: MapWorld, source: str | None = None) -> list[LayerImpor
 
 
 def run_world_import(
-    engine: Engine, store: Store, imports: list[LayerImport], progress: Callable[[int], None] | None = None
+    conn: Connection, store: Store, imports: list[LayerImport], progress: Callable[[int], None] | None = None
 ) -> list[ImportResult]:
-    """Every layer of one world in one transaction: all of them land, or none."""
+    """Every layer of one world in the caller's transaction: all of them land, or none."""
     for imp in imports:
         _check_names(imp.source, imp.version)
-    with unit_of_work(engine, write=True) as conn:
-        return [store.import_map(conn, i.source, i.layer, i.version, i.records, i.licence, progress) for i in imports]
+    return [store.maps.import_map(conn, i.source, i.layer, i.version, i.records, i.licence, progress) for i in imports]
 
 
 def _check_names(source: str, version: str) -> None:
     if not (1 <= len(source) <= 64) or not all(c.isalnum() or c in "._-" for c in source):
-        raise ImportError_("source must be 1-64 characters of letters, digits, '.', '_' or '-'")
+        raise MapImportError("source must be 1-64 characters of letters, digits, '.', '_' or '-'")
     if not (1 <= len(version) <= 64):
-        raise ImportError_("version must be 1-64 characters")
+        raise MapImportError("version must be 1-64 characters")
 
 
 def run_import(
-    engine: Engine,
+    conn: Connection,
     store: Store,
     source: str,
     layer: str,
@@ -162,7 +166,6 @@ def run_import(
 ) -> ImportResult:
     recs = list(records)
     if not recs:
-        raise ImportError_("nothing to import: no elements found")
+        raise MapImportError("nothing to import: no elements found")
     _check_names(source, version)
-    with unit_of_work(engine, write=True) as conn:
-        return store.import_map(conn, source, layer, version, recs, licence, progress)
+    return store.maps.import_map(conn, source, layer, version, recs, licence, progress)

@@ -51,7 +51,7 @@ class UploadRow:
 
 
 class ElementKey(NamedTuple):
-    """Where an element sits in ``Store.list_elements`` order: imported map elements (phase 0) by id, then
+    """Where an element sits in ``MapRepository.list_elements`` order: imported map elements (phase 0) by id, then
     upload elements (phase 1) by (upload row id, position in the upload)."""
 
     phase: int
@@ -75,7 +75,7 @@ class ElementRow:
     version: str | None = None
     upload_id: str | None = None
     index: int = 0
-    # Provenance for GET /v1/elements (set by Store.list_elements): the upload's vehicle, trip and frame time,
+    # Provenance for GET /v1/elements (set by MapRepository.list_elements): the upload's vehicle, trip and frame time,
     # or the imported version's import time.
     vehicle_id: str | None = None
     trip_id: str | None = None
