@@ -176,6 +176,11 @@ class BenchReader:
         return (z[frame_key(row, "pred_pts")], z[frame_key(row, "pred_lab")].astype(np.int64),
                 z[frame_key(row, "pred_score")])  # fmt: skip
 
+    def gt_labels(self, frame_id: int) -> NDArray[np.int64]:
+        """A frame's GT label ids alone (no sweep decoded): for counts over a whole build."""
+        s, row = self.locate(frame_id)
+        return self._shard(s)[frame_key(row, "gt_lab")].astype(np.int64)
+
     def frame(self, frame_id: int) -> Frame:
         s, row = self.locate(frame_id)
         z = self._shard(s)
