@@ -17,7 +17,7 @@ app = typer.Typer(help="Map worlds from real HD and SD maps.", no_args_is_help=T
 @app.command()
 def stats(
     source: Path = typer.Argument(
-        ..., help="An AV2 log folder, a Lanelet2 .osm, an OpenDRIVE .xodr, or an OSM .osm.pbf"
+        ..., help="An AV2 log or forecasting scenario folder, a Lanelet2 .osm, an OpenDRIVE .xodr, or an OSM .osm.pbf"
     ),
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of a table."),
     synthesize_hd: bool = typer.Option(False, "--synthesize-hd", help="OSM only: add the synthesized HD layer."),
@@ -47,6 +47,12 @@ def stats(
     bm, bd = s["bbox_m"], s["bbox_deg"]
     out.print(f"bbox (m, ENU at origin): {bm}  size {bm[2] - bm[0]:.0f} x {bm[3] - bm[1]:.0f} m")
     out.print(f"bbox (deg, lon/lat): {bd}")
+    if world.trajectory is not None:
+        out.print(f"ego poses: {len(world.trajectory)}")
+    if "agents" in s:
+        out.print(f"agent tracks: {s['agents']}", highlight=False)
+    for note in s["notes"]:
+        out.print(f"note: {note}", highlight=False)
     if s.get("skipped"):
         out.print("not turned into elements (count: reason):", highlight=False)
         for why, n in s["skipped"].items():

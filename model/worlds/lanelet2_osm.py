@@ -1,22 +1,31 @@
 """Lanelet2 HD maps (.osm): through the ``lanelet2`` package when it imports, else a plain OSM XML parse.
 
-Both paths fill the same small form (points, linestrings with tags, lanelets with oriented bounds) and one
-conversion makes the world:
-- dividers: ``line_thin`` / ``line_thick`` linestrings (any subtype: dashed, solid, solid_dashed, ...);
-- boundaries: ``road_border`` and ``curbstone`` linestrings;
+One reading of the XML gives every node's coordinates (lat/lon, or ``local_x``/``local_y`` in its MGRS square,
+see ``_choose_coords``) and the inventory of what the file holds. The topology (which lanelets load, their
+bounds in travel direction, the linestrings) comes from the ``lanelet2`` package where it imports, else from
+the same XML; both fill one small form and one conversion makes the world:
+- dividers: ``line_thin`` / ``line_thick`` linestrings (dashed, solid, solid_dashed, ...);
+- boundaries: ``road_border`` and ``curbstone`` linestrings. A file that tags neither (the CARMA and
+  scenario-simulator style) marks its kerbs as plain solid lines or untyped bounds: there a solid or untyped
+  line with drivable lanelets on one side only is a boundary, one with lanelets on both sides a divider
+  (solid) or unknown paint (untyped, counted);
 - ped crossings: ``crosswalk`` lanelets (left bound + reversed right bound) and ``zebra_marking``
   linestrings (a linestring is its marking's centreline, so the crossing is a 4 m wide band along it);
-  crosswalk lanelets bounded by a wall, fence or building are footpaths along a facade, not road crossings,
-  and are skipped;
+  crosswalk lanelets bounded by a wall, fence or building are footpaths along a facade, not road crossings;
 - lane centerlines: every lanelet's midline; successors are the lanelets whose bounds start at the points
   where this one's bounds end (Lanelet2's own notion of "follows").
+Everything else (other linestring and relation types, missing nodes, degenerate ways, lanelets without
+exactly one left and one right bound) is counted per reason in ``meta.unread``.
 """
 
 from __future__ import annotations
 
 import hashlib
+import re
+import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -34,9 +43,49 @@ F64 = NDArray[np.float64]
 
 DIVIDER_TYPES = frozenset({"line_thin", "line_thick"})
 BOUNDARY_TYPES = frozenset({"road_border", "curbstone"})
+SOLID_SUBTYPES = frozenset({"solid", "solid_solid"})
+UNTYPED = ""
 ZEBRA_TYPE = "zebra_marking"
 ZEBRA_WIDTH_M = 4.0  # German zebra crossings: at least 3 m, usually 4 m
 NOT_ON_ROAD = frozenset({"wall", "fence", "building"})
+# Lanelets that are not driven on: they do not make a line a kerb between lanes.
+PEDESTRIAN_SUBTYPES = frozenset({"crosswalk", "walkway", "stairs"})
+# One-sidedness test of a kerb candidate: probes this far to each side, every SIDE_STEP_M along the line; a
+# side "has a lanelet" when at least SIDE_MIN of its probes lie inside a drivable lanelet (lanes >= 2.5 m).
+SIDE_OFFSET_M = 1.0
+SIDE_STEP_M = 2.0
+SIDE_MIN = 0.5
+# lat/lon and local_x/local_y that agree to within this are the same georeference (lat/lon are kept).
+COORDS_AGREE_M = 1.0
+MGRS_SQUARE_M = 100_000.0
+_MGRS_SQUARE = re.compile(r"^(\d{1,2})([C-HJ-NP-X])([A-HJ-NP-Z]{2})")
+# Licences of the real files in ../shared/data/lanelet2 (data README); only used when that licence file
+# lies beside the map, else the licence file(s) found there are named.
+KNOWN_LICENCES: dict[str, tuple[str, str]] = {
+    "mapping_example.osm": ("BSD-3-Clause", "LICENSE_BSD3"),
+    "istanbul-autoware.osm": ("Apache-2.0", "LICENSE_Apache-2.0"),
+    "tfhrc-mclean.osm": ("Apache-2.0", "LICENSE_Apache-2.0"),
+    "borregas-ave.osm": ("Apache-2.0", "LICENSE_Apache-2.0"),
+    **{f"inD_{i}.osm": ("GPL-3.0", "LICENSE_GPL-3.0") for i in range(1, 5)},
+    **{f"rounD_{i}.osm": ("GPL-3.0", "LICENSE_GPL-3.0") for i in range(3)},
+}
+
+
+def _count(unread: dict[str, int], reason: str, n: int = 1) -> None:
+    if n:
+        unread[reason] = unread.get(reason, 0) + n
+
+
+@dataclass
+class _Raw:
+    """The XML as read: nodes with their chosen coordinates, ways, relations; notes and unread counts."""
+
+    points: dict[int, tuple[float, float]]  # id -> (lon, lat)
+    ways: dict[int, tuple[dict[str, str], list[int]]]  # id -> (tags, node refs as in the file)
+    relations: list[tuple[int, dict[str, str], list[tuple[str, int, str]]]]  # (id, tags, [(type, ref, role)])
+    latlon_as_file: bool  # False: the file's lat/lon were empty or wrong, coordinates come from local_x/y
+    notes: list[str] = field(default_factory=list)
+    unread: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass
@@ -56,11 +105,129 @@ def lanelet2_available() -> bool:
     return True
 
 
+# ------------------------------------------------------------------------------------------ coordinates
+@lru_cache(maxsize=8)
+def _mgrs_square_utm(square: str) -> tuple[str, float, float]:
+    """(UTM CRS, easting, northing) of the south-west corner of an MGRS 100 km square such as ``35TPF``."""
+    import mgrs
+    from pyproj import Transformer
+
+    m = _MGRS_SQUARE.match(square)
+    if not m:
+        raise WorldSourceError(f"mgrs_code {square!r}: not an MGRS grid square")
+    zone, band = int(m.group(1)), m.group(2)
+    crs = f"EPSG:{(32600 if band >= 'N' else 32700) + zone}"
+    lat, lon = mgrs.MGRS().toLatLon(square + "0" * 10)
+    e, n = Transformer.from_crs("EPSG:4326", crs, always_xy=True).transform(lon, lat)
+    # The corner lies on the 100 km grid; the library's inverse is only good to about a metre.
+    return crs, float(round(e / MGRS_SQUARE_M) * MGRS_SQUARE_M), float(round(n / MGRS_SQUARE_M) * MGRS_SQUARE_M)
+
+
+def _local_to_lonlat(local: F64, squares: list[str]) -> F64:
+    """Autoware's ``local_x``/``local_y``: metres east/north of the node's MGRS square corner -> (lon, lat)."""
+    from pyproj import Transformer
+
+    out = np.full_like(local, np.nan)
+    for sq in sorted(set(squares)):
+        crs, e0, n0 = _mgrs_square_utm(sq)
+        sel = np.array([s == sq for s in squares])
+        lon, lat = Transformer.from_crs(crs, "EPSG:4326", always_xy=True).transform(
+            local[sel, 0] + e0, local[sel, 1] + n0
+        )
+        out[sel] = np.stack([np.asarray(lon), np.asarray(lat)], axis=1)
+    return out
+
+
+def _choose_coords(ll: F64, local: F64, squares: list[str | None], notes: list[str]) -> tuple[F64, bool]:
+    """Per node (lon, lat): the file's lat/lon, unless they are empty or disagree with ``local_x``/``local_y``
+    (by more than COORDS_AGREE_M), then the local coordinates in their MGRS square. Returns (coords, as file)."""
+    from pyproj import Geod
+
+    has_ll = np.isfinite(ll).all(axis=1) & ~(ll == 0.0).all(axis=1)
+    has_local = np.isfinite(local).all(axis=1) & np.array([s is not None for s in squares], dtype=bool)
+    if not has_local.any():
+        if np.isfinite(local).all(axis=1).any():
+            notes.append("local_x/local_y ignored: no mgrs_code to place them")
+        return np.where(has_ll[:, None], ll, np.nan), True
+    geo = np.full_like(ll, np.nan)
+    geo[has_local] = _local_to_lonlat(
+        local[has_local], [s for s, h in zip(squares, has_local.tolist(), strict=True) if h and s is not None]
+    )
+    both = has_ll & has_local
+    if both.any():
+        _, _, dist = Geod(ellps="WGS84").inv(ll[both, 0], ll[both, 1], geo[both, 0], geo[both, 1])
+        worst = float(np.max(dist))
+        if worst <= COORDS_AGREE_M:
+            notes.append(f"lat/lon and local_x/local_y agree (within {worst:.3g} m): lat/lon used")
+            return np.where(has_ll[:, None], ll, geo), True
+        notes.append(f"lat/lon disagree with local_x/local_y (by up to {worst:.0f} m): local_x/local_y used")
+    else:
+        notes.append("lat/lon empty: local_x/local_y in their MGRS square used")
+    return np.where(has_local[:, None], geo, np.where(has_ll[:, None], ll, np.nan)), False
+
+
+def _xml_root(path: Path) -> tuple[ET.Element, bool]:
+    """The parsed file; leading blank lines before ``<?xml`` (which XML forbids) are skipped."""
+    raw = path.read_bytes()
+    body = raw.lstrip()
+    try:
+        return ET.fromstring(body), len(body) != len(raw)
+    except ET.ParseError as exc:
+        raise WorldSourceError(f"{path}: not readable OSM XML ({exc})") from exc
+
+
+def _num(text: str | None) -> float:
+    try:
+        return float(text) if text not in (None, "") else np.nan
+    except ValueError:
+        return np.nan
+
+
+def _read_raw(path: Path) -> _Raw:
+    root, stripped = _xml_root(path)
+    notes = ["leading blank lines before <?xml skipped"] if stripped else []
+    ids: list[int] = []
+    ll: list[tuple[float, float]] = []
+    local: list[tuple[float, float]] = []
+    squares: list[str | None] = []
+    for n in root.iter("node"):
+        tags = {t.get("k", ""): t.get("v", "") for t in n.iter("tag")}
+        ids.append(int(n.get("id", "0")))
+        ll.append((_num(n.get("lon")), _num(n.get("lat"))))
+        local.append((_num(tags.get("local_x")), _num(tags.get("local_y"))))
+        sq = _MGRS_SQUARE.match(tags.get("mgrs_code", ""))
+        squares.append(sq.group(0) if sq else None)
+    if not ids:
+        raise WorldSourceError(f"{path}: no nodes")
+    coords, as_file = _choose_coords(np.array(ll, dtype=np.float64), np.array(local, dtype=np.float64), squares, notes)
+    ok: list[bool] = [bool(v) for v in np.asarray(np.isfinite(coords).all(axis=1)).tolist()]
+    unread: dict[str, int] = {}
+    _count(unread, "node without usable coordinates", ok.count(False))
+    points = {i: (float(c[0]), float(c[1])) for i, c, k in zip(ids, coords, ok, strict=True) if k}
+    ways = {}
+    for w in root.iter("way"):
+        tags = {t.get("k", ""): t.get("v", "") for t in w.iter("tag")}
+        ways[int(w.get("id", "0"))] = (tags, [int(nd.get("ref", "0")) for nd in w.iter("nd")])
+    relations = []
+    for r in root.iter("relation"):
+        tags = {t.get("k", ""): t.get("v", "") for t in r.iter("tag")}
+        members = [(m.get("type", ""), int(m.get("ref", "0")), m.get("role", "")) for m in r.iter("member")]
+        relations.append((int(r.get("id", "0")), tags, members))
+    known = {"node", "way", "relation", "bounds", "MetaInfo", "geoReference"}
+    for el in root:
+        if el.tag not in known:
+            _count(unread, f"unknown element <{el.tag}>")
+    return _Raw(points, ways, relations, as_file, notes, unread)
+
+
+# ------------------------------------------------------------------------------------------ topology
 def _orient_bounds(
     left: list[int], right: list[int], pts: dict[int, tuple[float, float]]
 ) -> tuple[list[int], list[int]]:
     """Bounds in the lanelet's travel direction, as Lanelet2 orients them on load: the right bound follows
-    the left one, and the travel direction is the one that puts the left bound on the left."""
+    the left one, and the travel direction is the one that puts the left bound on the left (the polygon
+    left bound + reversed right bound is then clockwise; the signed area is robust to bounds of unequal
+    point counts, where a midpoint test is not: it agrees with the package on every real file)."""
     a = np.array([pts[left[0]], pts[left[-1]]])
     b = np.array([pts[right[0]], pts[right[-1]]])
     scale = np.array([np.cos(np.radians(a[0, 1])), 1.0])  # lon/lat -> locally isotropic units
@@ -68,66 +235,73 @@ def _orient_bounds(
     same = np.linalg.norm(a[0] - b[0]) + np.linalg.norm(a[1] - b[1])
     flipped = np.linalg.norm(a[0] - b[1]) + np.linalg.norm(a[1] - b[0])
     if flipped < same:
-        right, b = right[::-1], b[::-1]
-    mid = np.array([pts[left[len(left) // 2]], pts[right[len(right) // 2]]]) * scale
-    travel = (a[1] + b[1]) - (a[0] + b[0])
-    to_left = mid[0] - mid[1]
-    if travel[0] * to_left[1] - travel[1] * to_left[0] < 0:  # "left" bound lies on the right: reverse
+        right = right[::-1]
+    ring = (np.array([pts[i] for i in left] + [pts[i] for i in right[::-1]]) - a[0] / scale) * scale
+    x, y = ring[:, 0], ring[:, 1]
+    if np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0:  # counter-clockwise: "left" lies on the right
         left, right = left[::-1], right[::-1]
     return left, right
 
 
-def _parse_xml(path: Path) -> _L2:
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as exc:
-        raise WorldSourceError(f"{path}: not readable OSM XML ({exc})") from exc
-    out = _L2()
-    for n in root.iter("node"):
-        out.points[int(n.get("id", "0"))] = (float(n.get("lon", "nan")), float(n.get("lat", "nan")))
-    for w in root.iter("way"):
-        tags = {t.get("k", ""): t.get("v", "") for t in w.iter("tag")}
-        refs = [int(nd.get("ref", "0")) for nd in w.iter("nd")]
-        out.lines[int(w.get("id", "0"))] = (tags, [r for r in refs if r in out.points])  # as loadRobust
-    for r in root.iter("relation"):
-        tags = {t.get("k", ""): t.get("v", "") for t in r.iter("tag")}
-        if tags.get("type") != "lanelet":
-            continue
-        roles = {m.get("role"): int(m.get("ref", "0")) for m in r.iter("member") if m.get("type") == "way"}
-        if roles.get("left") not in out.lines or roles.get("right") not in out.lines:
-            continue  # dangling references: skipped, as loadRobust leaves such lanelets without bounds
-        left, right = out.lines[roles["left"]][1], out.lines[roles["right"]][1]
-        if len(left) < 2 or len(right) < 2:
-            continue
-        left, right = _orient_bounds(left, right, out.points)
-        out.lanelets.append((int(r.get("id", "0")), tags, left, right, roles["left"], roles["right"]))
+def _lines(raw: _Raw) -> dict[int, tuple[dict[str, str], list[int]]]:
+    """Ways with their located nodes (missing references are counted and left out, as loadRobust does)."""
+    out = {}
+    for wid, (tags, refs) in raw.ways.items():
+        located = [r for r in refs if r in raw.points]
+        _count(raw.unread, "way node reference missing", len(refs) - len(located))
+        out[wid] = (tags, located)
     return out
 
 
-def _parse_lanelet2(path: Path) -> _L2:
+def _xml_lanelets(
+    raw: _Raw, lines: dict[int, tuple[dict[str, str], list[int]]]
+) -> list[tuple[int, dict[str, str], list[int], list[int], int, int]]:
+    """Lanelet relations with exactly one left and one right bound of >= 2 located points (the rest counted)."""
+    out = []
+    for rid, tags, members in raw.relations:
+        if tags.get("type") != "lanelet":
+            continue
+        lefts = [ref for t, ref, role in members if t == "way" and role == "left"]
+        rights = [ref for t, ref, role in members if t == "way" and role == "right"]
+        if len(lefts) != 1 or len(rights) != 1:
+            _count(raw.unread, "lanelet without exactly one left and one right bound")
+            continue
+        if lefts[0] not in lines or rights[0] not in lines:
+            _count(raw.unread, "lanelet bound way missing")
+            continue
+        left, right = lines[lefts[0]][1], lines[rights[0]][1]
+        if len(left) < 2 or len(right) < 2:
+            _count(raw.unread, "lanelet bound with < 2 located points")
+            continue
+        left, right = _orient_bounds(left, right, raw.points)
+        out.append((rid, tags, left, right, lefts[0], rights[0]))
+    return sorted(out, key=lambda t: t[0])
+
+
+def _build_xml(raw: _Raw) -> _L2:
+    lines = _lines(raw)
+    return _L2(raw.points, lines, _xml_lanelets(raw, lines))
+
+
+def _build_lanelet2(path: Path, raw: _Raw) -> _L2:
+    """Topology through the lanelet2 package; coordinates from the one XML reading (``raw``)."""
     import lanelet2
     from lanelet2.io import Origin
     from lanelet2.projection import UtmProjector
 
-    # Any origin works: every point is projected and projected back with the same projector.
-    first = _first_node(path)
-    proj = UtmProjector(Origin(first[1], first[0]))
-    try:
-        lmap, _ = lanelet2.io.loadRobust(str(path), proj)  # tolerates dangling references, like the XML path
-    except RuntimeError as exc:
-        raise WorldSourceError(f"{path}: not a readable Lanelet2 map ({exc})") from exc
-    out = _L2()
-
-    def lonlat(p: Any) -> tuple[float, float]:
-        g = proj.reverse(lanelet2.core.BasicPoint3d(p.x, p.y, 0.0))
-        return (g.lon, g.lat)
-
-    for ls in lmap.lineStringLayer:
-        ids = [p.id for p in ls]
-        for p in ls:
-            if p.id not in out.points:
-                out.points[p.id] = lonlat(p)
-        out.lines[ls.id] = ({k: str(v) for k, v in ls.attributes.items()}, ids)
+    first = next(iter(raw.points.values()))
+    proj = UtmProjector(Origin(first[1], first[0]))  # any origin: only ids and orientation are used
+    with tempfile.TemporaryDirectory() as tmp:
+        src = path
+        if not raw.latlon_as_file:  # the package reads lat/lon only: hand it the chosen coordinates
+            src = Path(tmp) / path.name
+            _write_with_coords(path, raw, src)
+        try:
+            lmap, _ = lanelet2.io.loadRobust(str(src), proj)  # tolerates dangling references
+        except RuntimeError as exc:
+            raise WorldSourceError(f"{path}: not a readable Lanelet2 map ({exc})") from exc
+    out = _L2(raw.points, _lines(raw))
+    _xml_lanelets(raw, out.lines)  # the same accounting of unreadable lanelets as the XML path makes
     for ll in lmap.laneletLayer:
         left, right = ll.leftBound, ll.rightBound  # already oriented along the lanelet
         if len(left) < 2 or len(right) < 2:
@@ -146,27 +320,79 @@ def _parse_lanelet2(path: Path) -> _L2:
     return out
 
 
-def _first_node(path: Path) -> tuple[float, float]:
-    try:
-        for _, el in ET.iterparse(path, events=("start",)):
-            if el.tag == "node":
-                return (float(el.get("lon", "0")), float(el.get("lat", "0")))
-    except (ET.ParseError, ValueError) as exc:
-        raise WorldSourceError(f"{path}: not readable OSM XML ({exc})") from exc
-    raise WorldSourceError(f"{path}: no nodes")
+def _write_with_coords(path: Path, raw: _Raw, dest: Path) -> None:
+    root, _ = _xml_root(path)
+    for n in root.iter("node"):
+        p = raw.points.get(int(n.get("id", "0")))
+        if p is not None:
+            n.set("lon", repr(p[0]))
+            n.set("lat", repr(p[1]))
+    ET.ElementTree(root).write(dest, encoding="utf-8", xml_declaration=True)
 
 
-def lanelet2_records(path: Path, use_lanelet2: bool | None = None) -> list[MapElementRecord]:
-    if use_lanelet2 is None:
-        use_lanelet2 = lanelet2_available()
-    try:
-        data = _parse_lanelet2(path) if use_lanelet2 else _parse_xml(path)
-    except WorldSourceError:
-        raise
-    except ValueError as exc:  # bad numbers
-        raise WorldSourceError(f"{path}: malformed Lanelet2 map ({exc})") from exc
-    if not data.lanelets:
-        raise WorldSourceError(f"{path}: no lanelets (not a Lanelet2 map)")
+# ------------------------------------------------------------------------------------------ classes
+def _metric(data: _L2) -> dict[int, tuple[float, float]]:
+    from model.geometry.frames import Pose, wgs84_to_ego
+
+    ids = list(data.points)
+    ll = np.array([data.points[i] for i in ids])
+    x, y = wgs84_to_ego(Pose(float(ll[0, 1]), float(ll[0, 0]), 0.0), ll[:, 0], ll[:, 1])
+    return {i: (float(a), float(b)) for i, a, b in zip(ids, x, y, strict=True)}
+
+
+def _drivable_cover(data: _L2, xy: dict[int, tuple[float, float]]) -> Any:
+    polys = []
+    for _, tags, left, right, _, _ in data.lanelets:
+        if tags.get("subtype", "") in PEDESTRIAN_SUBTYPES:
+            continue
+        ring = [xy[i] for i in left] + [xy[i] for i in right[::-1]]
+        if len(ring) >= 3:
+            polys.append(shapely.make_valid(shapely.Polygon(ring)))
+    cover = shapely.union_all(polys) if polys else shapely.Polygon()
+    shapely.prepare(cover)
+    return cover
+
+
+def _sides(line_xy: F64, cover: Any) -> tuple[float, float]:
+    """Fractions of probes SIDE_OFFSET_M to the left and to the right of the line inside drivable lanelets."""
+    line = shapely.LineString(line_xy)
+    length = line.length
+    if length <= 0.0:
+        return 0.0, 0.0
+    d = np.arange(SIDE_STEP_M / 2, length, SIDE_STEP_M) if length > SIDE_STEP_M else np.array([length / 2])
+    eps = min(0.1, length / 4)
+    p = shapely.get_coordinates(shapely.line_interpolate_point(line, d))
+    a = shapely.get_coordinates(shapely.line_interpolate_point(line, np.clip(d - eps, 0, length)))
+    b = shapely.get_coordinates(shapely.line_interpolate_point(line, np.clip(d + eps, 0, length)))
+    t = b - a
+    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-12)
+    n = np.stack([-t[:, 1], t[:, 0]], axis=1) * SIDE_OFFSET_M  # left normal
+    left = shapely.contains_xy(cover, p[:, 0] + n[:, 0], p[:, 1] + n[:, 1])
+    right = shapely.contains_xy(cover, p[:, 0] - n[:, 0], p[:, 1] - n[:, 1])
+    return float(left.mean()), float(right.mean())
+
+
+def _classify_lines(data: _L2, unread: dict[str, int], notes: list[str]) -> list[MapElementRecord]:
+    kerbs_tagged = any(tags.get("type") in BOUNDARY_TYPES for tags, _ in data.lines.values())
+    if kerbs_tagged:
+        notes.append("kerbs tagged road_border/curbstone: every line_thin/line_thick is paint")
+    else:
+        notes.append(
+            "no road_border/curbstone: solid and untyped lines with drivable lanelets on one side only are boundaries"
+        )
+    bounds = {lb for *_, lb, _ in data.lanelets} | {rb for *_, rb in data.lanelets}
+    xy: dict[int, tuple[float, float]] = {}
+    cover: Any = None
+
+    def one_sided(ids: list[int]) -> bool | None:
+        """True: lanelets on one side only; False: on both; None: on neither."""
+        nonlocal xy, cover
+        if cover is None:
+            xy = _metric(data)
+            cover = _drivable_cover(data, xy)
+        left, right = _sides(np.array([xy[i] for i in ids]), cover)
+        sides = (left >= SIDE_MIN) + (right >= SIDE_MIN)
+        return None if sides == 0 else sides == 1
 
     def ll(ids: list[int]) -> F64:
         return np.array([data.points[i] for i in ids], dtype=np.float64)
@@ -174,14 +400,62 @@ def lanelet2_records(path: Path, use_lanelet2: bool | None = None) -> list[MapEl
     recs: list[MapElementRecord] = []
     for lid in sorted(data.lines):
         tags, ids = data.lines[lid]
-        kind = tags.get("type", "")
-        attrs: dict[str, Any] = {"id": lid, "type": kind, "subtype": tags.get("subtype", "")}
+        kind, sub = tags.get("type", UNTYPED), tags.get("subtype", "")
+        attrs: dict[str, Any] = {"id": lid, "type": kind, "subtype": sub}
         if len(ids) < 2:
+            _count(unread, "linestring with < 2 located points")
             continue
-        if kind in DIVIDER_TYPES:
-            recs.append(MapElementRecord(LAYER_HD, DIVIDER, ll(ids), attrs))
-        elif kind in BOUNDARY_TYPES:
+        if kind == ZEBRA_TYPE:
+            continue  # a crossing (_zebras)
+        if kind in BOUNDARY_TYPES:
             recs.append(MapElementRecord(LAYER_HD, BOUNDARY, ll(ids), attrs))
+        elif kind in DIVIDER_TYPES and (kerbs_tagged or sub not in SOLID_SUBTYPES):
+            recs.append(MapElementRecord(LAYER_HD, DIVIDER, ll(ids), attrs))
+        elif kind in DIVIDER_TYPES:  # a solid line in a file without kerb tags
+            side = one_sided(ids)
+            if side:
+                recs.append(MapElementRecord(LAYER_HD, BOUNDARY, ll(ids), {**attrs, "from": "one-sided solid"}))
+            else:
+                recs.append(MapElementRecord(LAYER_HD, DIVIDER, ll(ids), attrs))
+        elif kind == UNTYPED and lid in bounds and not kerbs_tagged:
+            side = one_sided(ids)
+            if side:
+                recs.append(MapElementRecord(LAYER_HD, BOUNDARY, ll(ids), {**attrs, "from": "one-sided untyped"}))
+            elif side is None:
+                _count(unread, "untyped lanelet bound next to no drivable lanelet")
+            else:
+                _count(unread, "untyped lanelet bound between lanelets (paint unknown)")
+        elif kind == UNTYPED:
+            _count(unread, "untyped linestring" + (" (lanelet bound)" if lid in bounds else ""))
+        else:
+            _count(unread, f"linestring type {kind!r} (no map class)")
+    return recs
+
+
+def lanelet2_world_parts(
+    path: Path, use_lanelet2: bool | None = None
+) -> tuple[list[MapElementRecord], dict[str, int], list[str]]:
+    """(records, unread counts per reason, notes) of a Lanelet2 file."""
+    if use_lanelet2 is None:
+        use_lanelet2 = lanelet2_available()
+    try:
+        raw = _read_raw(path)
+        data = _build_lanelet2(path, raw) if use_lanelet2 else _build_xml(raw)
+    except WorldSourceError:
+        raise
+    except ValueError as exc:  # bad numbers
+        raise WorldSourceError(f"{path}: malformed Lanelet2 map ({exc})") from exc
+    if not data.lanelets:
+        raise WorldSourceError(f"{path}: no lanelets (not a Lanelet2 map)")
+    unread, notes = raw.unread, raw.notes
+    for _, tags, _ in raw.relations:
+        if tags.get("type") != "lanelet":
+            _count(unread, f"relation type {tags.get('type', '')!r} (no map class)")
+
+    def ll(ids: list[int]) -> F64:
+        return np.array([data.points[i] for i in ids], dtype=np.float64)
+
+    recs = _classify_lines(data, unread, notes)
     by_start: dict[tuple[int, int], list[int]] = {}
     for lid, _, left, right, _, _ in data.lanelets:
         by_start.setdefault((left[0], right[0]), []).append(lid)
@@ -189,7 +463,9 @@ def lanelet2_records(path: Path, use_lanelet2: bool | None = None) -> list[MapEl
         sub = tags.get("subtype", "")
         if sub == "crosswalk":
             bound_types = {data.lines[lb][0].get("type"), data.lines[rb][0].get("type")}
-            if not bound_types & NOT_ON_ROAD:
+            if bound_types & NOT_ON_ROAD:
+                _count(unread, "crosswalk lanelet along a wall/fence/building (a footpath)")
+            else:
                 ring = orient_ring(np.concatenate([ll(left), ll(right)[::-1]]))
                 ring[-1] = ring[0]
                 recs.append(MapElementRecord(LAYER_HD, PED_CROSSING, ring, {"id": lid, "from": "crosswalk"}))
@@ -197,7 +473,11 @@ def lanelet2_records(path: Path, use_lanelet2: bool | None = None) -> list[MapEl
         lane = {"lanelet_id": lid, "successors": succ, "subtype": sub}
         recs.append(MapElementRecord(LAYER_HD, CENTERLINE, midline(ll(left), ll(right)), lane))
     recs.extend(_zebras(data))
-    return recs
+    return recs, dict(sorted(unread.items())), notes
+
+
+def lanelet2_records(path: Path, use_lanelet2: bool | None = None) -> list[MapElementRecord]:
+    return lanelet2_world_parts(path, use_lanelet2)[0]
 
 
 def _zebras(data: _L2) -> list[MapElementRecord]:
@@ -221,17 +501,28 @@ def _zebras(data: _L2) -> list[MapElementRecord]:
     return out
 
 
+def _licence(path: Path) -> str:
+    beside = sorted(p.name for p in path.parent.glob("LICENSE*"))
+    known = KNOWN_LICENCES.get(path.name)
+    if known and any(b.startswith(known[1]) for b in beside):
+        return known[0]
+    if len(beside) == 1:
+        return f"see {beside[0]} beside the map"
+    if beside:
+        return f"see the licence files beside the map ({', '.join(beside)})"
+    return "see the licence file beside the map"
+
+
 def load_lanelet2(path: str | Path, use_lanelet2: bool | None = None) -> MapWorld:
-    """A Lanelet2 .osm map (WGS84 node coordinates)."""
+    """A Lanelet2 .osm map (lat/lon, or local_x/local_y with mgrs_code, node coordinates)."""
     path = Path(path)
-    records = lanelet2_records(path, use_lanelet2)
-    licence = "see the licence file beside the map"
-    if any(path.parent.glob("LICENSE_BSD3*")):
-        licence = "BSD-3-Clause"
+    records, unread, notes = lanelet2_world_parts(path, use_lanelet2)
     meta = WorldMeta(
         name=path.stem[:64],
         source="lanelet2",
-        licence=licence,
+        licence=_licence(path),
         version=hashlib.sha256(path.read_bytes()).hexdigest()[:16],
+        skipped=tuple(sorted(unread.items())),
+        notes=tuple(notes),
     )
     return MapWorld.from_records(records, meta)

@@ -8,18 +8,27 @@ from model.worlds.errors import WorldSourceError
 from model.worlds.world import MapWorld
 
 FORMATS = (
-    "an Argoverse 2 log folder, a Lanelet2 .osm file, an OpenDRIVE .xodr file, or an OpenStreetMap .osm.pbf / .osm file"
+    "an Argoverse 2 folder (sensor log or motion-forecasting scenario), a Lanelet2 .osm file, an OpenDRIVE .xodr "
+    "file, or an OpenStreetMap .osm.pbf / .osm file"
 )
 
 
 def detect_format(path: Path) -> str:
-    """``"av2"``, ``"lanelet2"``, ``"opendrive"`` or ``"osm"``; raises WorldSourceError when it is none of them."""
+    """``"av2"``, ``"lanelet2"``, ``"opendrive"`` or ``"osm"``; raises WorldSourceError when it is none of them.
+
+    Both AV2 layouts are ``"av2"`` (one kind for ``--source av2:...``); ``model.worlds.av2.av2_layout``
+    tells a sensor log from a forecasting scenario."""
     if not path.exists():
         raise WorldSourceError(f"{path}: no such file or folder")
     if path.is_dir():
-        if any((path / "map").glob("log_map_archive_*.json")):
+        from model.worlds.av2 import av2_layout
+
+        if av2_layout(path) is not None:
             return "av2"
-        raise WorldSourceError(f"{path}: a folder but not an Argoverse 2 log (no map/log_map_archive_*.json)")
+        raise WorldSourceError(
+            f"{path}: a folder but not an Argoverse 2 log (no map/log_map_archive_*.json) nor a forecasting "
+            "scenario (no log_map_archive_*.json beside a scenario_*.parquet)"
+        )
     name = path.name.lower()
     if name.endswith(".xodr"):
         return "opendrive"

@@ -17,8 +17,9 @@ def stat_key(layer: str, cls: str) -> str:
 
 
 def world_stats(world: MapWorld) -> dict[str, Any]:
-    """``{"counts": {class: n}, "length_m": {class: m}, "bbox_m": [...], "bbox_deg": [...]}``, plus
-    ``"skipped": {reason: n}`` when the loader left something of the source out.
+    """``{"counts": {class: n}, "length_m": {class: m}, "bbox_m": [...], "bbox_deg": [...], "notes": [...]}``,
+    plus ``"skipped": {reason: n}`` when the loader left something of the source out, and ``"agents"``:
+    {object type: tracks} where the world has agent tracks (AV2 forecasting).
 
     Lengths are polyline lengths in the world frame (a ped crossing counts its perimeter). ``bbox_m`` is
     [min x, min y, max x, max y] in the world's ENU frame (metres from its origin), ``bbox_deg``
@@ -36,7 +37,13 @@ def world_stats(world: MapWorld) -> dict[str, Any]:
         "length_m": {k: round(length[k], 1) for k in keys},
         "bbox_m": [round(v, 2) for v in world.bbox_m()],
         "bbox_deg": [round(v, 7) for v in world.bbox_deg()],
+        "notes": list(world.meta.notes),
     }
     if world.meta.skipped:
         out["skipped"] = dict(world.meta.skipped)
+    if world.agents is not None:
+        a = world.agents
+        tracks = {(t, k) for t, k in zip(a.track_id.tolist(), a.object_type.tolist(), strict=True)}
+        kinds = sorted({k for _, k in tracks})
+        out["agents"] = {k: sum(1 for _, kk in tracks if kk == k) for k in kinds}
     return out

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import shapely
 from numpy.typing import NDArray
+from pyproj import Geod
 
 from model.conventions import LAYER_HD, LAYER_SD, RING_CLASSES
 from model.geometry.frames import Pose, ego_to_wgs84, wgs84_to_ego
@@ -29,6 +30,7 @@ F64 = NDArray[np.float64]
 CHUNK_M = 25.0
 # Distance of the probe point used to carry a heading from one tangent plane to another.
 _HEADING_PROBE_M = 10.0
+_GEOD = Geod(ellps="WGS84")
 
 SURVEYED = "surveyed HD"
 SYNTHESIZED = "synthesized HD"
@@ -45,6 +47,8 @@ class WorldMeta:
     hd_provenance: str = SURVEYED  # SURVEYED, DESIGNED, SYNTHESIZED or NO_HD
     # What the source holds that the loader did not turn into elements: (reason, count), sorted by reason.
     skipped: tuple[tuple[str, int], ...] = ()
+    # Decisions the loader made about this source (tagging style, coordinates used, georeference caveats).
+    notes: tuple[str, ...] = ()
 
 
 @dataclass
@@ -61,6 +65,45 @@ class Trajectory:
 
     def pose(self, i: int) -> Pose:
         return Pose(float(self.lat[i]), float(self.lon[i]), float(self.yaw[i]))
+
+
+@dataclass
+class AgentTracks:
+    """Other road users of a scenario (AV2 motion forecasting): one row per (track, timestep) observation.
+
+    Positions in WGS84, yaw ENU with true north (as ``Trajectory``); ``object_type`` as the source spells
+    it (AV2: vehicle, pedestrian, cyclist, motorcyclist, bus, static, background, construction,
+    riderless_bicycle, unknown). The sources give no object sizes. Rows are sorted by (timestamp, track).
+    """
+
+    track_id: NDArray[np.str_]
+    object_type: NDArray[np.str_]
+    timestamps_ns: NDArray[np.int64]
+    lat: F64
+    lon: F64
+    yaw: F64
+    observed: NDArray[np.bool_]
+
+    def __len__(self) -> int:
+        return len(self.timestamps_ns)
+
+    def select(self, mask: NDArray[np.bool_]) -> AgentTracks:
+        return AgentTracks(
+            self.track_id[mask], self.object_type[mask], self.timestamps_ns[mask],
+            self.lat[mask], self.lon[mask], self.yaw[mask], self.observed[mask],
+        )  # fmt: skip
+
+    def at(self, timestamp_ns: int) -> AgentTracks:
+        """The observations of one timestamp (empty when none has it)."""
+        return self.select(self.timestamps_ns == timestamp_ns)
+
+    @property
+    def stamps(self) -> NDArray[np.int64]:
+        return np.unique(self.timestamps_ns)
+
+    def in_world(self, world: MapWorld) -> tuple[F64, F64, F64]:
+        """(x, y, yaw) of every row in the world's metric frame."""
+        return world.geo_to_world(self.lat, self.lon, self.yaw)
 
 
 @dataclass
@@ -141,12 +184,14 @@ class MapWorld:
         origin: tuple[float, float],
         elements: list[MapElement],
         trajectory: Trajectory | None = None,
+        agents: AgentTracks | None = None,
     ) -> None:
         self.meta = meta
         self.origin = (float(origin[0]), float(origin[1]))  # (lat, lon)
         self.origin_pose = Pose(self.origin[0], self.origin[1], 0.0)
         self.elements = elements
         self.trajectory = trajectory
+        self.agents = agents  # other road users, where the source records them (AV2 forecasting)
         self._build_index()
 
     # ----------------------------------------------------------------------------------------- building
@@ -157,12 +202,13 @@ class MapWorld:
         meta: WorldMeta,
         origin: tuple[float, float] | None = None,
         trajectory: Trajectory | None = None,
+        agents: AgentTracks | None = None,
     ) -> MapWorld:
         """A world from store records; the origin defaults to the centre of their lon/lat bounding box."""
         recs = list(records)
         if origin is None:
             origin = _bbox_centre([r.lonlat for r in recs])
-        return cls(meta, origin, elements_from_records(origin, recs), trajectory)
+        return cls(meta, origin, elements_from_records(origin, recs), trajectory, agents)
 
     @classmethod
     def from_xy(
@@ -171,9 +217,10 @@ class MapWorld:
         origin: tuple[float, float],
         items: Iterable[tuple[str, str, F64, dict[str, Any]]],
         trajectory: Trajectory | None = None,
+        agents: AgentTracks | None = None,
     ) -> MapWorld:
         """A world from (layer, cls, xy in world metres, attributes); rings are closed if they are not."""
-        return cls(meta, origin, elements_from_xy(origin, items), trajectory)
+        return cls(meta, origin, elements_from_xy(origin, items), trajectory, agents)
 
     def to_records(self) -> list[MapElementRecord]:
         return [MapElementRecord(e.layer, e.cls, e.lonlat.copy(), dict(e.attributes)) for e in self.elements]
@@ -206,6 +253,14 @@ class MapWorld:
         plon, plat = ego_to_wgs84(pose, np.array([_HEADING_PROBE_M]), np.array([0.0]))
         px, py = wgs84_to_ego(self.origin_pose, plon, plat)
         return float(x), float(y), math.atan2(float(py[0] - y), float(px[0] - x))
+
+    def geo_to_world(self, lat: F64, lon: F64, yaw: F64) -> tuple[F64, F64, F64]:
+        """Vectorized ``pose_to_world``: WGS84 positions with ENU yaws -> world (x, y, yaw)."""
+        lat, lon, yaw = (np.asarray(a, dtype=np.float64) for a in (lat, lon, yaw))
+        x, y = wgs84_to_ego(self.origin_pose, lon, lat)
+        plon, plat, _ = _GEOD.fwd(lon, lat, 90.0 - np.degrees(yaw), np.full(lat.shape, _HEADING_PROBE_M))
+        px, py = wgs84_to_ego(self.origin_pose, np.asarray(plon), np.asarray(plat))
+        return x, y, np.arctan2(py - y, px - x)
 
     def world_to_pose(self, x: float, y: float, yaw: float) -> Pose:
         """The WGS84 pose (yaw ENU at the pose itself) of a world-frame position and heading."""

@@ -16,7 +16,9 @@ def test_stats_json_on_lanelet2(data: Path):
     r = runner.invoke(app, ["world", "stats", str(data / "lanelet2/mapping_example.osm"), "--json"])
     assert r.exit_code == 0, r.output
     s = json.loads(r.stdout.strip().splitlines()[-1])
-    assert set(s) == {"counts", "length_m", "bbox_m", "bbox_deg"}
+    assert set(s) == {"counts", "length_m", "bbox_m", "bbox_deg", "skipped", "notes"}
+    # The Karlsruhe map's 168 + 6 + 12 + 1 ways of type virtual are no map class: counted, not dropped.
+    assert s["skipped"]["linestring type 'virtual' (no map class)"] == 187
     assert s["counts"]["divider"] == 187 and len(s["bbox_m"]) == 4 and len(s["bbox_deg"]) == 4
     assert 8.4 < s["bbox_deg"][0] < s["bbox_deg"][2] < 8.5
 
