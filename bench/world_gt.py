@@ -25,7 +25,10 @@ from model.worlds.poses import sample_poses
 
 def sources(root: Path, skip_large: bool) -> list[tuple[str, Path, bool]]:
     out = [(f"av2:{d.name[:8]}", d, False) for d in sorted((root / "av2").glob("*-*")) if d.is_dir()]
-    out += [(f"lanelet2:{p.stem}", p, False) for p in sorted((root / "lanelet2").glob("*.osm"))]
+    out += [(f"av2-forecasting:{d.name[:8]}", d, False) for d in sorted((root / "av2-forecasting").glob("*-*"))
+            if d.is_dir()]  # fmt: skip
+    out += [(f"lanelet2:{p.stem}", p, False) for p in sorted((root / "lanelet2").rglob("*.osm"))]
+    out += [(f"opendrive:{p.stem}", p, False) for p in sorted((root / "opendrive").rglob("*.xodr"))]
     for p in sorted((root / "osm").glob("*.osm.pbf")):
         if skip_large and p.stat().st_size > 1_000_000:
             continue

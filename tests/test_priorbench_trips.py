@@ -83,6 +83,13 @@ def test_splits_keep_a_gap(mode: str) -> None:
     if mode == "tiles":  # test tiles lie on both sides of x = 0: a draw per tile, not a cut
         assert (xy[s == TEST][:, 0] < 0).any() and (xy[s == TEST][:, 0] > 0).any()
         assert 0.15 < (s[kept] == TEST).mean() < 0.45  # about test_fraction of the kept frames
+        small = assign_splits("w", xy, WorldSplit(mode, test_fraction=0.3, tile_m=150.0), cfg)
+        assert not np.array_equal(small, s)  # the world's own tile size overrides the build's
+        for bad in (dict(test_fraction=1.0), dict(tile_m=0.0)):
+            with pytest.raises(ValueError):
+                WorldSplit(mode, **bad)  # type: ignore[arg-type]
+        with pytest.raises(ValueError, match="split mode"):
+            WorldSplit("random")
     for a in names:
         for b in names - {a}:
             d, _ = cKDTree(xy[s == b]).query(xy[s == a])

@@ -83,11 +83,19 @@ _AV2 = ("3bffdcff-c3a7-38b6-a0f2-64196d130958", "7fab2350-7eaf-3b7e-a39d-6937a4c
 # Karlsruhe's car lanes form three clusters along the world x axis (about -1600..-1300, -900..-600 and
 # +1600..+1700 m): tiles east of this x (the two eastern clusters, ~60 % of the lane length) are test.
 _KARLSRUHE_TEST_FROM_X = -1100.0
+# Istanbul, McLean (about 1 km across): 300 m tiles, about 40 % of them test (measured on their lane
+# centerlines with seed 0: Istanbul 145 test / 1,084 train+val points, McLean 118 / 142).
+_TILE_M, _TILE_TEST_FRACTION = 300.0, 0.4
+_CARLA = (("Town01", 2), ("Town02", 2), ("Town04", 4), ("Town06", 4), ("Town07", 2), ("Town10HD", 3))
+_AACHEN_TRAIN = ("inD_1", "inD_2", "inD_3", "rounD_0", "rounD_1")
+_AACHEN_TEST = ("inD_4", "rounD_2")  # one intersection and one roundabout never seen in training
+_AV2_FORECASTING_PIT = "0a0a2bb7-c4f4-44cd-958a-9ee15cb34aca"  # Pittsburgh, another block than the sensor logs
+_AV2_FORECASTING_ATX = "0a0af725-fbc3-41de-b969-3be718f694e2"  # Austin: a city never seen in training
 
 
 def preset(size: str, seed: int = 0) -> BuildConfig:
-    """The two standard builds. ``full``: all seven maps of the data folder; ``small``: three of them, few
-    short trips (for tests)."""
+    """The two standard builds. ``full``: every map of the data folder; ``small``: three of them, few short
+    trips (for tests)."""
     trainval, test = WorldSplit("trainval"), WorldSplit("test")
     karlsruhe = WorldSplit("partial", test_from_x=_KARLSRUHE_TEST_FROM_X)
     if size == "small":
@@ -98,12 +106,28 @@ def preset(size: str, seed: int = 0) -> BuildConfig:
         )
         cfg = BuildConfig(size, seed, worlds, split=SplitConfig(tile_m=300.0), trips=TripConfig(replay_rate_hz=2.0))
     elif size == "full":
+        # Real geometry of every kind in training, places unseen in training in test (docs/priorbench.md,
+        # "The full preset"): surveyed AV2 and Lanelet2 maps split geographically inside each map (Karlsruhe by
+        # its clusters, Istanbul and McLean by tiles) or whole (small places: a whole intersection is one place);
+        # whole places test-only (the three Pittsburgh logs, Austin, one Aachen intersection and roundabout);
+        # designed OpenDRIVE towns and the OSM-synthesized worlds train / val only (test places stay real).
+        tiles = WorldSplit("tiles", test_fraction=_TILE_TEST_FRACTION, tile_m=_TILE_M)
         worlds = (
-            # Route counts sized so that the build stays under 2 GB (~160 kB a frame, the sweep most of it).
-            WorldSpec("osm/liechtenstein.osm.pbf", "osm", trainval, 12, 3, 400.0),
-            WorldSpec("osm/helsinki.osm.pbf", "osm", trainval, 8, 3, 400.0),
-            WorldSpec("osm/finland-test.osm.pbf", "osm", trainval, 6, 3, 400.0),
-            WorldSpec("lanelet2/mapping_example.osm", "lanelet2", karlsruhe, 12, 3, 400.0),
+            WorldSpec("osm/liechtenstein.osm.pbf", "osm", trainval, 6, 3, 400.0),
+            WorldSpec("osm/helsinki.osm.pbf", "osm", trainval, 5, 3, 400.0),
+            WorldSpec("osm/finland-test.osm.pbf", "osm", trainval, 3, 3, 400.0),
+            *(WorldSpec(f"opendrive/carla/{town}.xodr", "opendrive", trainval, n, 3, 300.0) for town, n in _CARLA),
+            WorldSpec("lanelet2/mapping_example.osm", "lanelet2", karlsruhe, 10, 3, 400.0),
+            WorldSpec("lanelet2/istanbul-autoware.osm", "lanelet2", tiles, 8, 3, 400.0),
+            WorldSpec("lanelet2/tfhrc-mclean.osm", "lanelet2", tiles, 5, 3, 400.0),
+            WorldSpec("lanelet2/borregas-ave.osm", "lanelet2", trainval, 2, 3, 200.0),
+            *(
+                WorldSpec(f"lanelet2/aachen-tactics2d/{n}.osm", "lanelet2", trainval, 2, 3, 200.0)
+                for n in _AACHEN_TRAIN
+            ),
+            *(WorldSpec(f"lanelet2/aachen-tactics2d/{n}.osm", "lanelet2", test, 2, 3, 200.0) for n in _AACHEN_TEST),
+            WorldSpec(f"av2-forecasting/{_AV2_FORECASTING_PIT}", "av2", trainval, 2, 3, 200.0),
+            WorldSpec(f"av2-forecasting/{_AV2_FORECASTING_ATX}", "av2", test, 2, 3, 200.0),
             *(WorldSpec(f"av2/{log}", "av2", test, 3, 3, 300.0) for log in _AV2),
         )
         cfg = BuildConfig(size, seed, worlds)

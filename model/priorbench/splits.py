@@ -40,12 +40,15 @@ class WorldSplit:
     test_from_x: float = float("inf")
     fixed: str = TRAIN
     test_fraction: float = 0.0
+    tile_m: float | None = None  # this world's tile size (a small map needs smaller tiles); None: the build's
 
     def __post_init__(self) -> None:
         if self.mode not in SPLIT_MODES:
             raise ValueError(f"split mode must be one of {SPLIT_MODES}, not {self.mode!r}")
         if not 0.0 <= self.test_fraction < 1.0:
             raise ValueError(f"test_fraction must lie in [0, 1), got {self.test_fraction}")
+        if self.tile_m is not None and self.tile_m <= 0:
+            raise ValueError(f"tile_m must be positive, got {self.tile_m}")
 
 
 SPLIT_MODES = ("trainval", "test", "partial", "tiles", "fixed")
@@ -74,7 +77,7 @@ def assign_splits(name: str, xy: F64, ws: WorldSplit, cfg: SplitConfig) -> NDArr
     out = np.full(len(xy), None, dtype=object)
     if not len(xy):
         return out
-    t = cfg.tile_m
+    t = cfg.tile_m if ws.tile_m is None else ws.tile_m
     ij = np.floor(xy / t).astype(np.int64)
     # Every tile within reach of a point's clearance test: the points' tiles and one ring around them.
     near = np.unique(np.concatenate([ij + (di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1)]), axis=0)
