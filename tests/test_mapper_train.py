@@ -18,7 +18,7 @@ from model.mapper.config import MapperConfig
 from model.mapper.data import priors_of, sweeps_of, targets_of
 from model.mapper.experiments import Experiment, TrainConfig
 from model.mapper.model import build
-from model.mapper.train import dataset_for, epoch_order, predict, train
+from model.mapper.train import dataset_for, epoch_order, pick_threads, predict, train
 from model.priorbench.torch_data import collate
 from model.uve.config import UVEConfig
 from model.weights import weights_dir
@@ -188,3 +188,10 @@ def test_shipped_weights_load_and_predict(name: str, small_bench: Path) -> None:
     out = predict(model, torch.utils.data.Subset(ds, range(4)), batch_size=2)
     assert len(out) == 4 and all(np.isfinite(np.asarray(s.scores)).all() for s in out)
     assert all(len(s.labels) <= model.cfg.topk for s in out)
+
+
+def test_pick_threads_backs_off_when_others_run() -> None:
+    assert pick_threads(2, cores=2, load=2.2) == 2  # only this process: keep both cores
+    assert pick_threads(2, cores=2, load=4.0) == 1  # two more runnable tasks elsewhere: one thread
+    assert pick_threads(1, cores=2, load=1.3) == 2  # back to both when the others are gone
+    assert pick_threads(1, cores=2, load=2.0) == 1

@@ -28,7 +28,9 @@ def train_command(
     data: Path = typer.Option(..., help="a built PriorBench dataset folder (priordrive bench build)"),
     out: Path = typer.Option(..., help="run folder: checkpoint, log.jsonl, experiment.json"),
     seed: int = typer.Option(0),
-    threads: int = typer.Option(2, help="torch CPU threads"),
+    threads: int = typer.Option(
+        2, help="torch CPU threads; 0 = auto (all cores when the machine is otherwise idle, else one)"
+    ),
     resume: bool = typer.Option(False, help="continue the checkpoint in --out"),
     progress: bool = typer.Option(True, help="show a progress bar"),
     local_priors: list[Path] = typer.Option(
@@ -50,7 +52,7 @@ def train_command(
     torch.set_num_threads(max(1, threads))
     try:
         state = train(exp, data, out, seed=seed, resume=resume, progress=progress, console=Console(stderr=True),
-                      stop_after=stop_after, local_predictions=local_priors)  # fmt: skip
+                      stop_after=stop_after, local_predictions=local_priors, auto_threads=threads == 0)  # fmt: skip
     except (BenchDataError, ValueError, FileNotFoundError) as e:
         raise _fail(str(e)) from None
     last = state["history"][-1] if state["history"] else {}

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -38,6 +39,20 @@ from model.priorbench.torch_data import PriorBenchDataset, collate
 OPTIM_FILE = "optimizer.safetensors"
 STATE_FILE = "state.json"
 LOG_FILE = "log.jsonl"
+
+
+AUTO_THREADS_EVERY = 25  # steps
+
+
+def pick_threads(current: int, cores: int | None = None, load: float | None = None) -> int:
+    """All cores when the rest of the machine is idle, else one: intra-op threads that wait on each other at
+    every barrier slow a step down many times when other processes take their cores (measured: 14-28 s per
+    step with 2 threads beside other jobs, 1.4-3.7 s with 1). ``load`` (1-minute load average, default the
+    machine's) counts this process's own ``current`` threads, which are subtracted."""
+    cores = cores or os.cpu_count() or 1
+    load = os.getloadavg()[0] if load is None else load
+    others = load - current
+    return cores if others < 0.5 else 1
 
 
 def lr_at(step: int, total: int, lr: float, warmup: int, min_ratio: float) -> float:
@@ -187,8 +202,12 @@ def train(
     console: Console | None = None,
     stop_after: int | None = None,
     local_predictions: Sequence[str | Path] = (),
+    auto_threads: bool = False,
 ) -> dict[str, Any]:
     """Train ``exp`` on the train split of ``data``; returns the final state (history of losses and val mAP).
+
+    ``auto_threads``: re-pick the torch thread count every ``AUTO_THREADS_EVERY`` steps with
+    :func:`pick_threads` (threads change speed, not results: the same seed gives the same schedule).
 
     ``stop_after``: end this call after that many epochs (the schedule stays the full one; ``resume`` goes on).
     ``local_predictions``: prediction files (``priordrive predict --npz``) used as the online local priors
@@ -244,6 +263,8 @@ def train(
             augmenting = tc.flip_p > 0 or tc.prior_shift_m > 0 or tc.prior_rot_deg > 0
             for batch in _batches(loader, None):
                 step = state["step"]
+                if auto_threads and step % AUTO_THREADS_EVERY == 0:
+                    torch.set_num_threads(pick_threads(torch.get_num_threads()))
                 if augmenting:
                     augment(batch, *draw_augmentation(len(batch["token"]), tc.flip_p, tc.prior_shift_m,
                                                       tc.prior_rot_deg, aug))  # fmt: skip
