@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from model.mapper.bev import pillarize
 from model.mapper.checkpoint import load_mapper, save_mapper
 from model.mapper.config import MapperConfig
 from model.mapper.criterion import Targets, best_orders, criterion, match, order_distance, seg_targets, targets_from_gt
@@ -33,9 +34,11 @@ def tiny(**kw: object) -> MapperConfig:
 
 
 def sweep(cfg: MapperConfig, n: int, seed: int) -> torch.Tensor:
+    """(n, 5) x, y, z, intensity, lag (0 ... 0.4 s in 0.1 s steps), as an accumulated PriorBench frame."""
     g = torch.Generator().manual_seed(seed)
     xy = (torch.rand(n, 2, generator=g) * 2 - 1) * torch.tensor([cfg.range_x, cfg.range_y]) * 1.2
-    return torch.cat([xy, torch.randn(n, 1, generator=g) * 0.05, torch.rand(n, 1, generator=g)], 1)
+    lag = torch.randint(0, 5, (n, 1), generator=g).float() * 0.1
+    return torch.cat([xy, torch.randn(n, 1, generator=g) * 0.05, torch.rand(n, 1, generator=g), lag], 1)
 
 
 def line_targets(cfg: MapperConfig, lines_m: list[np.ndarray], labels: list[int]) -> Targets:
@@ -347,3 +350,36 @@ def test_augment_mirrors_everything_and_moves_only_the_priors() -> None:
     a = draw_augmentation(4, 0.5, 0.3, 1.0, torch.Generator().manual_seed(5))
     b = draw_augmentation(4, 0.5, 0.3, 1.0, torch.Generator().manual_seed(5))
     assert all(torch.equal(u, v) for u, v in zip(a, b, strict=True))
+
+
+def test_pillarize_lag_channel_and_the_six_feature_config() -> None:
+    cfg = tiny()
+    assert cfg.lag_feature and cfg.pillar_features == 7
+    h, w = cfg.grid_hw
+    # Two points in one cell (lags 0.1 and 0.3), one in another (lag 0): the mean lag per cell.
+    pts = torch.tensor([[0.1, 0.1, 0.0, 0.5, 0.1], [0.2, 0.2, 0.0, 0.5, 0.3], [-3.1, 2.1, 0.0, 0.5, 0.0]])
+    grid = pillarize([pts], cfg)
+    assert grid.shape == (1, 7, h, w)
+    ix, iy = int((0.1 + cfg.range_x) / cfg.cell_m), int((0.1 + cfg.range_y) / cfg.cell_m)
+    assert grid[0, 6, ix, iy].item() == pytest.approx(0.2)
+    assert grid[0, 6].sum().item() == pytest.approx(0.2)  # the lag-0 cell adds nothing, empty cells are 0
+    # A 4-column sweep (format-1 data) reads lag 0; the other six features do not see the lag column.
+    four = pillarize([pts[:, :4]], cfg)
+    assert torch.equal(four[:, :6], grid[:, :6]) and four[0, 6].abs().sum() == 0
+    old = tiny(lag_feature=False)
+    assert old.pillar_features == 6 and torch.equal(pillarize([pts], old), grid[:, :6])
+    # A config saved before the lag channel existed loads with six features (and the encoder stem to match).
+    saved = {k: v for k, v in old.to_dict().items() if k != "lag_feature"}
+    assert MapperConfig.from_dict(saved).pillar_features == 6
+    assert build(MapperConfig.from_dict(saved)).bev.stem[0].in_channels == 6
+    assert build(cfg).bev.stem[0].in_channels == 7
+
+
+@pytest.mark.parametrize("name", ["baseline", "priordrive"])
+def test_shipped_weights_load_and_run_on_accumulated_sweeps(name: str) -> None:
+    model, _ = load_mapper(name)
+    assert model.cfg.pillar_features == 6  # trained on one 32-beam sweep per frame, before the lag channel
+    priors = priors_for(model.cfg, 1, [3]) if model.cfg.uses_priors else None
+    with torch.no_grad():
+        out = model([sweep(model.cfg, 2000, 0)], priors)
+    assert torch.isfinite(out.points[-1]).all() and out.logits[-1].shape[1] >= model.cfg.num_queries

@@ -41,7 +41,7 @@ def test_batch_adapter(small_bench: Path) -> None:
     ds = dataset_for(exp, small_bench, "test")
     batch = collate([ds[i] for i in range(4)])
     sweeps = sweeps_of(batch)
-    assert len(sweeps) == 4 and all(s.shape[1] == 4 and len(s) > 1000 for s in sweeps)
+    assert len(sweeps) == 4 and all(s.shape[1] == 5 and len(s) > 1000 for s in sweeps)
     tg = targets_of(batch, exp.model)
     assert all(len(t.labels) == t.orders.shape[0] == t.order_mask.shape[0] for t in tg)
     assert any(len(t.labels) for t in tg)

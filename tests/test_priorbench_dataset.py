@@ -83,7 +83,7 @@ def test_frames_hold_everything(small: Path) -> None:
     r = BenchReader(small)
     fid = int(r.frame_ids("test")[-40])  # an AV2 frame
     f = r.frame(fid)
-    assert f.sweep.dtype == np.float32 and f.sweep.shape[1] == 4 and len(f.sweep) > 10_000
+    assert f.sweep.dtype == np.float32 and f.sweep.shape[1] == 5 and len(f.sweep) > 10_000
     assert np.abs(f.sweep[:, :2]).max() <= 82.0 and f.sweep[:, 3].min() >= 0 and f.sweep[:, 3].max() <= 1
     assert f.gt_points.shape[1:] == (NUM_POINTS, 2) and len(f.gt_lines) == len(f.gt_labels) > 0
     assert f.sd_points.shape[1:] == (NUM_POINTS, 2)
@@ -128,7 +128,7 @@ def test_torch_loader_and_collate(small: Path) -> None:
     items = [ds[i] for i in (0, 5, 17)]
     b = collate(items)
     n = max(len(it["sweep"]) for it in items)
-    assert b["sweep"].shape == (3, n, 4) and b["sweep_mask"].sum(1).tolist() == [len(it["sweep"]) for it in items]
+    assert b["sweep"].shape == (3, n, 5) and b["sweep_mask"].sum(1).tolist() == [len(it["sweep"]) for it in items]
     k = max(len(it["gt_labels"]) for it in items)
     assert b["gt_points"].shape == (3, k, NUM_POINTS, 2) and b["gt_orders"].shape[:3] == (3, k, 38)
     assert (b["gt_labels"][~b["gt_mask"]] == -1).all() and (b["gt_orders"][~b["gt_mask"]] == PAD_VALUE).all()

@@ -1,4 +1,5 @@
-"""The LiDAR sweep simulator (model/priorbench/lidar.py): paint, curbs, occluder shadows, weather, determinism.
+"""The LiDAR sweep simulator (model/priorbench/lidar.py): paint, curbs, occluder shadows, weather, determinism,
+the two-unit 64-beam rig, and accumulation of past sweeps (poses, the lag channel, moving occluders).
 
 Most tests use one hand-made straight road (world x along the road, pose at the origin facing +x); the
 real-data tests use the AV2 log with tracked cuboids.
@@ -7,6 +8,7 @@ real-data tests use the AV2 log with tracked cuboids.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,8 +17,8 @@ import shapely
 
 from model.conventions import BOUNDARY, CENTERLINE, DIVIDER, LAYER_HD, PED_CROSSING
 from model.data_paths import DATA_DIR_ENV, data_dir
-from model.priorbench.lidar import SURFACE_IDS, simulate, simulate_sweep
-from model.priorbench.lidar_config import LidarConfig
+from model.priorbench.lidar import SURFACE_IDS, SweepAt, accumulation_poses, simulate, simulate_frame, simulate_sweep
+from model.priorbench.lidar_config import HDL32, VLP32C_ELEVATIONS_DEG, LidarConfig, lidar_preset
 from model.priorbench.occluders import (
     Occluders,
     frame_occluders,
@@ -67,15 +69,41 @@ def _bus_ahead(x: float = 12.0, y: float = -1.75) -> Occluders:
     return Occluders(np.array([[x, y]]), np.array([0.0]), np.array([[12.0, 2.55, 3.2]]), np.array(["bus"]))
 
 
+def _driving(speed: float, cfg: LidarConfig, occ: Occluders | None = None) -> list[SweepAt]:
+    """The road driven along +x at ``speed``: the frame at the origin, earlier sweeps behind it."""
+    return [SweepAt((-speed * lag, 0.0, 0.0), lag, None if occ is None else occ.moved(-lag)) for lag in cfg.lags_s]
+
+
 # ------------------------------------------------------------------------------------------ output form
-def test_output_is_float32_n_by_4_near_30k_points(road: MapWorld) -> None:
-    pts = simulate_sweep(road, ORIGIN_FRAME, rng=0)
+def test_output_is_float32_n_by_4_near_30k_points_with_the_32_beam_unit(road: MapWorld) -> None:
+    pts = simulate_sweep(road, ORIGIN_FRAME, cfg=HDL32, rng=0)
     assert pts.dtype == np.float32 and pts.ndim == 2 and pts.shape[1] == 4
     assert 27_000 <= len(pts) <= 33_000, len(pts)
     assert np.isfinite(pts).all()
     r = np.hypot(pts[:, 0], pts[:, 1])
     assert r.max() <= LidarConfig().max_range_m + 0.5
     assert ((pts[:, 3] >= 0) & (pts[:, 3] <= 1)).all()
+    assert lidar_preset("hdl32") == HDL32 and (HDL32.total_beams, HDL32.sweeps, HDL32.voxel_m) == (32, 1, 0.0)
+    with pytest.raises(ValueError, match="preset"):
+        lidar_preset("velodyne")
+
+
+def test_default_rig_is_two_stacked_vlp32c_units(road: MapWorld) -> None:
+    cfg = LidarConfig()
+    assert (cfg.num_units, cfg.beams_per_unit, cfg.total_beams, cfg.rate_hz) == (2, 32, 64, 10.0)
+    assert cfg.elevations_deg() == list(VLP32C_ELEVATIONS_DEG) and max(VLP32C_ELEVATIONS_DEG) == 15.0
+    sweep = simulate(road, ORIGIN_FRAME, cfg=cfg, rng=0)
+    assert (sweep.beam < 32).any() and sweep.beam.max() == 63 and (sweep.lag == 0).all()  # both units
+    # Each unit's steepest beam (-25 deg) rings the ground at its own mount height / tan(25 deg).
+    ground = (sweep.surface == SURFACE_IDS["asphalt"]) | (sweep.surface == SURFACE_IDS["paint"])
+    for u, h in enumerate(cfg.unit_heights_m):
+        ring = ground & (sweep.beam == u * 32 + 31)
+        r = np.hypot(sweep.points[ring, 0], sweep.points[ring, 1])
+        assert len(r) > 100 and np.median(r) == pytest.approx(h / math.tan(math.radians(25.0)), rel=0.01)
+    # 22 rings on the ground between 20 and 80 m against the 32-beam unit's 3: far more far returns.
+    old = simulate_sweep(road, ORIGIN_FRAME, cfg=HDL32, rng=0)
+    far = (np.hypot(sweep.points[:, 0], sweep.points[:, 1]) > 20).sum()
+    assert far > 3 * (np.hypot(old[:, 0], old[:, 1]) > 20).sum()
 
 
 def test_pose_and_world_frame_give_the_same_sweep(road: MapWorld) -> None:
@@ -86,10 +114,10 @@ def test_pose_and_world_frame_give_the_same_sweep(road: MapWorld) -> None:
 
 
 def test_beams_and_azimuth_are_configurable(road: MapWorld) -> None:
-    cfg = LidarConfig(num_beams=16, azimuth_res_deg=0.4)
+    cfg = lidar_preset("hdl32", num_beams=16, azimuth_res_deg=0.4)
     sweep = simulate(road, ORIGIN_FRAME, cfg=cfg, rng=0)
     assert sweep.beam.max() < 16 and sweep.column.max() < cfg.azimuth_steps == 900
-    assert len(sweep.points) < len(simulate_sweep(road, ORIGIN_FRAME, rng=0)) / 2
+    assert len(sweep.points) < len(simulate_sweep(road, ORIGIN_FRAME, cfg=HDL32, rng=0)) / 2
 
 
 def test_bad_weather_name_is_rejected() -> None:
@@ -99,10 +127,10 @@ def test_bad_weather_name_is_rejected() -> None:
 
 # ---------------------------------------------------------------------------------------------- ground
 def test_paint_is_bright_where_paint_is_and_asphalt_dark(road: MapWorld) -> None:
-    pts = simulate_sweep(road, ORIGIN_FRAME, rng=1)
+    pts = simulate_frame(road, _driving(8.0, LidarConfig()), rng=1).points  # a frame of 5 sweeps
     x, y, i = pts[:, 0], pts[:, 1], pts[:, 3]
     between = (x > 3.0) & (x < CROSSING_X[0] - 1.0)  # ahead, before the crossing
-    on_line = between & (np.abs(y) < 0.04)  # the divider is 15 cm wide around y = 0
+    on_line = between & (np.abs(y) < 0.06)  # the divider is 15 cm wide around y = 0
     asphalt = between & (np.abs(y) > 1.0) & (np.abs(y) < HALF_ROAD - 1.0)
     assert on_line.sum() >= 20 and asphalt.sum() >= 500
     assert np.median(i[on_line]) > 0.4
@@ -126,7 +154,7 @@ def test_dashed_divider_has_gaps() -> None:
             (LAYER_HD, CENTERLINE, line((-100.0, -1.75), (100.0, -1.75)), {}),
         ]
     )
-    sweep = simulate(dashed, ORIGIN_FRAME, rng=0)
+    sweep = simulate_frame(dashed, _driving(8.0, LidarConfig()), rng=0)
     x = sweep.points[:, 0]
     paint = sweep.surface == SURFACE_IDS["paint"]
     cfg = LidarConfig()
@@ -184,7 +212,8 @@ def test_nothing_returns_behind_a_box(road: MapWorld) -> None:
     assert behind(sweep.points).sum() == 0
     on_bus = sweep.surface == SURFACE_IDS["bus"]
     assert on_bus.sum() > 300
-    inside = shapely.contains_xy(shapely.Polygon(corners).buffer(0.1), *sweep.points[on_bus, :2].T)
+    noise = 5 * LidarConfig().range_noise_m  # 5 sigma of the range noise
+    inside = shapely.contains_xy(shapely.Polygon(corners).buffer(noise), *sweep.points[on_bus, :2].T)
     assert inside.all()
 
 
@@ -284,7 +313,7 @@ def test_av2_real_cuboids_in_the_sweep(data: Path) -> None:
     pose = traj.pose(i)
     occ = frame_occluders(world, pose, np.random.default_rng(0), tracks, stamp)
     assert occ is tracks.at(stamp)
-    sweep = simulate(world, pose, occ, rng=0)
+    sweep = simulate(world, pose, occ, HDL32, rng=0)
     assert sweep.points.dtype == np.float32 and sweep.points.shape[1] == 4
     assert 25_000 <= len(sweep.points) <= 35_000, len(sweep.points)
     for kind in ("vehicle", "pedestrian"):
@@ -303,5 +332,86 @@ def test_av2_log_without_annotations_samples_occluders(data: Path) -> None:
     pose = world.trajectory.pose(0)
     occ = frame_occluders(world, pose, np.random.default_rng(1), None, None)
     assert len(occ) > 0
-    pts = simulate_sweep(world, pose, occ, rng=1)
+    pts = simulate_sweep(world, pose, occ, HDL32, rng=1)
     assert 20_000 <= len(pts) <= 36_000
+
+
+# ------------------------------------------------------------------------------------------ accumulation
+def test_accumulation_poses_interpolate_back_along_the_trip() -> None:
+    cfg = LidarConfig()
+    times, x = np.array([0.0, 0.5, 1.0]), np.array([0.0, 5.0, 10.0])
+    yaw = np.array([3.1, -3.1, -3.0])  # across +-pi: interpolated on the unwrapped angle
+    got = accumulation_poses(times, x, np.zeros(3), yaw, 2, cfg)
+    assert [lag for _, lag in got] == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4])
+    assert [f[0] for f, _ in got] == pytest.approx([10.0, 9.0, 8.0, 7.0, 6.0])
+    assert got[0][0][2] == pytest.approx(-3.0) and got[-1][0][2] == pytest.approx(-3.08)
+    assert len(accumulation_poses(times, x, np.zeros(3), yaw, 0, cfg)) == 1  # the trip's start: what exists
+    first = accumulation_poses(times, x, np.zeros(3), yaw, 1, cfg)
+    assert len(first) == 5 and first[-1][0][2] == pytest.approx(3.1 + 0.2 * (2 * math.pi - 6.2))  # not ~1.86
+
+
+def test_static_world_lands_in_the_same_ego_place_from_every_sweep(road: MapWorld) -> None:
+    cfg = LidarConfig()
+    parked = Occluders(np.array([[14.0, -4.5]]), np.array([0.0]), np.array([[4.6, 1.9, 1.6]]), np.array(["vehicle"]),
+                       np.array([0.0]))  # fmt: skip
+    sweep = simulate_frame(road, _driving(10.0, cfg, parked), cfg, rng=0)
+    pts, lag = sweep.points, sweep.lag
+    assert np.unique(lag) == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4])
+    noise = 5 * cfg.range_noise_m
+    car = shapely.Polygon(parked.footprints()[0]).buffer(noise)
+    on_car = sweep.surface == SURFACE_IDS["vehicle"]
+    cross = sweep.surface == SURFACE_IDS["crossing"]
+    for k in np.unique(lag):
+        mine = lag == k
+        # From 0 to 4 m behind, the parked car and the crossing stay where they are in the frame's ego frame.
+        assert (on_car & mine).sum() > 50 and shapely.contains_xy(car, *pts[on_car & mine, :2].T).all()
+        xc = pts[cross & mine, 0]
+        assert len(xc) > 50 and xc.min() > CROSSING_X[0] - noise and xc.max() < CROSSING_X[1] + noise
+        # No road-level return on the raised sidewalks beyond the kerbs: the carried points keep the world's shape.
+        road_y = np.abs(pts[mine & ((sweep.surface == SURFACE_IDS["asphalt"]) | cross), 1])
+        assert not ((road_y > HALF_ROAD + noise) & (road_y < HALF_ROAD + cfg.sidewalk_max_m - 1.0)).any()
+    # Earlier sweeps stood farther back: their returns reach farther behind the frame's pose.
+    assert pts[lag == 0.4, 0].min() < pts[lag == 0, 0].min() - 2.0
+
+
+def test_lag_channel_and_newest_point_per_voxel(road: MapWorld) -> None:
+    cfg = LidarConfig()
+    standing = simulate_frame(road, _driving(0.0, cfg), cfg, rng=1)
+    moving = simulate_frame(road, _driving(10.0, cfg), cfg, rng=1)
+    raw = simulate_frame(road, _driving(10.0, cfg), replace(cfg, voxel_m=0.0), rng=1)
+    # Raw: every sweep gives about as many points; standing still, the sweeps repeat each other.
+    counts = np.bincount(np.rint(raw.lag / 0.1).astype(int))
+    assert len(counts) == 5 and counts.min() > 0.9 * counts.max()
+    assert (standing.lag == 0).mean() > 0.4 and len(standing.points) < len(moving.points) < len(raw.points)
+    cloud = moving.cloud
+    assert cloud.shape == (len(moving.points), 5) and np.array_equal(cloud[:, 4], moving.lag)
+
+    # The same draws without the voxel grid: the kept points are raw points, one per voxel, the newest there.
+    def voxels(p: np.ndarray) -> np.ndarray:
+        return np.unique(np.floor(p[:, :3] / np.float32(cfg.voxel_m)).astype(np.int64), axis=0, return_inverse=True)[1]
+
+    v_raw = voxels(raw.points)
+    newest = np.full(v_raw.max() + 1, np.inf)
+    np.minimum.at(newest, v_raw, raw.lag)
+    kept = {tuple(p) for p in raw.points[:, :3].tolist()}
+    assert all(tuple(p) in kept for p in moving.points[:, :3].tolist())
+    assert len(moving.points) == len(newest)
+    v_kept = np.floor(moving.points[:, :3] / np.float32(cfg.voxel_m)).astype(np.int64)
+    assert len(np.unique(v_kept, axis=0)) == len(v_kept)  # one point per voxel
+    lag_of = dict(zip(map(tuple, np.floor(raw.points[:, :3] / np.float32(cfg.voxel_m)).astype(np.int64).tolist()),
+                      newest[v_raw].tolist(), strict=True))  # fmt: skip
+    assert all(lag_of[tuple(k)] == float(t) for k, t in zip(v_kept.tolist(), moving.lag.tolist(), strict=True))
+
+
+def test_moving_occluder_moves_between_sweeps_and_parked_stays(road: MapWorld) -> None:
+    cfg = LidarConfig()
+    cars = Occluders(np.array([[14.0, -1.75], [14.0, 4.5]]), np.array([0.0, 0.0]),
+                     np.array([[4.6, 1.9, 1.6], [4.6, 1.9, 1.6]]), np.array(["vehicle", "vehicle"]),
+                     np.array([8.0, 0.0]))  # fmt: skip
+    assert np.allclose(cars.moved(-0.5).xy, [[10.0, -1.75], [14.0, 4.5]])
+    sweep = simulate_frame(road, _driving(0.0, cfg, cars), replace(cfg, voxel_m=0.0), rng=2)
+    on = sweep.surface == SURFACE_IDS["vehicle"]
+    for side, speed in ((sweep.points[:, 1] < 0, 8.0), (sweep.points[:, 1] > 0, 0.0)):
+        near_face = [sweep.points[on & side & (sweep.lag == k), 0].min() for k in cfg.lags_s]
+        # The rear face seen by the sensor moves back by speed x lag between sweeps.
+        assert np.diff(near_face) == pytest.approx(np.full(4, -speed * 0.1), abs=0.1)

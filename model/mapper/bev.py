@@ -1,9 +1,11 @@
 """LiDAR sweep -> pillar grid features -> a small CNN BEV encoder.
 
 Pillar features per cell of the ``cell_m`` grid over the window (rows along x forward, columns along y left):
-log(1 + count), mean and max intensity, max, min and mean height. Paint is bright, curbs are height steps, so
-these six channels carry what the map elements look like to a LiDAR (HDMapNet's and MapTR's LiDAR branches
-use learned pillar encoders; fixed statistics are enough here and cost nothing to learn).
+log(1 + count), mean and max intensity, max, min and mean height, and (``MapperConfig.lag_feature``) the mean
+time lag of the cell's returns in seconds (accumulated sweeps, as nuScenes-style LiDAR branches feed it; 0 for
+a single sweep or a format-1 build). Paint is bright, curbs are height steps, so these channels carry what the
+map elements look like to a LiDAR (HDMapNet's and MapTR's LiDAR branches use learned pillar encoders; fixed
+statistics are enough here and cost nothing to learn).
 """
 
 from __future__ import annotations
@@ -12,20 +14,22 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from model.mapper.config import MapperConfig
+from model.mapper.config import PILLAR_STATS, MapperConfig
 
-PILLAR_FEATURES = 6
+PILLAR_FEATURES = PILLAR_STATS  # without the lag channel; ``cfg.pillar_features`` is the count in use
 
 
 def pillarize(sweeps: list[Tensor], cfg: MapperConfig) -> Tensor:
-    """``sweeps``: per sample (N_b, 4) x, y, z, intensity in the ego frame -> (B, 6, H, W) grid features."""
+    """``sweeps``: per sample (N_b, 4) x, y, z, intensity or (N_b, 5) with the time lag, in the ego frame
+    -> (B, F, H, W) grid features, F = ``cfg.pillar_features`` (a missing lag column reads as 0)."""
     h, w = cfg.grid_hw
     b = len(sweeps)
     cells = h * w
-    out = torch.zeros(b, PILLAR_FEATURES, cells)
+    nf = cfg.pillar_features
+    out = torch.zeros(b, nf, cells)
     for i, pts in enumerate(sweeps):
         pts = pts.float()
-        x, y, z, inten = pts.unbind(-1)
+        x, y, z, inten = pts[:, 0], pts[:, 1], pts[:, 2], pts[:, 3]
         ix = torch.floor((x + cfg.range_x) / cfg.cell_m).long()
         iy = torch.floor((y + cfg.range_y) / cfg.cell_m).long()
         keep = (ix >= 0) & (ix < h) & (iy >= 0) & (iy < w) & (z >= cfg.z_min) & (z <= cfg.z_max)
@@ -33,18 +37,21 @@ def pillarize(sweeps: list[Tensor], cfg: MapperConfig) -> Tensor:
             continue
         idx = ix[keep] * w + iy[keep]  # (n,)
         z, inten = z[keep], inten[keep]
+        lag = pts[keep, 4] if pts.shape[1] > 4 else torch.zeros_like(z)
         count = torch.zeros(cells).index_add_(0, idx, torch.ones_like(z))
         occupied = count > 0
         denom = count.clamp(min=1)
-        feats = out[i]  # (6, H*W)
+        feats = out[i]  # (F, H*W)
         feats[0] = torch.log1p(count)
         feats[1] = torch.zeros(cells).index_add_(0, idx, inten) / denom
         feats[2] = torch.zeros(cells).scatter_reduce_(0, idx, inten, "amax", include_self=False)
         feats[3] = torch.zeros(cells).scatter_reduce_(0, idx, z, "amax", include_self=False)
         feats[4] = torch.zeros(cells).scatter_reduce_(0, idx, z, "amin", include_self=False)
         feats[5] = torch.zeros(cells).index_add_(0, idx, z) / denom
+        if cfg.lag_feature:
+            feats[PILLAR_STATS] = torch.zeros(cells).index_add_(0, idx, lag) / denom
         feats[:, ~occupied] = 0.0
-    return out.view(b, PILLAR_FEATURES, h, w)
+    return out.view(b, nf, h, w)
 
 
 class ResBlock(nn.Module):
@@ -65,11 +72,12 @@ def _down(cin: int, cout: int) -> nn.Sequential:
 
 
 class BEVEncoder(nn.Module):
-    """(B, 6, H, W) pillars -> (B, C, H / out_stride, W / out_stride): a stem, stride-2 residual stages, and the
+    """(B, F, H, W) pillars -> (B, C, H / out_stride, W / out_stride): a stem, stride-2 residual stages, and the
     deepest stage upsampled and added back at the output stride (an FPN-lite, for context at 4 m cells)."""
 
-    def __init__(self, cfg: MapperConfig, in_channels: int = PILLAR_FEATURES) -> None:
+    def __init__(self, cfg: MapperConfig, in_channels: int | None = None) -> None:
         super().__init__()
+        in_channels = cfg.pillar_features if in_channels is None else in_channels
         chs = cfg.bev_channels
         self.stem = nn.Sequential(
             nn.Conv2d(in_channels, chs[0], 3, padding=1, bias=False), nn.BatchNorm2d(chs[0]), nn.ReLU()

@@ -15,7 +15,8 @@ from model.config_io import DictConfig
 from model.conventions import DEFAULT_WINDOW, HD_CLASSES, LAYERS, NUM_POINTS
 from model.uve.config import HPQUERY_MODES, UVEConfig
 
-PRIOR_ENCODERS: tuple[str, ...] = ("uve", "mlp")  # mlp = the "without UVE" ablation: one MLP per prior layer
+PRIOR_ENCODERS: tuple[str, ...] = ("uve", "mlp")
+PILLAR_STATS = 6  # log count, mean / max intensity, max / min / mean height (model.mapper.bev.pillarize)  # mlp = the "without UVE" ablation: one MLP per prior layer
 
 
 @dataclass(frozen=True)
@@ -27,6 +28,10 @@ class MapperConfig(DictConfig):
     cell_m: float = 0.5
     z_min: float = -2.5  # sensor frame is the ego frame at ground level; returns outside [z_min, z_max] dropped
     z_max: float = 1.5
+    # Pillar features: the six statistics, plus the mean time lag of a pillar's returns (seconds; 0 for a
+    # single sweep) when True. Configs saved before this field existed (the shipped weights of format-1 data)
+    # load with False: their stem has six input channels.
+    lag_feature: bool = True
     # BEV encoder: a stem at the pillar resolution, then stride-2 stages; features leave at 1 / out_stride.
     bev_channels: tuple[int, ...] = (16, 32, 64)
     out_stride: int = 2
@@ -94,6 +99,11 @@ class MapperConfig(DictConfig):
         return round(2 * self.range_x / self.cell_m), round(2 * self.range_y / self.cell_m)
 
     @property
+    def pillar_features(self) -> int:
+        """Input channels of the BEV encoder (``pillarize``'s features)."""
+        return PILLAR_STATS + int(self.lag_feature)
+
+    @property
     def bev_hw(self) -> tuple[int, int]:
         h, w = self.grid_hw
         return h // self.out_stride, w // self.out_stride
@@ -106,6 +116,7 @@ class MapperConfig(DictConfig):
     def from_dict(cls, d: dict[str, Any]) -> MapperConfig:
         names = {f.name for f in dataclasses.fields(cls)}
         kw = {k: v for k, v in d.items() if k in names}
+        kw.setdefault("lag_feature", False)  # written before the lag channel: six pillar features
         if isinstance(kw.get("uve"), dict):
             kw["uve"] = UVEConfig.from_dict(kw["uve"])
         for k in ("bev_channels", "priors"):

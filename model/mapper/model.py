@@ -1,6 +1,6 @@
 """The prior-aware online mapper: LiDAR BEV + MapTR-style hierarchical-query decoder + PriorDrive priors.
 
-    sweeps -> pillarize (B, 6, H, W) -> BEVEncoder (B, C, h, w)          (or precomputed BEV features)
+    sweeps -> pillarize (B, F, H, W) -> BEVEncoder (B, C, h, w)          (or precomputed BEV features)
     priors -> UVE (or per-layer MLPs) -> HPQuery with q_ins (N, 2C), q_pt (P, 2C) -> queries (B, Q, P, 2C)
     queries = [positional | content]; reference points = sigmoid(Linear(positional))       # (B, Q, P, 2)
     L x decoder layer:
@@ -226,7 +226,7 @@ class Mapper(nn.Module):
     def forward(
         self, sweeps: list[Tensor] | None = None, priors: PriorBatch | None = None, bev: Tensor | None = None
     ) -> MapperOutput:
-        """Either ``sweeps`` (per sample (N, 4)) or precomputed ``bev`` (B, C, h, w) features."""
+        """Either ``sweeps`` (per sample (N, 4) or (N, 5) with the time lag) or precomputed ``bev`` (B, C, h, w) features."""
         if bev is None:
             if sweeps is None:
                 raise ValueError("give sweeps or bev features")

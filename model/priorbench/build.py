@@ -36,8 +36,8 @@ from model.priorbench.config import (
     WorldSpec,
 )
 from model.priorbench.hdex import hdex_world
-from model.priorbench.lidar import simulate_sweep
-from model.priorbench.lidar_config import WEATHER_MODES
+from model.priorbench.lidar import SweepAt, accumulation_poses, simulate_frame
+from model.priorbench.lidar_config import WEATHER_MODES, LidarConfig
 from model.priorbench.occluders import Occluders, OccluderTracks, load_av2_tracks, sample_occluders
 from model.priorbench.predictor import FrameInput, Predictor
 from model.priorbench.retrieval import retrieval_keys_wgs84
@@ -45,7 +45,9 @@ from model.priorbench.sd import sd_prior
 from model.priorbench.shards import (
     COMPRESS_LEVEL,
     SWEEP_INTENSITY_LEVELS,
+    SWEEP_LAG_STEP_S,
     SWEEP_XYZ_SCALE_M,
+    encode_lag,
     encode_sweep,
     frame_key,
     write_npz,
@@ -123,6 +125,19 @@ def _occluders(w: _World, trip: Trip, i: int, cfg: BuildConfig) -> Occluders:
     return sample_occluders(w.world, trip.pose(a), rng_for(trip.seed, "occluders", anchor), cfg.occluders)
 
 
+def _sweeps(w: _World, trip: Trip, i: int, occ: Occluders, cfg: BuildConfig) -> list[SweepAt]:
+    """The sweeps frame ``i`` accumulates: poses interpolated back along the trip, and the occluders then
+    (a replayed log's tracked boxes of that time; sampled boxes moved back along their headings)."""
+    out = []
+    for frame, lag in accumulation_poses(trip.times_s, trip.x, trip.y, trip.yaw_world, i, cfg.lidar):
+        if trip.source == REPLAYED and w.tracks is not None:
+            boxes = w.tracks.at(int(trip.timestamps_ns[i]) - round(lag * 1e9))
+        else:
+            boxes = occ.moved(-lag)
+        out.append(SweepAt(frame, lag, boxes))
+    return out
+
+
 def _ego_boxes(occ: Occluders, frame: tuple[float, float, float]) -> np.ndarray:
     e = occ.transformed(*frame)
     return np.column_stack([e.xy, e.yaw, e.size[:, :2]]) if len(e) else np.zeros((0, 5))
@@ -143,10 +158,11 @@ def _frame_arrays(w: _World, trip: Trip, i: int, row: int, cfg: BuildConfig, pre
     occ = _occluders(w, trip, i, cfg)
     frame = trip.world_pose(i)
     lidar = replace(cfg.lidar, weather=_weather(cfg, trip))
-    sweep = simulate_sweep(w.world, pose, occ, lidar, rng_for(cfg.seed, "lidar", trip.trip_id, i))
-    xyz, inten = encode_sweep(sweep)
+    sweep = simulate_frame(w.world, _sweeps(w, trip, i, occ, cfg), lidar, rng_for(cfg.seed, "lidar", trip.trip_id, i))
+    xyz, inten = encode_sweep(sweep.points)
     out[frame_key(row, "sweep_xyz")] = xyz
     out[frame_key(row, "sweep_i")] = inten
+    out[frame_key(row, "sweep_lag")] = encode_lag(sweep.lag)
     _vectors("gt", Vectors.from_gt(gt), row, out)
     lines = [np.asarray(p, dtype=np.float32).reshape(-1, 2) for p in gt.polylines]
     out[frame_key(row, "gt_line")] = np.concatenate(lines) if lines else np.zeros((0, 2), np.float32)
@@ -356,18 +372,25 @@ def _manifest(cfg: BuildConfig, worlds: list[_World], trips: list[Trip], trip_wo
             "note": "STAND-IN predictor: degraded ground truth, not a mapping model" if standin else "",
             "config": asdict(cfg.standin) if standin else None,
         },
+        "sensor": {
+            **cfg.lidar.manifest(),
+            "note": "each frame holds its last sweeps_accumulated sweeps (rate_hz apart) simulated at the trip's "
+            "poses of those times (interpolated back along the trip; fewer at a trip's start) and carried into "
+            "the frame's ego frame; moving occluders move between sweeps; one point per voxel_m voxel (newest)",
+        },
         "config": _jsonable(asdict(cfg)),
         "fields": FIELDS,
         "encoding": {
             "sweep_xyz": f"int16, metres = value * {SWEEP_XYZ_SCALE_M}",
             "sweep_i": f"uint8, intensity = value / {SWEEP_INTENSITY_LEVELS}",
+            "sweep_lag": f"uint8, time lag behind the frame's own sweep, seconds = value * {SWEEP_LAG_STEP_S}",
             "points": f"float32 (K, {NUM_POINTS}, 2) ego frame metres, x forward, y left",
             "labels": f"int8 ids of model.conventions.CLASS_IDS {CLASS_IDS}",
             "zip": f"deflate level {COMPRESS_LEVEL}, fixed member time stamps (byte-identical rebuilds)",
             "window": asdict(cfg.window),
             "local_keys": f"int64 (N, {cfg.retrieval.max_maps}) frame ids, -1 padding (max {LOCAL_MAX_MAPS})",
         },
-        "data_card": _data_card(worlds, standin),
+        "data_card": _data_card(worlds, standin, cfg.lidar),
     }
 
 
@@ -391,7 +414,8 @@ FIELDS = {
     "world_pose": "x, y (metres), yaw in the world's tangent plane",
     "local_keys": "frame ids whose predicted maps are this frame's online local priors, in retrieval order",
     "local_dist": "their distances (metres)",
-    "ROW.sweep_xyz / ROW.sweep_i": "LiDAR sweep, ego frame, quantised (see encoding)",
+    "ROW.sweep_xyz / ROW.sweep_i / ROW.sweep_lag": "LiDAR points of the accumulated sweeps, ego frame, with their "
+    "time lag, quantised (see encoding; format version 1 has no sweep_lag: one sweep)",
     "ROW.gt_pts / ROW.gt_lab": "GT targets resampled to 20 points, labels 0 ped_crossing, 1 divider, 2 boundary",
     "ROW.gt_line / ROW.gt_len": "GT clipped lines before resampling (concatenated, points per element)",
     "ROW.sd_pts": "SD prior: road centerlines (class centerline)",
@@ -401,7 +425,7 @@ FIELDS = {
 }
 
 
-def _data_card(worlds: list[_World], standin: bool) -> dict[str, Any]:
+def _data_card(worlds: list[_World], standin: bool, lidar: LidarConfig) -> dict[str, Any]:
     sources = []
     for w in worlds:
         m = w.world.meta
@@ -420,10 +444,14 @@ def _data_card(worlds: list[_World], standin: bool) -> dict[str, Any]:
     ]
     if any(w.sd_derived for w in worlds):
         derived.append("SD priors of HD-only maps: road lines derived from HD lanes, smoothly offset (marked derived)")
+    cfg_lidar_text = (
+        f"{lidar.name}: {lidar.num_units} unit(s) x {lidar.beams_per_unit} beams at {lidar.rate_hz:g} Hz, "
+        f"{lidar.sweeps} sweep(s) accumulated per frame with a per-point time lag, voxel {lidar.voxel_m:g} m"
+    )
     synthesized = [
         "trips along lane centerlines (speeds, start times, routes)",
         "occluder boxes of synthesized trips (sampled along lanes)",
-        "LiDAR sweeps (ray-cast onto a flat road with curbs, boxes and weather; not a real sensor)",
+        f"LiDAR sweeps (ray-cast onto a flat road with curbs, boxes and weather; not a real sensor): {cfg_lidar_text}",
     ]
     if any(w.world.meta.hd_provenance == "synthesized HD" for w in worlds):
         synthesized.append("HD layer of OpenStreetMap worlds (synthesized HD, docs/worlds.md): their GT too")

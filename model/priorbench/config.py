@@ -18,7 +18,8 @@ from model.priorbench.trips import TripConfig
 from model.worlds.loader import detect_format
 
 FORMAT = "priordrive-bench"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: accumulated sweeps with a per-point time lag (``sweep_lag``); 1: one sweep, no lag
+READABLE_FORMAT_VERSIONS = (1, 2)
 MANIFEST = "manifest.json"
 SOURCE_KINDS = ("av2", "lanelet2", "opendrive", "osm")
 SIZES = ("small", "full")

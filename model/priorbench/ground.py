@@ -228,12 +228,14 @@ def _to_ego(p: F64, frame: Frame) -> F64:
 class FrameGround:
     """The ground around one pose, in its ego frame, for point look-ups."""
 
-    def __init__(self, world: MapWorld, frame: Frame, cfg: LidarConfig) -> None:
+    def __init__(self, world: MapWorld, frame: Frame, cfg: LidarConfig, extra_m: float = 0.0) -> None:
+        """``extra_m``: the rasters reach this much farther (sensors of earlier sweeps stood that far off)."""
         wg = world_ground(world)
         x0, y0, _ = frame
-        self.half = cfg.ground_radius_m + 1.0
+        self.half = cfg.ground_radius_m + 1.0 + extra_m
         h = self.half
         chunks = world.query_chunks((x0 - h, y0 - h, x0 + h, y0 + h))
+        self.sidewalk_max = cfg.sidewalk_max_m
         self._paint(wg.dividers, wg.dividers.of_chunks(chunks), frame, cfg)
         curbs = wg.boundaries.of_chunks(chunks)
         self._curbs(wg.boundaries, wg.vertices, curbs[wg.boundaries.curb[curbs]], frame, cfg)
@@ -241,7 +243,6 @@ class FrameGround:
         self.crossings = [shapely.Polygon(_to_ego(world.chunk_xy[c], frame)) for c in near]
         for poly in self.crossings:
             shapely.prepare(poly)
-        self.sidewalk_max = cfg.sidewalk_max_m
 
     # ------------------------------------------------------------------------------------------- paint
     def _paint(self, seg: _Segments, idx: NDArray[np.int64], frame: Frame, cfg: LidarConfig) -> None:
@@ -331,6 +332,52 @@ class FrameGround:
         grid = ids.reshape(self.curb_n, self.curb_n)
         near = ndimage.distance_transform_edt(grid < 0, return_distances=False, return_indices=True)
         self.nearest = grid[near[0], near[1]].ravel()
+        self.state = self._cell_states()
+
+    def _cell_states(self) -> NDArray[np.int8]:
+        """Per curb cell: 0 nothing raised in it, 1 all of it raised, 2 mixed (points need the exact test).
+
+        A point's answer depends only on its cell's segment: on the side sign of its offset from the segment
+        (or from a vertex's pseudo-normal beyond an end), whether it lies beyond an open end, and its distance
+        against ``sidewalk_max``. Each of these is linear or 1-Lipschitz in the point, so where every one that
+        can apply in the cell is farther than the cell's half diagonal from its threshold at the centre, the
+        centre's answer holds for the whole cell."""
+        n, cell = self.curb_n, self.curb_cell
+        assert self.nearest is not None
+        c = -self.half + (np.arange(n) + 0.5) * cell
+        x, y = np.repeat(c, n), np.tile(c, n)
+        s = self.nearest
+        hd = cell * math.sqrt(0.5) + 1e-6
+        dx, dy, length = self.curb_dx[s], self.curb_dy[s], np.sqrt(self.curb_len2[s])
+        rx, ry = x - self.curb_ax[s], y - self.curb_ay[s]
+        along = (rx * dx + ry * dy) / length
+        side_seg = (-rx * dy + ry * dx) / length
+        side_a = rx * self.start_normal[s, 0] + ry * self.start_normal[s, 1]
+        side_b = (rx - dx) * self.end_normal[s, 0] + (ry - dy) * self.end_normal[s, 1]
+        use_seg = (along > -hd) & (along < length + hd)
+        use_a, use_b = along < hd, along > length - hd
+        pos = (use_seg & (side_seg > hd)) | (use_a & (side_a > hd)) | (use_b & (side_b > hd))
+        neg = (use_seg & (side_seg < -hd)) | (use_a & (side_a < -hd)) | (use_b & (side_b < -hd))
+        unsure = (use_seg & (np.abs(side_seg) <= hd)) | (use_a & (np.abs(side_a) <= hd))
+        unsure |= (use_b & (np.abs(side_b) <= hd)) | (pos & neg)
+        unsure |= (self.start_open[s] & (np.abs(along) <= hd)) | (self.end_open[s] & (np.abs(along - length) <= hd))
+        t = np.clip(along / length, 0.0, 1.0)
+        dist = np.hypot(rx - t * dx, ry - t * dy)
+        unsure |= np.abs(dist - self.sidewalk_max) <= hd
+        raised, _, _, _ = self.raised_at(x, y)
+        return np.where(unsure, 2, raised).astype(np.int8)
+
+    def raised_mask(self, x: F64, y: F64) -> NDArray[np.bool_]:
+        """``raised_at(x, y)[0]``, from the cell states where a cell is all one way (the exact test elsewhere)."""
+        if self.nearest is None:
+            return np.zeros(len(x), dtype=bool)
+        k = self._cells(x, y, self.curb_cell, self.curb_n)
+        st = np.where(k >= 0, self.state[np.maximum(k, 0)], 0)
+        out = st == 1
+        mixed = np.flatnonzero(st == 2)
+        if len(mixed):
+            out[mixed] = self.raised_at(x[mixed], y[mixed])[0]
+        return out
 
     def raised_at(self, x: F64, y: F64) -> tuple[NDArray[np.bool_], F64, F64, F64]:
         """Per point: on the raised (non-drivable) side of its nearest boundary; the distance to that

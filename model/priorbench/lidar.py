@@ -27,6 +27,7 @@ lists the numbers and the simplifications.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -49,18 +50,37 @@ _MIN_CROSSING_COS = 0.1  # a ray nearly parallel to a curb: cap the back-off to 
 
 @dataclass(frozen=True)
 class Sweep:
-    """One simulated sweep: ``points`` (N, 4) float32 x, y, z, intensity in the ego frame (x forward,
-    y left, ground z = 0, sensor at z = sensor height); per point the ``surface`` it came from (index into
-    SURFACES), its ``beam`` (0 = top) and azimuth ``column`` (0 = straight ahead, counter-clockwise)."""
+    """Simulated returns: ``points`` (N, 4) float32 x, y, z, intensity in the ego frame (x forward, y left,
+    ground z = 0); per point the ``surface`` it came from (index into SURFACES), its ``beam`` (unit u's beam j is
+    u * beams_per_unit + j, 0 = top of the top unit), azimuth ``column`` (0 = straight ahead of its sensor,
+    counter-clockwise) and time ``lag`` (seconds before the frame's own sweep; 0 for it)."""
 
     points: NDArray[np.float32]
     surface: NDArray[np.int8]
     beam: NDArray[np.int16]
     column: NDArray[np.int16]
+    lag: NDArray[np.float32]
+
+    @property
+    def cloud(self) -> NDArray[np.float32]:
+        """(N, 5) float32 x, y, z, intensity, lag: what a frame stores."""
+        return np.concatenate([self.points, self.lag[:, None]], axis=1)
+
+
+@dataclass(frozen=True)
+class SweepAt:
+    """One sweep of an accumulated frame: the sensor's world-frame pose then, its lag behind the frame (s) and
+    the world-frame occluders then."""
+
+    frame: Frame
+    lag_s: float
+    occluders: Occluders | None = None
 
 
 @dataclass(frozen=True)
 class _Rays:
+    """One unit's rays (azimuth phase not applied): elevations (B,) top first, azimuths (A,) from 0."""
+
     cos_e: F64  # (B,)
     sin_e: F64
     cos_a: F64  # (A,)
@@ -68,36 +88,57 @@ class _Rays:
     step: float  # azimuth step, radians
 
 
+@dataclass(frozen=True)
+class _Rig:
+    """All units' rays stacked unit-major: per beam (B_all,) elevation and mount height, per ray (B_all, A)
+    the horizontal direction with the unit's azimuth phase."""
+
+    unit: _Rays
+    cos_e: F64  # (B_all,)
+    sin_e: F64
+    height: F64
+    cos_a: F64  # (B_all, A)
+    sin_a: F64
+    offsets: F64  # (U,) radians
+
+
 @lru_cache(maxsize=16)
-def _rays(cfg: LidarConfig) -> _Rays:
+def _rig(cfg: LidarConfig) -> _Rig:
     e = np.radians(np.asarray(cfg.elevations_deg()))
     n = cfg.azimuth_steps
     a = np.arange(n) * (2.0 * math.pi / n)
-    return _Rays(np.cos(e), np.sin(e), np.cos(a), np.sin(a), 2.0 * math.pi / n)
+    unit = _Rays(np.cos(e), np.sin(e), np.cos(a), np.sin(a), 2.0 * math.pi / n)
+    u, bu = cfg.num_units, len(e)
+    off = np.radians(np.asarray(cfg.unit_azimuth_offsets_deg, dtype=np.float64))
+    az = a[None, :] + np.repeat(off, bu)[:, None]  # (B_all, A)
+    return _Rig(unit, np.tile(unit.cos_e, u), np.tile(unit.sin_e, u),
+                np.repeat(np.asarray(cfg.unit_heights_m, dtype=np.float64), bu), np.cos(az), np.sin(az), off)  # fmt: skip
 
 
 def _safe(d: F64) -> F64:
     return np.where(np.abs(d) < 1e-12, np.copysign(1e-12, d), d)
 
 
-def _box_hits(boxes: Occluders, rays: _Rays, cfg: LidarConfig) -> tuple[F64, NDArray[np.int8]]:
-    """Per ray: range of the nearest box entry (inf: none) and the surface id of that box.
+def _box_hits(boxes: Occluders, group: NDArray[np.int64], h: F64, n_groups: int, rays: _Rays,
+              cfg: LidarConfig) -> tuple[NDArray[np.int64], F64, NDArray[np.int8]]:  # fmt: skip
+    """The rays that enter a box, as flat indices into (G, B, A), with the range of the nearest box entry
+    and that box's surface id.
 
-    Each box is tested only against the rays of its angular window (azimuth interval of its bounding circle,
-    elevations from its bottom to its top): all (box, ray) pairs of all windows in one vectorized slab test.
+    A group is one (sweep, unit): box b is in the frame of its group's sensor (column 0 along x), which
+    stands ``h[b]`` above the ground. Each box is tested only against the rays of its angular window
+    (azimuth interval of its bounding circle, elevations from its bottom to its top): all (box, ray) pairs of
+    all windows of all groups in one vectorized slab test.
     """
     nb, na = len(rays.cos_e), len(rays.cos_a)
-    t_best = np.full(nb * na, np.inf)
-    surf = np.full(nb * na, -1, dtype=np.int8)
-    h = cfg.sensor_height_m
+    none = np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0, dtype=np.int8)
     cx, cy = boxes.xy[:, 0], boxes.xy[:, 1]
     length, width, height = boxes.size[:, 0], boxes.size[:, 1], boxes.size[:, 2]
     dist, half_diag = np.hypot(cx, cy), np.hypot(length, width) / 2
     use = np.flatnonzero((dist - half_diag <= cfg.max_range_m) & (dist > half_diag))  # sensor inside: skip
     if not len(use):
-        return t_best.reshape(nb, na), surf.reshape(nb, na)
+        return none
     cx, cy, length, width, height = cx[use], cy[use], length[use], width[use], height[use]
-    dist, half_diag, yaw = dist[use], half_diag[use], boxes.yaw[use]
+    dist, half_diag, yaw, h, group = dist[use], half_diag[use], boxes.yaw[use], h[use], group[use]
     centre, spread = np.arctan2(cy, cx), np.arcsin(half_diag / dist)
     c_lo = np.floor((centre - spread) / rays.step).astype(np.int64)
     c_cnt = np.ceil((centre + spread) / rays.step).astype(np.int64) - c_lo + 1
@@ -107,68 +148,91 @@ def _box_hits(boxes: Occluders, rays: _Rays, cfg: LidarConfig) -> tuple[F64, NDA
     elev = np.arctan2(rays.sin_e, rays.cos_e)  # descending from beam 0
     b_lo = np.searchsorted(-elev, -e_hi - 1e-9)
     b_cnt = np.searchsorted(-elev, -e_lo + 1e-9, side="right") - b_lo
-    total = np.maximum(b_cnt, 0) * c_cnt
-    owner = np.repeat(np.arange(len(use)), total)
-    k = np.arange(total.sum()) - np.repeat(np.cumsum(total) - total, total)
-    beam = b_lo[owner] + k // c_cnt[owner]
-    col = (c_lo[owner] + k % c_cnt[owner]) % na
-    ce = rays.cos_e[beam]
-    dx, dy, dz = ce * rays.cos_a[col], ce * rays.sin_a[col], rays.sin_e[beam]
-    c, s = np.cos(yaw)[owner], np.sin(yaw)[owner]
-    bx, by = cx[owner], cy[owner]
-    ox, oy = -bx * c - by * s, bx * s - by * c  # the sensor (0, 0) in the box frame
-    lx, ly, lz = _safe(dx * c + dy * s), _safe(-dx * s + dy * c), _safe(dz)
-    hl, hw = length[owner] / 2, width[owner] / 2
-    tx1, tx2 = (-hl - ox) / lx, (hl - ox) / lx
-    ty1, ty2 = (-hw - oy) / ly, (hw - oy) / ly
-    tz1, tz2 = -h / lz, (height[owner] - h) / lz
-    t_in = np.maximum(np.maximum(np.minimum(tx1, tx2), np.minimum(ty1, ty2)), np.minimum(tz1, tz2))
-    t_out = np.minimum(np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2)), np.maximum(tz1, tz2))
-    hit = np.flatnonzero((t_in <= t_out) & (t_in > 0.0))
-    ray, t = beam[hit] * na + col[hit], t_in[hit]
+    # The slab test factorised: the horizontal slabs per (box, column), the vertical one per (box, beam) as a
+    # horizontal-distance interval; a ray is in the box where both intervals overlap (d: horizontal distance).
+    ok = b_cnt > 0
+    c_cnt = np.where(ok, c_cnt, 0)
+    owner = np.repeat(np.arange(len(use)), c_cnt)  # (P,) one (box, column) pair each
+    col = (c_lo[owner] + np.arange(c_cnt.sum()) - np.repeat(np.cumsum(c_cnt) - c_cnt, c_cnt)) % na
+    c, s = np.cos(yaw), np.sin(yaw)
+    ox, oy = -cx * c - cy * s, cx * s - cy * c  # the sensor (0, 0) in each box's frame
+    ca, sa, co, so = rays.cos_a[col], rays.sin_a[col], c[owner], s[owner]
+    lx, ly = _safe(ca * co + sa * so), _safe(-ca * so + sa * co)
+    hl, hw, oxo, oyo = length[owner] / 2, width[owner] / 2, ox[owner], oy[owner]
+    tx1, tx2 = (-hl - oxo) / lx, (hl - oxo) / lx
+    ty1, ty2 = (-hw - oyo) / ly, (hw - oyo) / ly
+    d_in = np.maximum(np.minimum(tx1, tx2), np.minimum(ty1, ty2))
+    d_out = np.minimum(np.maximum(tx1, tx2), np.maximum(ty1, ty2))
+    live = np.flatnonzero((d_in <= d_out) & (d_out > 0.0))
+    owner, col, d_in, d_out = owner[live], col[live], d_in[live], d_out[live]
+    tan = _safe(rays.sin_e / rays.cos_e)[None, :]  # (1, B)
+    hb, top = h[:, None], height[:, None]
+    down = tan < 0
+    z_lo = np.where(down, (hb - top) / -tan, -np.inf)  # (boxes, B): horizontal distances where 0 <= z <= top
+    z_hi = np.where(down, hb / -tan, (top - hb) / tan)
+    bc = b_cnt[owner]
+    pq = np.repeat(np.arange(len(owner)), bc)  # (Q,) one (box, column, beam) each
+    beam = b_lo[owner][pq] + np.arange(bc.sum()) - np.repeat(np.cumsum(bc) - bc, bc)
+    ob = owner[pq]
+    d_e = np.maximum(d_in[pq], z_lo[ob, beam])
+    hit = np.flatnonzero((d_e <= np.minimum(d_out[pq], z_hi[ob, beam])) & (d_e > 0.0))
+    pq, beam, ob, d_e = pq[hit], beam[hit], ob[hit], d_e[hit]
+    ray, t = (group[ob] * nb + beam) * na + col[pq], d_e / rays.cos_e[beam]
+    t_best = np.full(n_groups * nb * na, np.inf)
     np.minimum.at(t_best, ray, t)
-    kind_id = np.array([_BOX0 + KINDS.index(str(k)) for k in boxes.kind[use]], dtype=np.int8)
+    kind_id = _BOX0 + np.array([KINDS.index(str(k)) for k in boxes.kind[use]], dtype=np.int8)
     win = t == t_best[ray]
-    surf[ray[win]] = kind_id[owner[hit][win]]
-    return t_best.reshape(nb, na), surf.reshape(nb, na)
+    return ray[win], t[win], kind_id[ob[win]]
 
 
-def _ground_hits(ground: FrameGround, rays: _Rays, cfg: LidarConfig) -> tuple[F64, NDArray[np.int8]]:
-    """Per ray: range of the ground / sidewalk / curb-face return (inf: none in range) and its surface."""
-    nb, na = len(rays.cos_e), len(rays.cos_a)
-    t_out = np.full((nb, na), np.inf)
-    surf = np.full((nb, na), -1, dtype=np.int8)
-    h, hc = cfg.sensor_height_m, cfg.curb_height_m
-    down = np.flatnonzero(rays.sin_e < 0)
-    t1 = (h - hc) / -rays.sin_e[down]  # range to the raised plane, per beam
+def _ground_hits(
+    ground: FrameGround, rig: _Rig, cfg: LidarConfig, origin: F64, yaw: F64
+) -> tuple[F64, NDArray[np.int8]]:
+    """Per ray of every sweep (K, B_all, A): range of the ground / sidewalk / curb-face return (inf: none in
+    range) and its surface. Sweep k's sensor stands at ``origin[k]`` (x, y) turned by ``yaw[k]`` in the frame
+    of ``ground``: all K sweeps look up the one frame's rasters."""
+    k_n, na = len(origin), rig.cos_a.shape[1]
+    t_out = np.full((k_n, len(rig.cos_e), na), np.inf)
+    surf = np.full(t_out.shape, -1, dtype=np.int8)
+    hc = cfg.curb_height_m
+    down = np.flatnonzero(rig.sin_e < 0)
+    t1 = (rig.height[down] - hc) / -rig.sin_e[down]  # range to the raised plane, per beam
     down, t1 = down[t1 <= cfg.max_range_m], t1[t1 <= cfg.max_range_m]
     if not len(down):
         return t_out, surf
-    t0 = h / -rays.sin_e[down]
-    r1, r0 = t1 * rays.cos_e[down], t0 * rays.cos_e[down]
-    bi = np.repeat(np.arange(len(down)), na)  # flat (beam among ``down``, column)
-    ci = np.tile(np.arange(na), len(down))
-    ux, uy = rays.cos_a[ci], rays.sin_a[ci]
-    raised1, _, _, _ = ground.raised_at(r1[bi] * ux, r1[bi] * uy)
-    t_flat = np.where(raised1, t1[bi], np.inf)
+    t0 = rig.height[down] / -rig.sin_e[down]
+    r1, r0 = t1 * rig.cos_e[down], t0 * rig.cos_e[down]
+    cd, sd = np.cos(yaw)[:, None, None], np.sin(yaw)[:, None, None]
+    ca, sa = rig.cos_a[down][None], rig.sin_a[down][None]  # (1, D, A)
+    ux3, uy3 = ca * cd - sa * sd, sa * cd + ca * sd  # (K, D, A) ray directions in the frame's ego frame
+    shape = ux3.shape
+    ox3, oy3 = origin[:, 0, None, None], origin[:, 1, None, None]
+    raised1 = ground.raised_mask((ox3 + r1[:, None] * ux3).ravel(), (oy3 + r1[:, None] * uy3).ravel())
+    ux, uy = ux3.ravel(), uy3.ravel()  # flat (sweep, beam among down, column)
+    per_beam = np.broadcast_to(np.arange(len(down))[None, :, None], shape).ravel()
+    t_flat = np.where(raised1, t1[per_beam], np.inf)
     s_flat = np.where(raised1, SURFACE_IDS["sidewalk"], -1).astype(np.int8)
-    rest = np.flatnonzero(~raised1 & (t0[bi] <= cfg.max_range_m))
-    x0, y0 = r0[bi[rest]] * ux[rest], r0[bi[rest]] * uy[rest]
-    raised0, dist0, nx, ny = ground.raised_at(x0, y0)
+    rest = np.flatnonzero(~raised1 & (t0[per_beam] <= cfg.max_range_m))
+    b_r, ux_r, uy_r = per_beam[rest], ux[rest], uy[rest]
+    k_r = rest // (len(down) * na)
+    x0, y0 = origin[k_r, 0] + r0[b_r] * ux_r, origin[k_r, 1] + r0[b_r] * uy_r
+    raised0 = ground.raised_mask(x0, y0)
     # On the road: paint, crossing or asphalt.
     road, on = rest[~raised0], ~raised0
-    t_flat[road] = t0[bi[road]]
+    t_flat[road] = t0[b_r[on]]
     kind = np.where(ground.paint_at(x0[on], y0[on]), SURFACE_IDS["paint"], SURFACE_IDS["asphalt"])
     s_flat[road] = np.where(ground.crossing_at(x0[on], y0[on]), SURFACE_IDS["crossing"], kind)
     # Road plane point on the raised side: the ray met the curb face where it crossed the boundary.
     face, up = rest[raised0], raised0
     if len(face):
-        cos_in = np.maximum(ux[face] * nx[up] + uy[face] * ny[up], _MIN_CROSSING_COS)
-        back = np.minimum(dist0[up] / cos_in, r0[bi[face]] - r1[bi[face]])
-        t_flat[face] = (r0[bi[face]] - back) / rays.cos_e[down[bi[face]]]
+        b_f = b_r[up]
+        _, dist0, nx, ny = ground.raised_at(x0[up], y0[up])
+        cos_in = np.maximum(ux_r[up] * nx + uy_r[up] * ny, _MIN_CROSSING_COS)
+        back = np.minimum(dist0 / cos_in, r0[b_f] - r1[b_f])
+        t_flat[face] = (r0[b_f] - back) / rig.cos_e[down[b_f]]
         s_flat[face] = SURFACE_IDS["curb"]
-    t_out[down] = t_flat.reshape(len(down), na)
-    surf[down] = s_flat.reshape(len(down), na)
+    t_out[:, down] = t_flat.reshape(shape)
+    surf[:, down] = s_flat.reshape(shape)
     return t_out, surf
 
 
@@ -190,43 +254,128 @@ def simulate(
     cfg: LidarConfig | None = None,
     rng: np.random.Generator | int | None = None,
 ) -> Sweep:
-    """One sweep at ``pose`` (WGS84 ``Pose`` or world-frame ``(x, y, yaw)``) with world-frame ``occluders``.
+    """One sweep at ``pose`` (WGS84 ``Pose`` or world-frame ``(x, y, yaw)``) with world-frame ``occluders``
+    (no accumulation, whatever ``cfg.sweeps``; ``cfg.voxel_m`` still applies).
 
     ``rng``: a Generator (used and advanced) or a seed; None is seed 0. Same inputs, same points."""
+    return simulate_frame(world, [SweepAt(_frame(world, pose), 0.0, occluders)], cfg, rng)
+
+
+def simulate_frame(
+    world: MapWorld,
+    sweeps: Sequence[SweepAt],
+    cfg: LidarConfig | None = None,
+    rng: np.random.Generator | int | None = None,
+) -> Sweep:
+    """An accumulated frame: every sweep of ``sweeps`` (the first is the frame's own, lag 0) simulated from
+    its own pose and occluders, all carried into the ego frame of the first; newest points first, then one
+    point per ``cfg.voxel_m`` voxel (the newest) when that is > 0. The ground rasters are built once, for the
+    first pose, reaching as far as the farthest earlier sensor stood."""
     cfg = cfg or LidarConfig()
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(0 if rng is None else rng)
-    rays = _rays(cfg)
-    frame = _frame(world, pose)
-    t, surf = _ground_hits(FrameGround(world, frame, cfg), rays, cfg)
-    if occluders is not None and len(occluders):
-        t_box, s_box = _box_hits(occluders.transformed(*frame), rays, cfg)
-        nearer = t_box < t
-        t, surf = np.where(nearer, t_box, t), np.where(nearer, s_box, surf)
+    rig = _rig(cfg)
+    x0, y0, yaw0 = sweeps[0].frame
+    c0, s0 = math.cos(yaw0), math.sin(yaw0)
+    rel = np.array([[(f.frame[0] - x0) * c0 + (f.frame[1] - y0) * s0,
+                     -(f.frame[0] - x0) * s0 + (f.frame[1] - y0) * c0,
+                     f.frame[2] - yaw0] for f in sweeps])  # fmt: skip  # (K, 3) sensor poses, frame ego
+    origin, dyaw = rel[:, :2], rel[:, 2]
+    reach = float(np.hypot(origin[:, 0], origin[:, 1]).max())
+    t, surf = _ground_hits(FrameGround(world, sweeps[0].frame, cfg, reach), rig, cfg, origin, dyaw)  # (K, B, A)
+    # Boxes of every (sweep, unit) in that sensor's frame, its column 0 along x: one slab test for all.
+    parts, group, height = [], [], []
+    for k, sw in enumerate(sweeps):
+        if sw.occluders is None or not len(sw.occluders):
+            continue
+        for u, off in enumerate(rig.offsets):
+            x, y, yaw = sw.frame
+            parts.append(sw.occluders.transformed(x, y, yaw + float(off)))
+            group.append(np.full(len(sw.occluders), k * cfg.num_units + u))
+            height.append(np.full(len(sw.occluders), cfg.unit_heights_m[u]))
+    if parts:
+        k_n = len(sweeps)
+        ray, t_box, s_box = _box_hits(Occluders.concat(parts), np.concatenate(group), np.concatenate(height),
+                                      k_n * cfg.num_units, rig.unit, cfg)  # fmt: skip
+        t_flat, s_flat = t.reshape(-1), surf.reshape(-1)  # (K, U * B, A) flat: groups are unit-major beams
+        nearer = t_box < t_flat[ray]
+        t_flat[ray[nearer]], s_flat[ray[nearer]] = t_box[nearer], s_box[nearer]
     wp = cfg.weather_params
     if wp.clutter_fraction > 0:
         droplet = rng.random(t.shape) < wp.clutter_fraction
         t_c = rng.uniform(cfg.min_range_m, max(wp.clutter_max_range_m, cfg.min_range_m), t.shape)
         hit = droplet & (t_c < t)
         t, surf = np.where(hit, t_c, t), np.where(hit, SURFACE_IDS["clutter"], surf)
-    beam, col = np.nonzero((t >= cfg.min_range_m) & (t <= cfg.max_range_m))
-    r, s = t[beam, col], surf[beam, col]
-    survive = (1.0 - wp.dropout) * np.exp(-2.0 * wp.extinction_per_m * r)
-    keep = rng.random(len(r)) < survive
-    beam, col, r, s = beam[keep], col[keep], r[keep], s[keep]
+    k_n, n_beams, na = t.shape
+    flat = np.flatnonzero((t >= cfg.min_range_m) & (t <= cfg.max_range_m))
+    r, s = t.ravel()[flat], surf.ravel()[flat]
+    if wp.dropout > 0 or wp.extinction_per_m > 0:
+        survive = (1.0 - wp.dropout) * np.exp(-2.0 * wp.extinction_per_m * r)
+        keep = rng.random(len(r)) < survive
+        flat, r, s = flat[keep], r[keep], s[keep]
+    kk, ray = np.divmod(flat, n_beams * na)
+    beam, col = np.divmod(ray, na)
     n = len(r)
-    r_noisy = np.maximum(r + rng.normal(0.0, math.hypot(cfg.range_noise_m, wp.range_noise_m), n), 0.0)
-    ce, se = rays.cos_e[beam], rays.sin_e[beam]
+    r_noisy = np.maximum(r + math.hypot(cfg.range_noise_m, wp.range_noise_m) * rng.standard_normal(n), 0.0)
     intensity = _reflectivity(cfg)[s] * (1.0 + cfg.reflectivity_rel_sd * rng.standard_normal(n))
-    intensity *= (1.0 - cfg.intensity_range_falloff * r / cfg.max_range_m) * wp.intensity_scale
-    intensity *= np.exp(-2.0 * wp.extinction_per_m * r)
+    intensity *= (1.0 - cfg.intensity_range_falloff / cfg.max_range_m * r) * wp.intensity_scale
+    if wp.extinction_per_m > 0:
+        intensity *= np.exp(-2.0 * wp.extinction_per_m * r)
     if wp.intensity_noise > 0:
         intensity += rng.normal(0.0, wp.intensity_noise, n)
+    ca, sa = rig.cos_a.ravel()[ray], rig.sin_a.ravel()[ray]
+    cd, sd = np.cos(dyaw)[kk], np.sin(dyaw)[kk]
+    horiz = r_noisy * rig.cos_e[beam]
     pts = np.empty((n, 4), dtype=np.float32)
-    pts[:, 0] = r_noisy * ce * rays.cos_a[col]
-    pts[:, 1] = r_noisy * ce * rays.sin_a[col]
-    pts[:, 2] = cfg.sensor_height_m + r_noisy * se
+    pts[:, 0] = origin[kk, 0] + horiz * (ca * cd - sa * sd)
+    pts[:, 1] = origin[kk, 1] + horiz * (sa * cd + ca * sd)
+    pts[:, 2] = rig.height[beam] + r_noisy * rig.sin_e[beam]
     pts[:, 3] = np.clip(intensity, 0.0, 1.0)
-    return Sweep(pts, s.astype(np.int8), beam.astype(np.int16), col.astype(np.int16))
+    lag = np.asarray([sw.lag_s for sw in sweeps], dtype=np.float32)[kk]
+    if cfg.voxel_m > 0 and n:
+        sel = _newest_per_voxel(pts, cfg.voxel_m, cfg.max_range_m + reach + max(cfg.unit_heights_m))
+        pts, s, beam, col, lag = pts[sel], s[sel], beam[sel], col[sel], lag[sel]
+    return Sweep(pts, s.astype(np.int8), beam.astype(np.int16), col.astype(np.int16), lag)
+
+
+_INDEX_BITS = 20  # a frame's rays number below 2^20 (5 sweeps x 64 beams x 1800 columns = 576k)
+
+
+def _newest_per_voxel(pts: NDArray[np.float32], voxel_m: float, reach_m: float) -> NDArray[np.int64]:
+    """Indices (ascending) of the first point of every voxel; points come newest first, so the newest.
+
+    Every point lies within ``reach_m`` of the origin on each axis. One sort of int64 words (voxel number << 20
+    | point index): the first word of each voxel's run holds its smallest index. Where the voxel numbers do
+    not fit beside the index (tiny voxels), ``np.unique`` instead."""
+    half = int(math.ceil(reach_m / voxel_m)) + 1
+    span = 2 * half + 1
+    inv = np.float32(1.0 / voxel_m)
+    qx, qy, qz = (np.floor(pts[:, a] * inv).astype(np.int64) + half for a in range(3))
+    vox = (qx * span + qy) * span + qz
+    n = len(pts)
+    if n < (1 << _INDEX_BITS) and span**3 < (1 << (62 - _INDEX_BITS)):
+        word = np.sort((vox << _INDEX_BITS) | np.arange(n))
+        run = word >> _INDEX_BITS
+        first = np.ones(n, dtype=bool)
+        first[1:] = run[1:] != run[:-1]
+        keep = np.zeros(n, dtype=bool)
+        keep[word[first] & ((1 << _INDEX_BITS) - 1)] = True
+        return np.flatnonzero(keep)
+    _, idx = np.unique(vox, return_index=True)
+    return np.sort(idx)
+
+
+def accumulation_poses(times_s: F64, x: F64, y: F64, yaw: F64, i: int, cfg: LidarConfig) -> list[tuple[Frame, float]]:
+    """(world-frame sensor pose, lag) of every sweep of frame ``i`` of a trip (pose arrays at ``times_s``):
+    lags 0, 1 / rate_hz, ...; the poses of earlier times interpolated along the trip's own poses (yaw
+    unwrapped). Before the trip's first pose there is no sweep: a frame near the start accumulates fewer."""
+    t = float(times_s[i]) - np.asarray(cfg.lags_s)
+    t = t[t >= float(times_s[0]) - 1e-9]
+    lo = max(0, int(np.searchsorted(times_s, t.min())) - 1)
+    ts, yw = times_s[lo : i + 1], np.unwrap(yaw[lo : i + 1])
+    px, py, pyaw = np.interp(t, ts, x[lo : i + 1]), np.interp(t, ts, y[lo : i + 1]), np.interp(t, ts, yw)
+    return [
+        ((float(a), float(b), float(c)), float(lag)) for a, b, c, lag in zip(px, py, pyaw, cfg.lags_s, strict=False)
+    ]
 
 
 def simulate_sweep(

@@ -42,7 +42,14 @@ from model.conventions import (
 from model.geometry.clip import clip_elements
 from model.geometry.frames import Pose
 from model.geometry.resample import resample_polylines
-from model.priorbench.config import FORMAT, HDEX_OUTDATED, HDEX_PAPER, MANIFEST, SECONDS_PER_DAY
+from model.priorbench.config import (
+    FORMAT,
+    HDEX_OUTDATED,
+    HDEX_PAPER,
+    MANIFEST,
+    READABLE_FORMAT_VERSIONS,
+    SECONDS_PER_DAY,
+)
 from model.priorbench.retrieval import RetrievalConfig, retrieval_keys_wgs84, to_query_frame_wgs84
 from model.priorbench.shards import decode_sweep, frame_key
 
@@ -71,7 +78,7 @@ class Frame:
     seq: int
     t_ns: int
     pose: Pose
-    sweep: NDArray[np.float32]  # (N, 4) x, y, z, intensity
+    sweep: NDArray[np.float32]  # (N, 5) x, y, z, intensity, time lag (s; 0 in format-1 builds)
     gt_points: NDArray[np.float32]  # (K, P, 2)
     gt_labels: NDArray[np.int64]
     gt_lines: list[NDArray[np.float32]]  # clipped lines before resampling (the evaluator's GT)
@@ -104,6 +111,13 @@ class BenchReader:
             raise BenchDataError(f"{path}: unreadable manifest ({exc})") from None
         if self.manifest.get("format") != FORMAT:
             raise BenchDataError(f"{path}: not a PriorBench manifest (format {self.manifest.get('format')!r})")
+        version = self.manifest.get("format_version")
+        if version not in READABLE_FORMAT_VERSIONS:
+            raise BenchDataError(
+                f"{path}: format_version {version!r} cannot be read here (readable: {READABLE_FORMAT_VERSIONS}); "
+                "rebuild it with `priordrive bench build` or update PriorDrive"
+            )
+        self._lag = version >= 2  # format 2 frames store the accumulated sweeps' time lags
         win = self.manifest.get("encoding", {}).get("window")
         # The window the build clipped GT and priors to: every reader-side clip uses it too.
         self.window = Window(float(win["range_x"]), float(win["range_y"])) if win else DEFAULT_WINDOW
@@ -203,7 +217,7 @@ class BenchReader:
             seq=int(m["seq"][row]),
             t_ns=int(m["t_ns"][row]),
             pose=Pose(lat, lon, yaw),
-            sweep=decode_sweep(get("sweep_xyz"), get("sweep_i")),
+            sweep=decode_sweep(get("sweep_xyz"), get("sweep_i"), get("sweep_lag") if self._lag else None),
             gt_points=get("gt_pts"),
             gt_labels=get("gt_lab").astype(np.int64),
             gt_lines=list(lines),

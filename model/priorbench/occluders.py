@@ -40,15 +40,21 @@ AV2_KIND = {
 @dataclass(frozen=True)
 class Occluders:
     """B boxes: centre ``xy`` (B, 2) and ``yaw`` (B,) in some 2-D frame, ``size`` (B, 3) length, width, height
-    (metres), ``kind`` (B,) from KINDS. Boxes stand on the ground (z from 0 to height)."""
+    (metres), ``kind`` (B,) from KINDS, ``speed`` (B,) m/s along the heading (None: all standing). Boxes stand
+    on the ground (z from 0 to height)."""
 
     xy: F64
     yaw: F64
     size: F64
     kind: NDArray[np.str_]
+    speed: F64 | None = None
 
     def __len__(self) -> int:
         return len(self.yaw)
+
+    @property
+    def speeds(self) -> F64:
+        return np.zeros(len(self)) if self.speed is None else self.speed
 
     @staticmethod
     def empty() -> Occluders:
@@ -62,6 +68,7 @@ class Occluders:
             np.concatenate([p.yaw for p in parts]),
             np.concatenate([p.size for p in parts]),
             np.concatenate([p.kind for p in parts]).astype("<U10"),
+            np.concatenate([p.speeds for p in parts]) if any(p.speed is not None for p in parts) else None,
         )
 
     def transformed(self, x0: float, y0: float, yaw0: float, inverse: bool = False) -> Occluders:
@@ -69,8 +76,16 @@ class Occluders:
         c, s = math.cos(yaw0), math.sin(yaw0)
         rot = np.array([[c, -s], [s, c]])
         if inverse:
-            return Occluders(self.xy @ rot.T + (x0, y0), self.yaw + yaw0, self.size, self.kind)
-        return Occluders((self.xy - (x0, y0)) @ rot, self.yaw - yaw0, self.size, self.kind)
+            return Occluders(self.xy @ rot.T + (x0, y0), self.yaw + yaw0, self.size, self.kind, self.speed)
+        return Occluders((self.xy - (x0, y0)) @ rot, self.yaw - yaw0, self.size, self.kind, self.speed)
+
+    def moved(self, dt_s: float) -> Occluders:
+        """Where the boxes are ``dt_s`` seconds later (negative: earlier), each driving straight along its
+        heading at its speed; standing boxes stay."""
+        if self.speed is None or dt_s == 0.0 or not len(self):
+            return self
+        step = (self.speed * dt_s)[:, None] * np.stack([np.cos(self.yaw), np.sin(self.yaw)], axis=1)
+        return Occluders(self.xy + step, self.yaw, self.size, self.kind, self.speed)
 
     def footprints(self) -> NDArray[np.float64]:
         """(B, 4, 2) corners."""
@@ -166,6 +181,11 @@ class OccluderConfig:
     yaw_jitter_rad: float = 0.05
     pedestrian_offset_m: tuple[float, float] = (2.5, 5.0)  # beside the lane centre, either side
     ego_clearance_m: float = 3.5  # no box footprint within this distance of the ego position
+    # Motion within a frame's accumulated sweeps: this share of vehicles and buses is parked (still), the
+    # others drive along their heading at U(vehicle_speed_mps); pedestrians walk at U(walk_speed_mps).
+    parked_fraction: float = 0.5
+    vehicle_speed_mps: tuple[float, float] = (3.0, 14.0)
+    walk_speed_mps: tuple[float, float] = (0.8, 1.8)
 
 
 def sample_occluders(
@@ -222,7 +242,12 @@ def sample_occluders(
             continue
         keep.append(i)
     k = np.asarray(keep, dtype=np.int64)
-    return Occluders(cand.xy[k], cand.yaw[k], cand.size[k], cand.kind[k])
+    kinds = cand.kind[k]
+    # Speeds drawn last, so the boxes' places are those that the same seed gave before boxes moved.
+    walker = kinds == "pedestrian"
+    moving = walker | (rng.random(len(k)) >= cfg.parked_fraction)
+    speed = np.where(walker, rng.uniform(*cfg.walk_speed_mps, len(k)), rng.uniform(*cfg.vehicle_speed_mps, len(k)))
+    return Occluders(cand.xy[k], cand.yaw[k], cand.size[k], kinds, np.where(moving, speed, 0.0))
 
 
 def frame_occluders(

@@ -25,7 +25,8 @@ class FrameInput:
 
     ``key`` names the frame stably (e.g. ``f"{trip_id}/{index}"``) and seeds stochastic predictors, so a
     frame's prediction does not depend on the order frames are processed in. ``occluders`` are boxes in the
-    ego frame as (x, y, yaw, length, width) rows (metres, radians); ``sweep`` is the (N, 4) LiDAR sweep.
+    ego frame as (x, y, yaw, length, width) rows (metres, radians); ``sweep`` is the (N, 5) LiDAR cloud
+    (x, y, z, intensity, time lag).
     """
 
     key: str

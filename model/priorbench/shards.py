@@ -7,7 +7,8 @@ permissions, member order), so the same arrays give byte-identical files.
 
 Sweeps are stored quantised: x, y, z as int16 in units of ``SWEEP_XYZ_SCALE_M`` (2.5 mm; +-81.9 m covers the
 simulator's 80 m range; the quantisation error, at most 1.25 mm, is well below the 2 cm range noise) and
-intensity as uint8 in units of 1/255.
+intensity as uint8 in units of 1/255, and (format version 2) each point's time lag behind the frame's own sweep as
+uint8 in units of ``SWEEP_LAG_STEP_S`` (10 ms: the 0.1 s sweep spacing of 10 Hz exactly, up to 2.55 s).
 """
 
 from __future__ import annotations
@@ -22,24 +23,37 @@ from numpy.typing import NDArray
 
 SWEEP_XYZ_SCALE_M = 0.0025
 SWEEP_INTENSITY_LEVELS = 255
+SWEEP_LAG_STEP_S = 0.01
+_UINT8_MAX = np.iinfo(np.uint8).max
 COMPRESS_LEVEL = 6
 _EPOCH = (1980, 1, 1, 0, 0, 0)  # zip's earliest date: a fixed time stamp for every member
 _INT16_MAX = np.iinfo(np.int16).max
 
 
 def encode_sweep(points: NDArray[np.float32]) -> tuple[NDArray[np.int16], NDArray[np.uint8]]:
-    """(N, 4) x, y, z, intensity -> (N, 3) int16 coordinates and (N,) uint8 intensity (clipped to range)."""
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 4)
+    """(N, 4+) x, y, z, intensity -> (N, 3) int16 coordinates and (N,) uint8 intensity (clipped to range)."""
+    p = np.asarray(points, dtype=np.float64)
+    p = p.reshape(-1, p.shape[-1] if p.ndim == 2 else 4)
     xyz = np.clip(np.rint(p[:, :3] / SWEEP_XYZ_SCALE_M), -_INT16_MAX, _INT16_MAX).astype(np.int16)
     inten = np.clip(np.rint(p[:, 3] * SWEEP_INTENSITY_LEVELS), 0, SWEEP_INTENSITY_LEVELS).astype(np.uint8)
     return xyz, inten
 
 
-def decode_sweep(xyz: NDArray[np.int16], intensity: NDArray[np.uint8]) -> NDArray[np.float32]:
-    """The inverse of :func:`encode_sweep`: (N, 4) float32."""
-    out = np.empty((len(xyz), 4), dtype=np.float32)
+def encode_lag(lag_s: NDArray[np.float32]) -> NDArray[np.uint8]:
+    """(N,) time lags in seconds -> uint8 steps of SWEEP_LAG_STEP_S (clipped to 0..255 steps)."""
+    return np.clip(np.rint(np.asarray(lag_s, dtype=np.float64) / SWEEP_LAG_STEP_S), 0, _UINT8_MAX).astype(np.uint8)
+
+
+def decode_sweep(
+    xyz: NDArray[np.int16], intensity: NDArray[np.uint8], lag: NDArray[np.uint8] | None = None
+) -> NDArray[np.float32]:
+    """The inverse of :func:`encode_sweep` (and :func:`encode_lag`): (N, 5) float32 x, y, z, intensity, lag
+    (seconds); without ``lag`` (builds of format version 1, one sweep a frame) the lag is 0."""
+    out = np.zeros((len(xyz), 5), dtype=np.float32)
     out[:, :3] = xyz.astype(np.float32) * np.float32(SWEEP_XYZ_SCALE_M)
     out[:, 3] = intensity.astype(np.float32) / np.float32(SWEEP_INTENSITY_LEVELS)
+    if lag is not None:
+        out[:, 4] = lag.astype(np.float32) * np.float32(SWEEP_LAG_STEP_S)
     return out
 
 

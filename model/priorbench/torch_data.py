@@ -1,6 +1,6 @@
 """The PriorBench training loader: a torch Dataset over one split and a collate that pads with masks.
 
-An item (a dict) holds the sweep (N, 4), the GT targets (points, labels and MapTR's permutation-equivalent
+An item (a dict) holds the sweep (N, 5: x, y, z, intensity, lag), the GT targets (points, labels and MapTR's permutation-equivalent
 target orders) and the packed priors of ``model.priorbench.loader.pack_priors``; :func:`collate` pads every
 variable-size field of a batch to its largest size and adds a boolean mask (True = real). Padding values:
 0 for coordinates, -1 for ids, ``PAD_VALUE`` (MapTR's -10000) for unused target orders.
