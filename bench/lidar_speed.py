@@ -8,7 +8,8 @@ weather mode.
 the log, each sweep with the real occluders of its own time. ``lanelet2``: the Karlsruhe map, frames of
 synthesized trips along its lane centerlines, occluders sampled along the lanes and moved along their headings
 between sweeps (their sampling is timed separately, ``occ ms``). ``--sensor hdl32``: the single 32-beam unit,
-one sweep a frame (format version 1). Pure numpy (no torch), single process. Prints a table, then as the last
+one sweep a frame (format version 1). ``cpu ms``: the median process CPU time per frame (on a shared machine
+the wall time also holds the time other work took the core). Pure numpy (no torch), single process. Prints a table, then as the last
 line one JSON object ``{"ms_per_frame": median ms of the first source in clear weather, "points": its mean
 points, "sweeps": sweeps per frame, ...}``. Data come from ``PRIORDRIVE_DATA_DIR`` (default ../shared/data).
 """
@@ -84,7 +85,8 @@ def main() -> int:
     print(f"sensor {base.name}: {base.num_units} x {base.beams_per_unit} beams, {base.azimuth_steps} columns, "
           f"{base.sweeps} sweep(s) a frame at {base.rate_hz:g} Hz, voxel {base.voxel_m:g} m")  # fmt: skip
     print(
-        f"{'source':10s} {'weather':8s} {'median ms':>10s} {'p90 ms':>8s} {'points':>8s} {'sweeps':>6s} {'occ ms':>7s}"
+        f"{'source':10s} {'weather':8s} {'median ms':>10s} {'p90 ms':>8s} {'cpu ms':>7s} {'points':>8s} {'sweeps':>6s} "
+        f"{'occ ms':>7s}"
     )
     rows: dict[str, dict[str, dict[str, float]]] = {}
     for name in args.sources.split(","):
@@ -94,17 +96,20 @@ def main() -> int:
             cfg = replace(base, weather=weather)
             for k in range(args.warmup):  # world tables, ray directions, allocator
                 simulate_frame(world, frames[k % len(frames)], cfg, k)
-            ms, pts = [], []
+            ms, cpu, pts = [], [], []
             for k, sweeps in enumerate(frames):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 p = simulate_frame(world, sweeps, cfg, k)
                 ms.append(1000 * (time.perf_counter() - t0))
+                cpu.append(1000 * (time.process_time() - c0))
                 pts.append(len(p.points))
             med, p90 = float(np.median(ms)), float(np.percentile(ms, 90))
             n_sw = float(np.mean([len(f) for f in frames]))
-            rows[name][weather] = {"median_ms": round(med, 2), "p90_ms": round(p90, 2), "points": round(np.mean(pts)),
-                                   "sweeps": round(n_sw, 2)}  # fmt: skip
-            print(f"{name:10s} {weather:8s} {med:10.2f} {p90:8.2f} {np.mean(pts):8.0f} {n_sw:6.2f} {occ_ms:7.2f}")
+            c_med = float(np.median(cpu))
+            rows[name][weather] = {"median_ms": round(med, 2), "p90_ms": round(p90, 2), "cpu_median_ms": round(c_med, 2),
+                                   "points": round(np.mean(pts)), "sweeps": round(n_sw, 2)}  # fmt: skip
+            print(f"{name:10s} {weather:8s} {med:10.2f} {p90:8.2f} {c_med:7.2f} {np.mean(pts):8.0f} {n_sw:6.2f} "
+                  f"{occ_ms:7.2f}")  # fmt: skip
     load1 = os.getloadavg()[0]
     print(f"load average (1 min) {load0:.2f} before, {load1:.2f} after, on {os.cpu_count()} cores")
     first = rows[args.sources.split(",")[0]]["clear"]
@@ -112,6 +117,7 @@ def main() -> int:
         "ms_per_frame": first["median_ms"],
         "points": first["points"],
         "p90_ms": first["p90_ms"],
+        "cpu_median_ms": first["cpu_median_ms"],
         "sweeps": base.sweeps,
         "sensor": base.manifest(),
         "per_source": rows,

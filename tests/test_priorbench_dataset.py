@@ -20,7 +20,7 @@ from model.priorbench.build import build
 from model.priorbench.config import MANIFEST, BuildConfig, WorldSpec
 from model.priorbench.loader import BenchDataError, BenchReader, clip_and_resample, pack_priors
 from model.priorbench.retrieval import to_query_frame_wgs84
-from model.priorbench.shards import SWEEP_XYZ_SCALE_M, decode_sweep, encode_sweep
+from model.priorbench.shards import SWEEP_XYZ_SCALE_M, decode_sweep, encode_lag, encode_sweep
 from model.priorbench.splits import WorldSplit
 from model.priorbench.torch_data import PriorBenchDataset
 from model.worlds.gt import PAD_VALUE
@@ -248,6 +248,10 @@ def test_sweep_quantisation() -> None:
     back = decode_sweep(*encode_sweep(p))
     assert np.abs(back[:, :3] - p[:, :3]).max() <= SWEEP_XYZ_SCALE_M / 2 + 1e-5
     assert np.abs(back[:, 3] - p[:, 3]).max() <= 0.5 / 255 + 1e-6
+    assert back.shape == (1000, 5) and (back[:, 4] == 0).all()  # no lag stored: one sweep, lag 0
+    lag = rng.integers(0, 5, 1000) * 0.1
+    with_lag = decode_sweep(*encode_sweep(p), encode_lag(lag))
+    assert np.abs(with_lag[:, 4] - lag).max() < 1e-6 and np.array_equal(with_lag[:, :4], back[:, :4])
 
 
 def test_retrieval_with_another_radius(small_bench: Path) -> None:
@@ -292,3 +296,36 @@ def test_opendrive_source_builds(tmp_path: Path) -> None:
     r = BenchReader(tmp_path / "b")
     f = r.frame(int(r.frame_ids("carla")[0]))
     assert len(f.gt_labels) > 0
+
+
+def test_manifest_records_the_sensor_and_frames_carry_the_lags(small: Path) -> None:
+    m = json.loads((small / MANIFEST).read_text())
+    assert m["format_version"] == 2 and "sweep_lag" in m["encoding"]
+    sensor = m["sensor"]
+    assert (sensor["name"], sensor["units"], sensor["beams"], sensor["rate_hz"]) == ("av2", 2, 64, 10.0)
+    assert sensor["sweeps_accumulated"] == m["config"]["lidar"]["sweeps"] == 5
+    assert sensor["lags_s"] == [0.0, 0.1, 0.2, 0.3, 0.4] and sensor["voxel_m"] == 0.1
+    assert any("2 unit(s) x 32 beams at 10 Hz, 5 sweep(s)" in s for s in m["data_card"]["synthesized"])
+    r = BenchReader(small)
+    frames = [r.frame(int(f)) for f in r.frame_ids("train")[:6]]
+    first, later = [f for f in frames if f.seq == 0], [f for f in frames if f.seq >= 1]
+    assert first and later  # a trip's first frame has no earlier sweeps; 0.5 s in, all five exist
+    assert all((f.sweep[:, 4] == 0).all() for f in first)
+    for f in later:
+        assert np.unique(f.sweep[:, 4]) == pytest.approx([0.0, 0.1, 0.2, 0.3, 0.4], abs=1e-6)
+
+
+def test_format_1_builds_read_with_lag_0_and_other_versions_fail_clearly(small: Path, tmp_path: Path) -> None:
+    m = json.loads((small / MANIFEST).read_text())
+    for version in (1, 3):
+        d = tmp_path / f"v{version}"
+        d.mkdir()
+        for sh in m["shards"]:
+            (d / sh["file"]).symlink_to(small / sh["file"])
+        (d / MANIFEST).write_text(json.dumps({**m, "format_version": version}))
+        if version == 1:  # a version-1 frame is read without its (absent there) lag column: lag 0
+            f = BenchReader(d).frame(int(BenchReader(d).frame_ids("train")[3]))
+            assert f.sweep.shape[1] == 5 and (f.sweep[:, 4] == 0).all() and len(f.sweep) > 10_000
+        else:
+            with pytest.raises(BenchDataError, match="format_version 3"):
+                BenchReader(d)

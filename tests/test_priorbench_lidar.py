@@ -415,3 +415,18 @@ def test_moving_occluder_moves_between_sweeps_and_parked_stays(road: MapWorld) -
         near_face = [sweep.points[on & side & (sweep.lag == k), 0].min() for k in cfg.lags_s]
         # The rear face seen by the sensor moves back by speed x lag between sweeps.
         assert np.diff(near_face) == pytest.approx(np.full(4, -speed * 0.1), abs=0.1)
+
+
+def test_cell_state_shortcut_equals_the_exact_raised_test(data: Path) -> None:
+    from model.priorbench.ground import FrameGround
+    from model.worlds.loader import load_world
+    from model.worlds.poses import sample_poses
+
+    for src in (AV2_TRACKED, "lanelet2/mapping_example.osm"):
+        world = load_world(data / src)
+        for k, pose in enumerate(sample_poses(world, 3, seed=3)):
+            g = FrameGround(world, world.pose_to_world(pose), LidarConfig(), 5.0)
+            rng = np.random.default_rng(k)
+            x, y = rng.uniform(-g.half, g.half, (2, 100_000))
+            assert np.array_equal(g.raised_mask(x, y), g.raised_at(x, y)[0])
+            assert g.nearest is not None and (g.state == 2).mean() < 0.2  # the shortcut answers most cells

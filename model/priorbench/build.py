@@ -44,6 +44,7 @@ from model.priorbench.retrieval import retrieval_keys_wgs84
 from model.priorbench.sd import sd_prior
 from model.priorbench.shards import (
     COMPRESS_LEVEL,
+    SWEEP_COMPRESS_LEVEL,
     SWEEP_INTENSITY_LEVELS,
     SWEEP_LAG_STEP_S,
     SWEEP_XYZ_SCALE_M,
@@ -386,7 +387,8 @@ def _manifest(cfg: BuildConfig, worlds: list[_World], trips: list[Trip], trip_wo
             "sweep_lag": f"uint8, time lag behind the frame's own sweep, seconds = value * {SWEEP_LAG_STEP_S}",
             "points": f"float32 (K, {NUM_POINTS}, 2) ego frame metres, x forward, y left",
             "labels": f"int8 ids of model.conventions.CLASS_IDS {CLASS_IDS}",
-            "zip": f"deflate level {COMPRESS_LEVEL}, fixed member time stamps (byte-identical rebuilds)",
+            "zip": f"deflate level {COMPRESS_LEVEL} (sweep members {SWEEP_COMPRESS_LEVEL}), fixed member time stamps "
+            "(byte-identical rebuilds)",
             "window": asdict(cfg.window),
             "local_keys": f"int64 (N, {cfg.retrieval.max_maps}) frame ids, -1 padding (max {LOCAL_MAX_MAPS})",
         },

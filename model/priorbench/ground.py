@@ -364,7 +364,12 @@ class FrameGround:
         t = np.clip(along / length, 0.0, 1.0)
         dist = np.hypot(rx - t * dx, ry - t * dy)
         unsure |= np.abs(dist - self.sidewalk_max) <= hd
-        raised, _, _, _ = self.raised_at(x, y)
+        # The centre's exact answer (raised_at's rules, from the terms above): the side from the segment's
+        # normal inside its span, from the vertex pseudo-normal beyond an end; nothing beyond an open end.
+        at_a, at_b = along <= 0.0, along >= length
+        side = np.where(at_a, side_a, np.where(at_b, side_b, side_seg))
+        off_end = (at_a & self.start_open[s]) | (at_b & self.end_open[s])
+        raised = ~off_end & (dist <= self.sidewalk_max) & np.where(self.curb_left[s], side < 0, side > 0)
         return np.where(unsure, 2, raised).astype(np.int8)
 
     def raised_mask(self, x: F64, y: F64) -> NDArray[np.bool_]:

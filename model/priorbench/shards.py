@@ -26,6 +26,10 @@ SWEEP_INTENSITY_LEVELS = 255
 SWEEP_LAG_STEP_S = 0.01
 _UINT8_MAX = np.iinfo(np.uint8).max
 COMPRESS_LEVEL = 6
+# Sweep members: deflate level 1. The noisy low bits of the coordinates do not compress further at higher
+# levels (a 5-sweep frame: 680 kB at level 1 and at level 6), but level 6 takes about twice as long.
+SWEEP_COMPRESS_LEVEL = 1
+SWEEP_MEMBER = ".sweep_"
 _EPOCH = (1980, 1, 1, 0, 0, 0)  # zip's earliest date: a fixed time stamp for every member
 _INT16_MAX = np.iinfo(np.int16).max
 
@@ -71,4 +75,5 @@ def write_npz(path: Path | str, arrays: Mapping[str, np.ndarray]) -> None:
             info.compress_type = zipfile.ZIP_DEFLATED
             info.external_attr = 0o644 << 16
             info.create_system = 3  # unix, whatever the building machine is
-            zf.writestr(info, buf.getvalue(), compresslevel=COMPRESS_LEVEL)
+            level = SWEEP_COMPRESS_LEVEL if SWEEP_MEMBER in name else COMPRESS_LEVEL
+            zf.writestr(info, buf.getvalue(), compresslevel=level)
