@@ -59,7 +59,7 @@ class LidarConfig:
     elevation_max_deg: float = 10.0  # uniform pattern only
     elevation_min_deg: float = -30.0  # uniform pattern only
     # 0.4 deg (900 steps a turn): the VLP-32C's step at 20 Hz; at 10 Hz it fires every 0.2 deg. Every other
-    # column keeps a frame of 5 sweeps within 50 ms and the full build within 8 GB; along a ring at 30 m the
+    # column keeps a frame of 5 sweeps near the 50 ms budget and a frame near 0.6 MB; along a ring at 30 m the
     # returns are still 0.21 m apart, under the mapper's 0.5 m pillars. azimuth_res_deg=0.2: the full density.
     azimuth_res_deg: float = 0.4
     max_range_m: float = 80.0
