@@ -1,26 +1,31 @@
-"""A LiDAR sweep simulated from the map: rays from a roof sensor onto a flat road with raised sidewalks.
+"""LiDAR frames simulated from the map: rays from a roof rig onto a flat road with raised sidewalks, several
+sweeps accumulated into one ego frame.
 
-API (everything in the ego frame of the pose: x forward, y left, z up from the road surface)::
+API (everything in the ego frame of the frame's pose: x forward, y left, z up from the road surface)::
 
-    from model.priorbench.lidar import simulate_sweep, simulate
-    from model.priorbench.lidar_config import LidarConfig
+    from model.priorbench.lidar import SweepAt, accumulation_poses, simulate_frame, simulate_sweep, simulate
+    from model.priorbench.lidar_config import LidarConfig, lidar_preset
     from model.priorbench.occluders import frame_occluders, load_av2_tracks
 
     tracks = load_av2_tracks(log_dir, world)            # None when the log has no annotations.feather
     occ = frame_occluders(world, pose, rng, tracks, timestamp_ns)   # real cuboids, else sampled on lanes
-    pts = simulate_sweep(world, pose, occ, LidarConfig(weather="rain"), rng)   # (N, 4) float32 x y z i
-    sweep = simulate(world, pose, occ, cfg, seed)       # the same points plus surface / beam / column
+    poses = accumulation_poses(times_s, x, y, yaw, i, cfg)          # (world pose, lag) of frame i's sweeps
+    frame = simulate_frame(world, [SweepAt(f, lag, occ.moved(-lag)) for f, lag in poses], cfg, rng)
+    frame.cloud                                         # (N, 5) float32 x y z intensity lag
+    pts = simulate_sweep(world, pose, occ, LidarConfig(weather="rain"), rng)   # one sweep, (N, 4)
+    sweep = simulate(world, pose, occ, cfg, seed)       # the same points plus surface / beam / column / lag
 
 ``pose`` is a WGS84 ``Pose`` or a world-frame ``(x, y, yaw)``; occluders are world-frame boxes; ``rng`` is
 a ``numpy.random.Generator`` (its state advances) or an int seed; equal inputs give identical arrays.
 
-One ray per (beam, azimuth step), directions fixed per config. Per ray, analytically: the hit with the
-raised plane z = curb height (a return there if that point is on the non-drivable side of its nearest
-boundary), else the hit with the road plane z = 0 (a return there if it is on the road side; if it is on the
-raised side the ray met the curb's vertical face in between, placed where the ray crosses the boundary), and
-the nearest entry into any occluder box (slab test over the rays within the box's angular extent only). The
-nearest of these wins, so nothing behind a box returns. Then range noise, weather (clutter near the sensor,
-dropout, Beer-Lambert extinction) and intensity from the material. docs/priorbench.md ("LiDAR simulator")
+One ray per (sweep, unit, beam, azimuth step), directions fixed per config and turned / shifted per sweep
+into the frame's ego frame. Per ray, analytically: the hit with the raised plane z = curb height (a return
+there if that point is on the non-drivable side of its nearest boundary), else the hit with the road plane
+z = 0 (a return there if it is on the road side; if it is on the raised side the ray met the curb's vertical
+face in between, placed where the ray crosses the boundary), and the nearest entry into any occluder box
+(slab test over the rays within the box's angular extent only). The nearest of these wins, so nothing behind
+a box returns. Then range noise, weather (clutter near the sensor, dropout, Beer-Lambert extinction),
+intensity from the material, and one point per voxel (the newest). docs/priorbench.md ("LiDAR simulator")
 lists the numbers and the simplifications.
 """
 
