@@ -18,7 +18,7 @@ from model.mapper.config import MapperConfig
 from model.mapper.data import priors_of, sweeps_of, targets_of
 from model.mapper.experiments import Experiment, TrainConfig
 from model.mapper.model import build
-from model.mapper.train import dataset_for, epoch_order, pick_threads, predict, train
+from model.mapper.train import dataset_for, epoch_order, pick_threads, predict, train, val_subset
 from model.priorbench.torch_data import collate
 from model.uve.config import UVEConfig
 from model.weights import weights_dir
@@ -195,3 +195,10 @@ def test_pick_threads_backs_off_when_others_run() -> None:
     assert pick_threads(2, cores=2, load=4.0) == 1  # two more runnable tasks elsewhere: one thread
     assert pick_threads(1, cores=2, load=1.3) == 2  # back to both when the others are gone
     assert pick_threads(1, cores=2, load=2.0) == 1
+
+
+def test_val_subset_spreads_over_the_split() -> None:
+    assert val_subset(10, 300, True) == list(range(10))
+    assert val_subset(1000, 4, False) == [0, 1, 2, 3]
+    spread = val_subset(1000, 4, True)
+    assert spread == [0, 333, 666, 999]

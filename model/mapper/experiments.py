@@ -6,6 +6,7 @@ one shorter schedule so that every row of an ablation table is trained the same 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,7 +29,8 @@ class TrainConfig(DictConfig):
     lr_min_ratio: float = 0.01
     grad_clip: float = 35.0
     val_every: int = 2  # epochs
-    val_frames: int = 300  # the first frames of the val split, in order (a fixed subset)
+    val_frames: int = 300  # a fixed subset of the val split: the first frames, or evenly spaced ones
+    val_spread: bool = False  # True: evenly spaced over the split (every world); False: its first frames
     max_frames: int | None = None  # cap on training frames per epoch (None = all)
     # Draw each epoch's frames with weight 1 / (train frames of their world), with replacement, so that every
     # training map counts the same: Liechtenstein's sparse synthesized roads are otherwise over half the split.
@@ -72,6 +74,15 @@ LARGE: dict[str, Any] = dict(
 )  # fmt: skip
 
 
+# Issue 16 (docs/mapper.md): the full preset of real geometry with the accumulated 64-beam sensor. 80 queries:
+# dense real places hold up to ~80 GT elements per frame (Aachen p90, bench/synth_calibration.py); mirrored
+# frames; one schedule sized for about an hour on this CPU beside other work.
+V2 = TrainConfig(epochs=3, max_frames=3000, warmup_steps=150, flip_p=0.5, val_spread=True)
+V2_MODEL: dict[str, Any] = dict(num_queries=80, topk=80)
+# The realistic prior setting: HD-EX outdated, local maps of other trips only; priors get a rigid error.
+V2_PRIORS = DataConfig(hd_mode=HDEX_OUTDATED, other_trips_only=True)
+
+
 def _exp(name: str, train: TrainConfig, data: DataConfig | None = None, **model: Any) -> Experiment:
     return Experiment(name, MapperConfig(name=name, **model), train, data or DataConfig())
 
@@ -80,6 +91,13 @@ def _registry() -> dict[str, Experiment]:
     full = TrainConfig()
     pd: dict[str, Any] = dict(priors=ALL_PRIORS, hpquery="concat", uve_weights=PRETRAINED_UVE)
     exps = [
+        _exp("baseline-v2", V2, **V2_MODEL),
+        _exp(
+            "priordrive-v2",
+            dataclasses.replace(V2, prior_shift_m=0.5, prior_rot_deg=1.0),
+            V2_PRIORS,
+            **{**pd, **V2_MODEL},
+        ),  # fmt: skip
         _exp("baseline", full),
         _exp("priordrive", full, **pd),
         # ablations (short schedule, every row the same)

@@ -147,10 +147,18 @@ def validate(
     model: Mapper, exp: Experiment, data: str | Path, frames: int, local_predictions: Sequence[str | Path] = ()
 ) -> EvalResult:
     ds = dataset_for(exp, data, "val", local_predictions)
-    sub = Subset(ds, range(min(frames, len(ds))))
-    pred = predict(model, sub, exp.train.batch_size)
-    gt = gt_samples(ds.reader, [int(ds.ids[i]) for i in range(len(sub))])
+    idx = val_subset(len(ds), frames, exp.train.val_spread)
+    pred = predict(model, Subset(ds, idx), exp.train.batch_size)
+    gt = gt_samples(ds.reader, [int(ds.ids[i]) for i in idx])
     return evaluate(gt, pred)
+
+
+def val_subset(n: int, frames: int, spread: bool) -> list[int]:
+    """The fixed validation frames: ``frames`` evenly spaced over the split (every world of it), or its first
+    ``frames`` (the order of the first rounds' val numbers, which all came from the first worlds)."""
+    if frames >= n:
+        return list(range(n))
+    return np.linspace(0, n - 1, frames).round().astype(int).tolist() if spread else list(range(frames))
 
 
 def _progress(console: Console, enabled: bool) -> Progress:
