@@ -87,7 +87,7 @@ _KARLSRUHE_TEST_FROM_X = -1100.0
 # Istanbul, McLean (about 1 km across): 300 m tiles, about 40 % of them test (measured on their lane
 # centerlines with seed 0: Istanbul 145 test / 1,084 train+val points, McLean 118 / 142).
 _TILE_M, _TILE_TEST_FRACTION = 300.0, 0.4
-_CARLA = (("Town01", 1), ("Town02", 1), ("Town04", 3), ("Town06", 3), ("Town07", 1), ("Town10HD", 2))
+_CARLA = (("Town01", 1), ("Town02", 1), ("Town04", 2), ("Town06", 2), ("Town07", 1), ("Town10HD", 1))
 _AACHEN_TRAIN = ("inD_1", "inD_2", "inD_3", "rounD_0", "rounD_1")
 _AACHEN_TEST = ("inD_4", "rounD_2")  # one intersection and one roundabout never seen in training
 _AV2_FORECASTING_PIT = "0a0a2bb7-c4f4-44cd-958a-9ee15cb34aca"  # Pittsburgh, another block than the sensor logs
@@ -112,25 +112,26 @@ def preset(size: str, seed: int = 0) -> BuildConfig:
         # its clusters, Istanbul and McLean by tiles) or whole (small places: a whole intersection is one place);
         # whole places test-only (the three Pittsburgh logs, Austin, one Aachen intersection and roundabout);
         # designed OpenDRIVE towns and the OSM-synthesized worlds train / val only (test places stay real).
-        # Route counts keep the build near 11k frames at ~0.6 MB each (5 accumulated 64-beam sweeps).
+        # Route counts keep the build near 5k frames at ~0.65 MB each (5 accumulated 64-beam sweeps): about
+        # 20 minutes of build on this machine.
         tiles = WorldSplit("tiles", test_fraction=_TILE_TEST_FRACTION, tile_m=_TILE_M)
         worlds = (
-            WorldSpec("osm/liechtenstein.osm.pbf", "osm", trainval, 4, 3, 400.0),
-            WorldSpec("osm/helsinki.osm.pbf", "osm", trainval, 3, 3, 400.0),
-            WorldSpec("osm/finland-test.osm.pbf", "osm", trainval, 2, 3, 400.0),
+            WorldSpec("osm/liechtenstein.osm.pbf", "osm", trainval, 2, 3, 400.0),
+            WorldSpec("osm/helsinki.osm.pbf", "osm", trainval, 2, 3, 400.0),
+            WorldSpec("osm/finland-test.osm.pbf", "osm", trainval, 1, 3, 400.0),
             *(WorldSpec(f"opendrive/carla/{town}.xodr", "opendrive", trainval, n, 3, 300.0) for town, n in _CARLA),
-            WorldSpec("lanelet2/mapping_example.osm", "lanelet2", karlsruhe, 8, 3, 400.0),
-            WorldSpec("lanelet2/istanbul-autoware.osm", "lanelet2", tiles, 6, 3, 400.0),
-            WorldSpec("lanelet2/tfhrc-mclean.osm", "lanelet2", tiles, 4, 3, 400.0),
-            WorldSpec("lanelet2/borregas-ave.osm", "lanelet2", trainval, 2, 3, 200.0),
+            WorldSpec("lanelet2/mapping_example.osm", "lanelet2", karlsruhe, 5, 3, 300.0),
+            WorldSpec("lanelet2/istanbul-autoware.osm", "lanelet2", tiles, 4, 3, 300.0),
+            WorldSpec("lanelet2/tfhrc-mclean.osm", "lanelet2", tiles, 3, 3, 300.0),
+            WorldSpec("lanelet2/borregas-ave.osm", "lanelet2", trainval, 1, 3, 200.0),
             *(
-                WorldSpec(f"lanelet2/aachen-tactics2d/{n}.osm", "lanelet2", trainval, 2, 3, 200.0)
+                WorldSpec(f"lanelet2/aachen-tactics2d/{n}.osm", "lanelet2", trainval, 1, 3, 200.0)
                 for n in _AACHEN_TRAIN
             ),
             *(WorldSpec(f"lanelet2/aachen-tactics2d/{n}.osm", "lanelet2", test, 2, 3, 200.0) for n in _AACHEN_TEST),
-            WorldSpec(f"av2-forecasting/{_AV2_FORECASTING_PIT}", "av2", trainval, 2, 3, 200.0),
+            WorldSpec(f"av2-forecasting/{_AV2_FORECASTING_PIT}", "av2", trainval, 1, 3, 200.0),
             WorldSpec(f"av2-forecasting/{_AV2_FORECASTING_ATX}", "av2", test, 2, 3, 200.0),
-            *(WorldSpec(f"av2/{log}", "av2", test, 2, 3, 300.0) for log in _AV2),
+            *(WorldSpec(f"av2/{log}", "av2", test, 1, 3, 300.0) for log in _AV2),
         )
         cfg = BuildConfig(size, seed, worlds)
     else:
