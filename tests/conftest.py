@@ -24,22 +24,24 @@ from fastapi import FastAPI
 from sqlalchemy import Connection, Engine, create_engine, text
 from sqlalchemy.engine import make_url
 
+from model.data_paths import data_dir
 from service.app import create_app
 from service.auth.keys import Role, create_key
 from service.deps import transactions
 from service.repositories import Store
 from service.settings import Settings
 from service.store import make_engine, unit_of_work, upgrade_schema
+from tests.data_required import in_ci, require_data
 
 BACKENDS = ["sqlite", "postgis"]
 REPO = Path(__file__).resolve().parent.parent
-DATA_DIR = Path(os.environ.get("PRIORDRIVE_DATA_DIR", REPO.parent / "shared" / "data"))
+DATA_DIR = data_dir()
 
 
 def _pg_admin_url() -> str | None:
     url = os.environ.get("PRIORDRIVE_TEST_PG_URL")
     if not url:
-        if os.environ.get("CI"):
+        if in_ci():
             pytest.fail("PRIORDRIVE_TEST_PG_URL is not set: the PostGIS tests must run in CI (use scripts/test.sh)")
         pytest.skip("PostGIS not configured (run the suite with scripts/test.sh)")
     return url
@@ -218,8 +220,7 @@ def live_committed(live_server: LiveServer) -> Iterator[Live]:
 @pytest.fixture(scope="session")
 def small_bench(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The ``small`` PriorBench build (real maps of the data folder), built once per test session."""
-    if not DATA_DIR.exists():
-        pytest.skip(f"no data folder at {DATA_DIR}")
+    require_data()
     from model.priorbench.build import build
     from model.priorbench.config import preset
 

@@ -6,12 +6,12 @@ from functools import lru_cache
 from typing import Any
 
 import numpy as np
-import pytest
 
 from model.conventions import BOUNDARY, CENTERLINE, DIVIDER, LAYER_HD, PED_CROSSING
-from model.data_paths import DATA_DIR_ENV, data_dir
+from model.data_paths import data_dir
 from model.worlds.loader import load_world
 from model.worlds.world import MapWorld
+from tests.data_required import require_data
 from tests.worlds.worlds_helpers import line, make_world, rect
 
 Item = tuple[str, str, Any, dict[str, Any]]
@@ -84,8 +84,6 @@ def _load(rel: str) -> MapWorld:
 
 
 def real_world(rel: str) -> MapWorld:
-    """A real world from the data folder (cached); skips the test when the data is absent."""
-    path = data_dir() / rel
-    if not path.exists():
-        pytest.skip(f"real map data not found at {path} (set {DATA_DIR_ENV})")
+    """A real world from the data folder (cached); absent: skip, or fail under CI (tests/data_required.py)."""
+    require_data(rel)
     return _load(rel)

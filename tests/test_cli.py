@@ -14,6 +14,7 @@ import pytest
 from service.repositories import Store
 from service.store import BBox, make_engine, unit_of_work
 from tests.conftest import DATA_DIR, Backend
+from tests.data_required import require_data
 
 LIECHTENSTEIN = DATA_DIR / "osm" / "liechtenstein.osm.pbf"
 
@@ -80,8 +81,8 @@ def test_import_geojson_idempotent_and_bad_file(tmp_path: Path) -> None:
     assert r.returncode == 2 and "malformed JSON" in r.stderr
 
 
-@pytest.mark.skipif(not LIECHTENSTEIN.is_file(), reason=f"real OSM data not found under {DATA_DIR}")
 def test_import_osm_liechtenstein(backend: Backend) -> None:
+    require_data("osm/liechtenstein.osm.pbf")
     r = cli("import", "osm", str(LIECHTENSTEIN), "--db", backend.url)
     assert r.returncode == 0, r.stderr
     assert "imported: 3942 sd elements of osm-liechtenstein-sd" in r.stderr
@@ -98,8 +99,9 @@ AV2_LOG = DATA_DIR / "av2" / "adcf7d18-0510-35b0-a2fa-b4cea13a6d76"
 LANELET2 = DATA_DIR / "lanelet2" / "mapping_example.osm"
 
 
-@pytest.mark.skipif(not AV2_LOG.is_dir() or not LANELET2.is_file(), reason=f"HD data not found under {DATA_DIR}")
 def test_import_hd_worlds_and_serve_them_as_priors(backend: Backend) -> None:
+    require_data(str(AV2_LOG.relative_to(DATA_DIR)))
+    require_data(str(LANELET2.relative_to(DATA_DIR)))
     from model.conventions import Window
     from model.geometry import Pose
     from model.worlds import load_world

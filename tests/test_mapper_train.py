@@ -12,6 +12,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+from model.evaluation.evaluator import evaluate_checked
 from model.evaluation.io import load_samples
 from model.mapper.checkpoint import load_mapper, save_mapper
 from model.mapper.config import MapperConfig
@@ -62,7 +63,7 @@ def test_train_resume_predict_and_cli(small_bench: Path, tmp_path: Path) -> None
     torch.set_num_threads(1)
     full = train(exp, small_bench, tmp_path / "a", seed=3, progress=False)
     assert [h["epoch"] for h in full["history"]] == [1, 2]
-    assert all("val_mAP" in h and 0.0 <= h["val_mAP"] <= 100.0 for h in full["history"])
+    assert all("val_mAP" in h for h in full["history"])  # checked against the CLI's pipeline below
     log = [json.loads(line) for line in (tmp_path / "a" / "log.jsonl").read_text().splitlines()]
     assert len(log) == 2 and all(torch.isfinite(torch.tensor(r["loss_total"])) for r in log)
     # one epoch, then resume to two: the same weights as the uninterrupted run
@@ -96,7 +97,13 @@ def test_train_resume_predict_and_cli(small_bench: Path, tmp_path: Path) -> None
     res = tmp_path / "res.json"
     r = runner.invoke(app, ["eval", "--gt", str(gt), "--pred", str(pred), "--out", str(res), "--workers", "1"])
     assert r.exit_code == 0, r.output
-    assert 0.0 <= json.loads(res.read_text())["mAP"] <= 1.0
+    gt_samples = load_samples(gt, is_pred=False)
+    cli_map = json.loads(res.read_text())["mAP"]
+    assert cli_map == pytest.approx(evaluate_checked(gt_samples, samples).map, abs=1e-9)
+    # training's validation (first val_frames val frames, in process) and predict -> export-gt -> eval agree
+    first = {s.token for s in samples[: SCHEDULE.val_frames]}
+    sub = evaluate_checked([g for g in gt_samples if g.token in first], [s for s in samples if s.token in first])
+    assert full["history"][-1]["val_mAP"] == pytest.approx(100 * sub.map, abs=0.005)
     r = runner.invoke(app, ["predict", "--weights", str(tmp_path / "a"), "--data", str(small_bench), "--split", "val",
                             "--out", str(pred), "--no-priors"])  # fmt: skip
     assert r.exit_code == 0, r.output

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import shapely
+from pyproj import Geod
 from scipy.spatial import cKDTree
 from typer.testing import CliRunner
 
@@ -79,6 +80,26 @@ def _latlon(r: BenchReader, fid: int) -> tuple[float, float]:
     return p.lat, p.lon
 
 
+def key_distance_m(lon_a: float, lat_a: float, lon_b: float, lat_b: float) -> float:
+    """Straight-line distance of two height-0 places: the full 3-D ECEF norm (dropping Z would measure a
+    north-south offset at mid latitudes short by up to ~35 %)."""
+    return float(np.linalg.norm(wgs84_to_ecef([lon_a], [lat_a])[0] - wgs84_to_ecef([lon_b], [lat_b])[0]))
+
+
+def test_key_distance_is_the_full_norm() -> None:
+    """A key 7.6 m due north of an AV2 Pittsburgh frame (pyproj.Geod, independent of wgs84_to_ecef) is outside
+    5 m; the 2-D ECEF norm measured it at 4.93 m and let it pass."""
+    geod = Geod(ellps="WGS84")
+    lon, lat = -80.01, 40.44
+    for az, dist in ((0.0, 7.6), (90.0, 7.6), (45.0, 3.0), (200.0, 5.0)):
+        lon2, lat2, _ = geod.fwd(lon, lat, az, dist)
+        assert abs(key_distance_m(lon, lat, lon2, lat2) - dist) < 1e-3
+    lon_n, lat_n, _ = geod.fwd(lon, lat, 0.0, 7.6)
+    assert key_distance_m(lon, lat, lon_n, lat_n) > 5.01
+    flat = np.hypot(*(wgs84_to_ecef([lon_n], [lat_n]) - wgs84_to_ecef([lon], [lat]))[0][:2])
+    assert flat < 5.01  # the old measure: this test is what tells the two apart
+
+
 def test_frames_hold_everything(small: Path) -> None:
     r = BenchReader(small)
     fid = int(r.frame_ids("test")[-40])  # an AV2 frame
@@ -94,8 +115,7 @@ def test_frames_hold_everything(small: Path) -> None:
     # Retrieval keys: within 5 m, other trips first, own trip only earlier.
     for k in f.local_keys:
         p, t_ns, trip = r.meta(int(k))
-        d = np.hypot(*(wgs84_to_ecef([p.lon], [p.lat]) - wgs84_to_ecef([f.pose.lon], [f.pose.lat]))[0][:2])
-        assert d <= 5.01
+        assert key_distance_m(p.lon, p.lat, f.pose.lon, f.pose.lat) <= 5.01
         if r.manifest["trips"][trip]["id"] == f.trip_id:
             assert t_ns < f.t_ns
 

@@ -16,7 +16,6 @@ import pytest
 import shapely
 
 from model.conventions import BOUNDARY, CENTERLINE, DIVIDER, LAYER_HD, PED_CROSSING
-from model.data_paths import DATA_DIR_ENV, data_dir
 from model.priorbench.lidar import SURFACE_IDS, SweepAt, accumulation_poses, simulate, simulate_frame, simulate_sweep
 from model.priorbench.lidar_config import HDL32, VLP32C_ELEVATIONS_DEG, LidarConfig, lidar_preset
 from model.priorbench.occluders import (
@@ -26,6 +25,7 @@ from model.priorbench.occluders import (
     sample_occluders,
 )
 from model.worlds.world import MapWorld
+from tests.data_required import require_data
 from tests.worlds.worlds_helpers import line, make_world, rect
 
 HALF_ROAD = 7.0  # road from y = -7 to 7, kerbs there
@@ -58,10 +58,7 @@ def road() -> MapWorld:
 
 @pytest.fixture(scope="module")
 def data() -> Path:
-    d = data_dir()
-    if not d.is_dir():
-        pytest.skip(f"real map data not found at {d} (set {DATA_DIR_ENV})")
-    return d
+    return require_data()
 
 
 def _bus_ahead(x: float = 12.0, y: float = -1.75) -> Occluders:

@@ -91,8 +91,14 @@ def test_subsets_command_on_the_small_build(small_bench: Path, tmp_path: Path) -
     assert {k: doc[k]["frames"] for k in worlds} == expected and sum(expected.values()) == n
     assert doc["all"]["frames"] == doc["far"]["frames"] == n
     assert doc["all"]["mAP"] == pytest.approx(100 * overall, abs=0.01)
-    for name in ("occluded", "rain", "fog"):
-        assert 0 <= doc[name]["frames"] <= n
+    # Weather subsets: counted independently from the manifest's per-trip split counts (52 rain, 0 fog).
+    trips = json.loads((small_bench / "manifest.json").read_text())["trips"]
+    for name in ("rain", "fog"):
+        assert doc[name]["frames"] == sum(t["frames"].get("test", 0) for t in trips if t["weather"] == name)
+    assert doc["rain"]["frames"] == 52
+    # Occlusion has no second source: pinned to the seed-0 small build's value (16 of 245 frames at least
+    # half in the sweep's shadow); a change in the LiDAR simulation or shadow test moves it.
+    assert doc["occluded"]["frames"] == 16
 
 
 @pytest.mark.parametrize(

@@ -206,9 +206,9 @@ def test_epoch_batches_cover_every_patch_once_with_little_padding() -> None:
 
 
 def test_world_patches_from_real_osm() -> None:
-    from tests.conftest import DATA_DIR
+    from tests.data_required import require_data
 
-    path = DATA_DIR / "osm" / "helsinki.osm.pbf"
+    path = require_data("osm/helsinki.osm.pbf")
     src = open_source(f"world:12:4:{path}")
     assert len(src) == 12
     patches = [src[i] for i in range(len(src))]

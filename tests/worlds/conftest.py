@@ -6,13 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from model.data_paths import DATA_DIR_ENV, data_dir
+from tests.data_required import require_data
 
 
 @pytest.fixture(scope="session")
 def data() -> Path:
-    """The real map data folder; tests that need it skip (with the reason) where it is absent."""
-    d = data_dir()
-    if not d.is_dir():
-        pytest.skip(f"real map data not found at {d} (set {DATA_DIR_ENV})")
-    return d
+    """The real map data folder (absent: skip, or fail under CI; tests/data_required.py)."""
+    return require_data()

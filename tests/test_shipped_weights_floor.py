@@ -1,0 +1,81 @@
+"""The shipped mappers against a floor on the small PriorBench build's test split (places unseen in training),
+so that weights that load and give finite outputs but map nothing (random, truncated, mis-keyed) are red.
+
+Measured 2026-12-16 on the small build (seed 0; 245 test frames of Karlsruhe east and AV2 Pittsburgh), with
+stand-in local priors (no --local-priors):
+
+    priordrive bench build --out S --size small --seed 0
+    priordrive bench export-gt S --split test --out G
+    priordrive predict --weights NAME --data S --split test --out P --threads 1
+    priordrive eval --gt G --pred P --workers 1
+
+    baseline    mAP  0.65   (ped_crossing 0.00, divider 0.97, boundary 0.99)
+    priordrive  mAP 40.59   (ped_crossing 9.44, divider 55.37, boundary 56.96)
+    random init mAP  0.00   (the baseline's configuration, torch seed 0)
+
+The test scores every fifth test frame (49 frames, one torch thread: ~12 s of CPU) the same way, in process:
+there the baseline scores 0.78 and priordrive 41.79 (docs/results.md, "Shipped weights on the small build").
+The baseline barely transfers to the test places (its model card: 0.99 on the full build), so its floor sits
+between random init (0.00) and its measured value rather than a few points under it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from model.evaluation.evaluator import evaluate_checked
+from model.evaluation.io import load_samples
+from model.evaluation.samples import check_sample
+from model.mapper.checkpoint import load_mapper
+from model.mapper.data import PRIOR_ORDER
+from model.mapper.train import predict
+from model.priorbench.torch_data import PriorBenchDataset
+from service.cli import app
+
+STRIDE = 5  # every fifth test frame
+# mAP as a fraction; measured on that subset: 0.0078 and 0.4179 (docstring)
+FLOORS = {"baseline": 0.004, "priordrive": 0.38}
+
+
+@pytest.fixture(scope="module")
+def test_gt(small_bench: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("gt") / "gt.json"
+    r = CliRunner().invoke(app, ["bench", "export-gt", str(small_bench), "--split", "test", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    return out
+
+
+@pytest.fixture
+def one_thread() -> Iterator[None]:
+    """One torch thread: on the shared 2-core machine two threads cost ~5x the CPU time here."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.mark.parametrize("name", ["baseline", "priordrive"])
+def test_shipped_weights_score_above_their_floor(name: str, small_bench: Path, test_gt: Path, one_thread: None) -> None:
+    model, meta = load_mapper(name)
+    dcfg = meta.get("data", {})  # as `priordrive predict` builds it
+    ds = PriorBenchDataset(
+        small_bench,
+        "test",
+        layers=[layer for layer in PRIOR_ORDER if layer in model.cfg.priors],
+        hd_mode=dcfg.get("hd_mode", "paper"),
+        max_local_maps=dcfg.get("max_local_maps"),
+        search_radius_m=dcfg.get("search_radius_m"),
+    )
+    assert len(ds) == 245  # the small build's test split (docs/priorbench.md, "small build: 671 frames")
+    with torch.inference_mode():
+        pred = predict(model, torch.utils.data.Subset(ds, range(0, len(ds), STRIDE)), batch_size=8)
+    tokens = {s.token for s in pred}
+    gt = [g for g in load_samples(test_gt, is_pred=False) if g.token in tokens]
+    assert len(gt) == len(pred) == len(range(0, len(ds), STRIDE))
+    result = evaluate_checked(gt, [check_sample(s, True, i) for i, s in enumerate(pred)])
+    assert result.map >= FLOORS[name], (name, result.map, result.ap)
