@@ -97,6 +97,8 @@ def keys_create(
     except ValueError:
         fail(f"--role must be one of {', '.join(r.value for r in Role)}")
     store, engine = _open(db)
+    from sqlalchemy.exc import SQLAlchemyError
+
     from service.store import unit_of_work
 
     try:
@@ -104,6 +106,8 @@ def keys_create(
             key, key_id = create_key(store, conn, role_v, vehicle_id)
     except ValueError as exc:
         fail(str(exc))
+    except SQLAlchemyError as exc:
+        fail(f"cannot create a key on {_db(db).split('@')[-1]}: {str(exc).splitlines()[0]}")
     err.print(f"created {role_v.value} key #{key_id}" + (f" for vehicle {vehicle_id}" if vehicle_id else ""))
     print(key)
 
@@ -113,11 +117,16 @@ def keys_revoke(
     prefix: str = typer.Argument(..., help="the key's first 11 characters"), db: str | None = DbOpt
 ) -> None:
     """Revoke keys by prefix."""
+    from sqlalchemy.exc import SQLAlchemyError
+
     from service.store import unit_of_work
 
     store, engine = _open(db)
-    with unit_of_work(engine, write=True) as conn:
-        n = store.keys.revoke_key(conn, prefix)
+    try:
+        with unit_of_work(engine, write=True) as conn:
+            n = store.keys.revoke_key(conn, prefix)
+    except SQLAlchemyError as exc:
+        fail(f"cannot revoke on {_db(db).split('@')[-1]}: {str(exc).splitlines()[0]}")
     if not n:
         fail(f"no key with prefix {prefix!r}")
     err.print(f"revoked {n} key(s)")

@@ -47,6 +47,15 @@ def _pg_admin_url() -> str | None:
     return url
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The ``postgis`` marker (pyproject.toml) on every test run against the PostGIS backend: ``-m postgis``
+    selects them, ``-m "not postgis"`` runs the suite without a server."""
+    for item in items:
+        params = getattr(getattr(item, "callspec", None), "params", {})
+        if any(isinstance(v, str) and v == "postgis" for v in params.values()):
+            item.add_marker(pytest.mark.postgis)
+
+
 @dataclass
 class Backend:
     name: str

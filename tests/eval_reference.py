@@ -1,31 +1,63 @@
 """A deliberately plain per-pair evaluator (shapely buffer per pair, full distance matrix per pair, Python
-greedy loop) that the fast evaluator must agree with. Written from the protocol text, not from any code."""
+greedy loop) that the fast evaluator must agree with. Written from the protocol text, not from any code, and
+importing nothing of the project: its resampling, AP and constants are its own."""
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 import shapely
 from scipy.spatial.distance import cdist
 
-from model.conventions import HD_CLASSES, LABEL_IDS
-from model.evaluation.constants import BUFFER_RADIUS_M, NUM_EVAL_POINTS
-from model.evaluation.evaluator import voc_area_ap
-from model.evaluation.samples import Sample
-from model.geometry.resample import resample_polyline
+# The protocol's constants, written here rather than imported (tests/test_eval_reference_independent.py checks
+# that they equal the project's): classes and ids, 100 evaluation points, a 2 m flat-capped buffer.
+HD_CLASSES = ("ped_crossing", "divider", "boundary")
+LABEL_IDS = {"ped_crossing": 0, "divider": 1, "boundary": 2}
+NUM_EVAL_POINTS = 100
+BUFFER_RADIUS_M = 2.0
+
+
+def _resample_plain(p: np.ndarray, num: int) -> np.ndarray:
+    """``num`` points evenly spaced by arc length, walking the segments one by one."""
+    seg = [float(np.hypot(*(p[k + 1] - p[k]))) for k in range(len(p) - 1)]
+    total = sum(seg)
+    if len(p) == 1 or total == 0.0:
+        return np.repeat(p[:1], num, axis=0)
+    out, k, start = [], 0, 0.0  # segment index and the arc length at its start
+    for i in range(num):
+        s = total * i / (num - 1)
+        while k < len(seg) - 1 and (seg[k] == 0.0 or start + seg[k] < s):
+            start += seg[k]
+            k += 1
+        f = 0.0 if seg[k] == 0.0 else min(max((s - start) / seg[k], 0.0), 1.0)
+        out.append(p[k] + f * (p[k + 1] - p[k]))
+    return np.asarray(out)
+
+
+def _voc_ap_plain(recall: np.ndarray, precision: np.ndarray) -> float:
+    """VOC "area" AP from its definition: sum over distinct recall steps of (step width) x (the best precision
+    at this or any higher recall)."""
+    ap, prev = 0.0, 0.0
+    for i, r in enumerate(recall):
+        if r > prev:
+            ap += (r - prev) * float(max(precision[i:]))
+            prev = r
+    return ap
 
 
 def _resample(points, is_pred):
     p = np.asarray(points, dtype=np.float64)
     if is_pred and len(p) == NUM_EVAL_POINTS:
         return p
-    return resample_polyline(p, NUM_EVAL_POINTS)
+    return _resample_plain(p, NUM_EVAL_POINTS)
 
 
 def _ids(labels):
     return [LABEL_IDS[lab] if isinstance(lab, str) else int(lab) for lab in labels]
 
 
-def reference_evaluate(gt: list[Sample], pred: list[Sample], thresholds=(0.5, 1.0, 1.5)) -> dict:
+def reference_evaluate(gt: list[Any], pred: list[Any], thresholds=(0.5, 1.0, 1.5)) -> dict:
     by_token = {s.token: s for s in pred}
     scores_of: dict[int, list[float]] = {c: [] for c in range(len(HD_CLASSES))}
     tp_of: dict[int, list[list[bool]]] = {c: [] for c in range(len(HD_CLASSES))}
@@ -73,7 +105,7 @@ def reference_evaluate(gt: list[Sample], pred: list[Sample], thresholds=(0.5, 1.
                 order = np.argsort(-scores, kind="stable")
                 hit = tps[order, t]
                 ctp, cfp = np.cumsum(hit), np.cumsum(~hit)
-                ap = voc_area_ap(ctp / num_gt, ctp / (ctp + cfp))
+                ap = _voc_ap_plain(ctp / num_gt, ctp / (ctp + cfp))
             out["AP_per_threshold"][repr(float(thr))][name] = ap
             aps.append(ap)
         out["AP"][name] = float(np.mean(aps))

@@ -3,17 +3,18 @@
 from __future__ import annotations
 
 import math
-import threading
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from model.geometry import Pose, ego_to_ego, ego_to_wgs84
+from model.geometry import Pose
 from service.maps.importers import run_import
 from service.store import NewElement
 from tests.conftest import Live
+from tests.geodesy import ego_to_lonlat, lonlat_line, lonlat_to_ego
 from tests.helpers import table_counts, upload_body
+from tests.servers import run_together
 
 
 def _import_hd(live: Live, version: str, elements: list[NewElement], source: str = "vendor") -> None:
@@ -22,9 +23,8 @@ def _import_hd(live: Live, version: str, elements: list[NewElement], source: str
 
 
 def _wgs(pose: Pose, pts: Sequence[Sequence[float]]) -> np.ndarray:
-    a = np.asarray(pts, dtype=float)
-    lon, lat = ego_to_wgs84(pose, a[:, 0], a[:, 1])
-    return np.stack([lon, lat], axis=1)
+    """Ego points -> (N, 2) lon, lat by geodesics (tests/geodesy.py), not by the frames under test."""
+    return lonlat_line(pose.lat, pose.lon, pose.yaw, pts)
 
 
 def test_upload_201_then_200_then_409(live: Live) -> None:
@@ -45,19 +45,12 @@ def test_upload_201_then_200_then_409(live: Live) -> None:
 def test_concurrent_duplicates_store_exactly_once(live_committed: Live) -> None:
     live = live_committed  # eight real transactions racing on the database
     body = upload_body(elements=[{"class": "divider", "points": [[float(i), 0.0], [float(i), 5.0]]} for i in range(20)])
-    codes: list[int] = []
-    barrier = threading.Barrier(8)
 
-    def send() -> None:
+    def send() -> int:
         with live.client() as c:
-            barrier.wait()
-            codes.append(c.post("/v1/uploads", json=body).status_code)
+            return c.post("/v1/uploads", json=body).status_code
 
-    threads = [threading.Thread(target=send) for _ in range(8)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+    codes = run_together([send] * 8)
     assert sorted(codes) == [200] * 7 + [201]
     assert table_counts(live) == {"uploads": 1, "elements": 20}
 
@@ -102,7 +95,7 @@ def test_ped_crossing_clipped_stays_a_closed_ring(live: Live) -> None:
 
 def test_local_priors_transformed_into_the_query_frame(live: Live) -> None:
     a = Pose(47.14, 9.52, 0.0)
-    lon_b, lat_b = ego_to_wgs84(a, 1.0, 2.0)
+    lon_b, lat_b = ego_to_lonlat(a.lat, a.lon, a.yaw, 1.0, 2.0)
     b = Pose(float(lat_b), float(lon_b), 0.2)
     pts = [[10.0, 2.0], [20.0, 2.0]]
     with live.client() as c:
@@ -115,7 +108,7 @@ def test_local_priors_transformed_into_the_query_frame(live: Live) -> None:
     assert m["upload_id"] == "veh42-trip7-000123" and math.isclose(m["distance_m"], math.sqrt(5), abs_tol=2e-3)
     assert m["age_s"] > 0
     got = np.asarray(m["elements"][0]["points"])
-    ex, ey = ego_to_ego(a, b, [10.0, 20.0], [2.0, 2.0])
+    ex, ey = lonlat_to_ego(b.lat, b.lon, b.yaw, *ego_to_lonlat(a.lat, a.lon, a.yaw, [10.0, 20.0], [2.0, 2.0]))
     assert np.allclose(got, np.stack([ex, ey], axis=1), atol=2e-3)
     assert m["elements"][0]["score"] == 0.8
 
@@ -128,7 +121,7 @@ def test_local_prior_order_other_trips_nearest_then_same_trip_latest(live: Live)
     ]  # fmt: skip
     with live.client() as c:
         for uid, trip, dx, dt in plan:
-            lon, lat = ego_to_wgs84(q, dx, 0.0)
+            lon, lat = ego_to_lonlat(q.lat, q.lon, q.yaw, dx, 0.0)
             ts = f"2026-12-12T10:00:{dt:02d}Z"
             body = upload_body(upload_id=uid, trip_id=trip, lat=float(lat), lon=float(lon), timestamp=ts)
             assert c.post("/v1/uploads", json=body).status_code == 201

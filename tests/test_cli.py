@@ -13,6 +13,7 @@ import pytest
 
 from service.repositories import Store
 from service.store import BBox, make_engine, unit_of_work
+from tests.cli_checks import assert_clear_error
 from tests.conftest import DATA_DIR, Backend
 from tests.data_required import require_data
 
@@ -54,8 +55,7 @@ def test_keys_create_prints_the_key_last(tmp_path: Path) -> None:
 )
 def test_cli_errors_are_clear(tmp_path: Path, args: list[str]) -> None:
     r = cli(*args, "--db", f"sqlite:///{tmp_path / 'e.db'}")
-    assert r.returncode == 2
-    assert "error" in r.stderr.lower() and "Traceback" not in r.stderr
+    assert_clear_error(r, "error")
 
 
 def test_import_geojson_idempotent_and_bad_file(tmp_path: Path) -> None:
@@ -75,16 +75,17 @@ def test_import_geojson_idempotent_and_bad_file(tmp_path: Path) -> None:
     fc["features"][0]["properties"]["class"] = "lane"
     path.write_text(json.dumps(fc))
     r = cli("import", "geojson", str(path), "--layer", "hd", "--source", "vendor", "--version", "2025", "--db", db)
-    assert r.returncode == 2 and "features[0].properties.class" in r.stderr
+    assert_clear_error(r, "features[0].properties.class")
     path.write_text("{not json")
     r = cli("import", "geojson", str(path), "--layer", "hd", "--source", "vendor", "--db", db)
-    assert r.returncode == 2 and "malformed JSON" in r.stderr
+    assert_clear_error(r, "malformed JSON")
 
 
 def test_import_osm_liechtenstein(backend: Backend) -> None:
     require_data("osm/liechtenstein.osm.pbf")
     r = cli("import", "osm", str(LIECHTENSTEIN), "--db", backend.url)
     assert r.returncode == 0, r.stderr
+    # 3942: Liechtenstein's drivable highway ways (recounted with osmium in worlds/test_worlds_loader_counts.py)
     assert "imported: 3942 sd elements of osm-liechtenstein-sd" in r.stderr
     r = cli("import", "osm", str(LIECHTENSTEIN), "--db", backend.url)
     assert "unchanged: 3942" in r.stderr

@@ -2,33 +2,24 @@
 
 from __future__ import annotations
 
-import threading
-import time
 from collections.abc import Iterator
 
 import httpx
 import pytest
-import uvicorn
 
 from service.app import create_app
 from service.settings import Settings
 from tests.conftest import free_port
 from tests.helpers import upload_body
+from tests.servers import serve_in_thread
 
 
 @pytest.fixture(scope="module")
 def down_server() -> Iterator[str]:
     dead = f"postgresql+psycopg://nobody@127.0.0.1:{free_port()}/none"
     app = create_app(Settings(db=dead))
-    port = free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="critical"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    while not server.started:
-        time.sleep(0.02)
-    yield f"http://127.0.0.1:{port}"
-    server.should_exit = True
-    thread.join(10)
+    with serve_in_thread(app, free_port(), log_level="critical") as url:
+        yield url
 
 
 def test_health_is_503(down_server: str) -> None:

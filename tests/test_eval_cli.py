@@ -14,6 +14,7 @@ import pytest
 from typer.testing import CliRunner
 
 from service.cli import app
+from tests.cli_checks import assert_clear_error
 
 REPO = Path(__file__).resolve().parents[1]
 LINE = [[0.0, 0.0], [10.0, 0.0]]
@@ -123,7 +124,7 @@ def _bad_case(tmp_path: Path, name: str) -> tuple[Path, Path, str]:
 def test_eval_bad_input_exits_2_naming_the_field(tmp_path, name):
     gt, pred, needle = _bad_case(tmp_path, name)
     res = run("eval", "--gt", str(gt), "--pred", str(pred))
-    assert res.exit_code == 2
+    assert_clear_error(res, needle)
     assert needle in res.stderr, res.stderr
     assert "Traceback" not in res.stderr and res.stdout == ""
 
@@ -133,11 +134,11 @@ def test_eval_malformed_json_and_missing_file(files, tmp_path):
     broken = tmp_path / "broken.json"
     broken.write_text('{"samples": [')
     res = run("eval", "--gt", str(broken), "--pred", str(pred))
-    assert res.exit_code == 2 and "broken.json: malformed file: invalid JSON at line 1" in res.stderr
+    assert_clear_error(res, "broken.json: malformed file: invalid JSON at line 1")
     res = run("eval", "--gt", str(tmp_path / "nope.json"), "--pred", str(pred))
-    assert res.exit_code == 2 and "nope.json: no such file" in res.stderr
+    assert_clear_error(res, "nope.json: no such file")
     res = run("eval", "--gt", str(gt), "--pred", str(pred), "--thresholds", "0.5,x")
-    assert res.exit_code == 2 and "--thresholds" in res.stderr
+    assert_clear_error(res, "--thresholds")
 
 
 def test_eval_as_a_real_process(tmp_path):
@@ -193,7 +194,8 @@ def test_plot_bad_input_exits_2(files, tmp_path):
     gt, pred = files
     out = tmp_path / "frame.png"
     res = run("plot", "--gt", str(gt), "--pred", str(pred), "--token", "zzz", "--out", str(out))
-    assert res.exit_code == 2 and "sample token 'zzz' not found" in res.stderr and not out.exists()
+    assert_clear_error(res, "sample token 'zzz' not found")
+    assert not out.exists()
     priors = write(tmp_path / "priors.json", {"layers": {"osm": []}})
     res = run(
         "plot",
@@ -208,4 +210,4 @@ def test_plot_bad_input_exits_2(files, tmp_path):
         "--priors",
         str(priors),
     )
-    assert res.exit_code == 2 and "layers.osm: unknown layer" in res.stderr
+    assert_clear_error(res, "layers.osm: unknown layer")

@@ -24,6 +24,7 @@ from model.priorbench.torch_data import collate
 from model.uve.config import UVEConfig
 from model.weights import weights_dir
 from service.cli import app
+from tests.cli_checks import assert_clear_error
 
 TINY = MapperConfig(
     name="tiny", bev_channels=(8, 16), dim=16, heads=2, decoder_layers=1, ffn_dim=32, num_queries=8,
@@ -137,8 +138,7 @@ def test_train_resume_predict_and_cli(small_bench: Path, tmp_path: Path) -> None
 )
 def test_cli_bad_input(args: list[str], message: str) -> None:
     r = CliRunner().invoke(app, args)
-    assert r.exit_code == 2, r.output
-    assert message in r.output and "Traceback" not in r.output
+    assert_clear_error(r, message)
 
 
 def test_predict_rejects_foreign_priors(small_bench: Path, tmp_path: Path) -> None:
@@ -155,9 +155,9 @@ def test_predict_rejects_foreign_priors(small_bench: Path, tmp_path: Path) -> No
         str(tmp_path / "p.json"),
     ]
     r = runner.invoke(app, [*base, "--split", "val", "--priors", "sd"])
-    assert r.exit_code == 2 and "not among this model's prior layers" in r.output
+    assert_clear_error(r, "not among this model's prior layers")
     r = runner.invoke(app, [*base, "--split", "nosuch"])
-    assert r.exit_code == 2 and "nosuch" in r.output
+    assert_clear_error(r, "nosuch")
 
 
 def test_model_and_dataset_windows_must_agree(small_bench: Path, tmp_path: Path) -> None:

@@ -16,6 +16,7 @@ from model.evaluation.samples import Checked
 from model.priorbench.loader import BenchReader
 from model.priorbench.subsets import WORLD_PREFIX, SubsetConfig, clip_far, shadow_fraction
 from service.cli import app
+from tests.cli_checks import assert_clear_error
 
 runner = CliRunner()
 CFG = SubsetConfig()
@@ -112,5 +113,5 @@ def test_subsets_command_on_the_small_build(small_bench: Path, tmp_path: Path) -
 def test_subsets_bad_input_is_a_clear_error(small_bench: Path, tmp_path: Path, args: list[str], needle: str) -> None:
     (tmp_path / "one.json").write_text(json.dumps({"samples": [{"token": "f0000000", "predictions": []}]}))
     r = runner.invoke(app, ["bench", "subsets", str(small_bench), *[a.format(tmp=tmp_path) for a in args]])
-    assert r.exit_code == 2, r.output
-    assert "error:" in r.output and needle in r.output and "Traceback" not in r.output
+    assert_clear_error(r, "error:")
+    assert needle in r.output

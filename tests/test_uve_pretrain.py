@@ -29,6 +29,7 @@ from model.uve.pretrain import (
     train,
 )
 from service.cli import app
+from tests.cli_checks import assert_clear_error
 
 TINY = UVEConfig(dim=16, heads=2, intra_layers=1, inter_layers=1, max_vectors=32, num_points=8, pos_bands=8,
                  dir_bands=4, dropout=0.0)  # fmt: skip
@@ -189,9 +190,9 @@ def test_cli_pretrain(tmp_path: Path) -> None:
     assert r.exit_code == 0, r.output
     assert "noised" in r.output and "masked" not in r.output
     r = CliRunner().invoke(app, [*args[:-1], "--mode", "blur"])
-    assert r.exit_code != 0
+    assert_clear_error(r, "--mode must be one of")
     r = CliRunner().invoke(app, [*args[:4], str(tmp_path / "none"), "--eval-only"])
-    assert r.exit_code != 0
+    assert_clear_error(r)
 
 
 def test_epoch_batches_cover_every_patch_once_with_little_padding() -> None:

@@ -8,6 +8,7 @@ from pathlib import Path
 from typer.testing import CliRunner
 
 from service.cli import app
+from tests.cli_checks import assert_clear_error
 
 runner = CliRunner()
 
@@ -48,6 +49,5 @@ def test_stats_bad_inputs_exit_2_without_traceback(tmp_path: Path):
         [str(tmp_path / "notes.txt"), "--synthesize-hd"],
     ):
         r = runner.invoke(app, ["world", "stats", *args])
-        assert r.exit_code == 2, (args, r.output)
-        assert "Traceback" not in r.output and "error:" in r.output
+        assert_clear_error(r, "error:")
         assert r.exception is None or isinstance(r.exception, SystemExit)

@@ -43,10 +43,10 @@ def helsinki_hd(data: Path) -> MapWorld:
 
 def test_av2_counts(av2_world: MapWorld):
     assert world_stats(av2_world)["counts"] == {
-        "ped_crossing": 14,
-        "divider": 41,
-        "boundary": 36,
-        "lane_centerline": 211,
+        "ped_crossing": 14,  # the archive's pedestrian_crossings (recounted: test_worlds_loader_counts.py)
+        "divider": 41,  # assembled from lane marks by the loader: pinned, no second source
+        "boundary": 36,  # likewise
+        "lane_centerline": 211,  # the archive's lane_segments (recounted)
     }
     assert av2_world.meta.licence.startswith("CC BY-NC-SA 4.0")
     lanes = av2_world.of(LAYER_HD, CENTERLINE)
@@ -64,7 +64,7 @@ def test_av2_pose_yaw_is_true_north(av2_world: MapWorld, data: Path):
     ahead = np.array([[t["tx_m"] + 10 * math.cos(yaw_grid), t["ty_m"] + 10 * math.sin(yaw_grid)]])
     ll = CityFrame("PIT").to_lonlat(ahead)
     traj = av2_world.trajectory
-    assert traj is not None and len(traj) == 2692
+    assert traj is not None and len(traj) == 2692  # rows of city_SE3_egovehicle.feather (recounted)
     i = int(np.argmin(traj.timestamps_ns - t["timestamp_ns"] != 0))
     x, y = wgs84_to_ego(traj.pose(i), ll[:, 0], ll[:, 1])
     assert float(x[0]) == pytest.approx(10.0 * 0.99969, abs=0.01)  # UTM scale factor near Pittsburgh
@@ -132,9 +132,9 @@ def test_av2_errors(tmp_path: Path):
 def test_lanelet2_counts(lanelet2_world: MapWorld):
     assert world_stats(lanelet2_world)["counts"] == {
         "ped_crossing": 12,  # 4 crosswalk lanelets on the road + 8 zebra markings
-        "divider": 187,
-        "boundary": 563,
-        "lane_centerline": 371,
+        "divider": 187,  # line_thin/thick ways as the loader merges them: pinned, no second source
+        "boundary": 563,  # road borders and curbs, likewise
+        "lane_centerline": 371,  # every lanelet relation (recounted: test_worlds_loader_counts.py)
     }
     assert lanelet2_world.meta.licence == "BSD-3-Clause"
 
@@ -151,14 +151,14 @@ def test_lanelet2_package_and_xml_paths_agree(data: Path):
 def test_osm_sd_liechtenstein(data: Path):
     w = load_world(data / "osm/liechtenstein.osm.pbf")
     s = world_stats(w)
-    assert s["counts"] == {"centerline": 3942}
+    assert s["counts"] == {"centerline": 3942}  # drivable ways (recounted with osmium: test_worlds_loader_counts.py)
     assert s["length_m"]["centerline"] == pytest.approx(479_000, rel=0.01)  # the data README's ~479 km
     assert not w.hd and w.sd[0].attributes["highway"]
 
 
 def test_osm_synthesized_hd_helsinki(helsinki_hd: MapWorld):
     c = world_stats(helsinki_hd)["counts"]
-    assert c["centerline"] == 960
+    assert c["centerline"] == 960  # SD of the synthesized world: pinned from the loader
     assert c["ped_crossing"] > 300 and c["divider"] > 500 and c["boundary"] > 100
     assert helsinki_hd.meta.hd_provenance == SYNTHESIZED and "+synth" in helsinki_hd.meta.version
     assert all(e.attributes.get("synthesized") for e in helsinki_hd.hd)
@@ -167,7 +167,7 @@ def test_osm_synthesized_hd_helsinki(helsinki_hd: MapWorld):
 
 def test_osm_finland_sd_keeps_ways_cut_by_the_extract(data: Path):
     c = world_stats(load_world(data / "osm/finland-test.osm.pbf"))["counts"]
-    assert c == {"centerline": 207}
+    assert c == {"centerline": 207}  # 215 drivable ways cut to 207 runs by the extract (recounted)
 
 
 def test_nuscenes_optional():
