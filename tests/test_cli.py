@@ -127,8 +127,8 @@ def test_import_hd_worlds_and_serve_them_as_priors(backend: Backend) -> None:
 CARLA_TOWN = DATA_DIR / "opendrive" / "carla" / "Town02.xodr"
 
 
-@pytest.mark.skipif(not CARLA_TOWN.is_file(), reason=f"OpenDRIVE data not found under {DATA_DIR}")
 def test_import_opendrive_idempotent_and_bad_file(backend: Backend, tmp_path: Path) -> None:
+    require_data("opendrive/carla/Town02.xodr")
     from model.worlds import load_world
 
     n = len(load_world(CARLA_TOWN).elements)

@@ -26,6 +26,7 @@ from model.priorbench.splits import WorldSplit
 from model.priorbench.torch_data import PriorBenchDataset
 from model.worlds.gt import PAD_VALUE
 from service.cli import app
+from tests.data_required import require_data
 from tests.priorbench_helpers import AV2_A, real_world
 
 runner = CliRunner()
@@ -303,9 +304,7 @@ def test_opendrive_source_builds(tmp_path: Path) -> None:
     trips route along its lane graph and every frame has ground truth."""
     from model.priorbench.config import BenchBuildError, parse_source
 
-    town = data_dir() / "opendrive/carla/Town02.xodr"
-    if not town.is_file():
-        pytest.skip(f"OpenDRIVE data not found at {town}")
+    town = require_data("opendrive/carla/Town02.xodr")
     assert parse_source(f"opendrive:{town}", "carla").kind == "opendrive"
     with pytest.raises(BenchBuildError, match="is a opendrive map, not lanelet2"):
         parse_source(f"lanelet2:{town}", "carla")

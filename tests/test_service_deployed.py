@@ -9,11 +9,14 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
+from pathlib import Path
 
 import httpx
 import pytest
 from fastapi import FastAPI
+from sqlalchemy import Connection
 
 from clients.prior_client import PriorClient
 from service.app import create_app
@@ -33,6 +36,10 @@ WORKERS = 2
 class Deployed:
     backend: Backend
     base_url: str
+
+    def tx(self, write: bool = True) -> AbstractContextManager[Connection]:
+        """A committed unit of work: the served processes see only what is committed."""
+        return unit_of_work(self.backend.engine, write=write)
 
     def key(self, role: Role = Role.VEHICLE, vehicle_id: str | None = "veh42") -> str:
         with unit_of_work(self.backend.engine, write=True) as c:
@@ -89,7 +96,7 @@ def test_concurrent_duplicates_across_workers_store_once(deployed: Deployed) -> 
     body = upload_body(elements=[{"class": "divider", "points": [[float(i), 0.0], [float(i), 5.0]]} for i in range(10)])
     codes = run_together([lambda: _post(deployed.base_url, key, body)] * 8)
     assert sorted(codes) == [200] * 7 + [201]
-    assert table_counts(deployed.backend) == {"uploads": 1, "elements": 10}
+    assert table_counts(deployed) == {"uploads": 1, "elements": 10}
 
 
 def test_concurrent_same_id_different_bodies_one_wins(deployed: Deployed) -> None:
@@ -104,7 +111,7 @@ def test_concurrent_same_id_different_bodies_one_wins(deployed: Deployed) -> Non
     a, b = sorted(codes[:4]), sorted(codes[4:])
     assert sorted([a, b]) == [[200, 200, 200, 201], [409, 409, 409, 409]], codes
     winner = "a" if a[-1] == 201 else "b"
-    assert table_counts(deployed.backend) == {"uploads": 1, "elements": 1}
+    assert table_counts(deployed) == {"uploads": 1, "elements": 1}
     ops = deployed.key(Role.OPS)
     with httpx.Client(base_url=deployed.base_url, headers={"Authorization": f"Bearer {ops}"}) as c:
         feats = c.get("/v1/elements", params={"bbox": "9.51,47.13,9.53,47.15", "layer": "local"}).json()["features"]
@@ -131,13 +138,14 @@ def test_revoked_key_stops_working_within_the_ttl(deployed: Deployed) -> None:
         time.sleep(0.05)
 
 
-def test_keys_revoke_errors_are_clear(deployed: Deployed) -> None:
-    r = cli("keys", "revoke", "pd_notakey0", "--db", deployed.backend.url)
+def test_keys_revoke_errors_are_clear(tmp_path: Path) -> None:
+    db = f"sqlite:///{tmp_path / 'k.db'}"
+    r = cli("keys", "revoke", "pd_notakey0", "--db", db)
     assert r.returncode == 2 and "no key with prefix 'pd_notakey0'" in r.stderr and "Traceback" not in r.stderr
     dead = f"postgresql+psycopg://nobody@127.0.0.1:{free_port()}/none"
     r = cli("keys", "revoke", "pd_notakey0", "--db", dead)
     assert r.returncode == 2 and "cannot revoke on 127.0.0.1" in r.stderr and "Traceback" not in r.stderr, r.stderr
-    r = cli("keys", "revoke", "--db", deployed.backend.url)  # no prefix: typer's usage error, also exit 2
+    r = cli("keys", "revoke", "--db", db)  # no prefix: typer's usage error, also exit 2
     assert r.returncode == 2 and "missing argument" in r.stderr.lower() and "Traceback" not in r.stderr, r.stderr
 
 

@@ -19,6 +19,7 @@ import pytest
 
 from model.conventions import LAYERS
 from tests.conftest import DATA_DIR, Live
+from tests.data_required import require_data
 from tests.helpers import upload_body
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -72,8 +73,8 @@ def _import_maps(live: Live) -> tuple[float, float, float, float]:
     from model.worlds import load_world
     from service.maps.importers import run_world_import, world_imports
 
-    if not LIECHTENSTEIN.exists() or not LANELET2.exists():
-        pytest.skip(f"map data missing under {DATA_DIR}")
+    require_data("osm/liechtenstein.osm.pbf")
+    require_data("lanelet2/mapping_example.osm")
     be = live.backend
     hd = world_imports(load_world(LANELET2))
     with live.tx() as c:  # the requests' own unit of work: a savepoint of the test's transaction in ``live``
