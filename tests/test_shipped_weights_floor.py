@@ -6,7 +6,7 @@ stand-in local priors (no --local-priors):
 
     priordrive bench build --out S --size small --seed 0
     priordrive bench export-gt S --split test --out G
-    priordrive predict --weights NAME --data S --split test --out P --threads 1
+    priordrive predict --weights NAME --data S --split test --out P --threads 1 --standin-local
     priordrive eval --gt G --pred P --workers 1
 
     baseline    mAP  0.65   (ped_crossing 0.00, divider 0.97, boundary 0.99)
