@@ -55,10 +55,16 @@ class OsmData:
     crossing_nodes: list[tuple[int, F64, dict[str, str]]]  # highway=crossing: (id, lonlat (2,), tags)
     origin: tuple[float, float] = (0.0, 0.0)  # (lat, lon) of the world frame
     crossing_xy: F64 = field(default_factory=lambda: np.zeros((0, 2)))
+    skipped: tuple[tuple[str, int], ...] = ()  # (reason, count) of ways or parts not read (WorldMeta.skipped)
 
 
-def _runs(way: Any) -> list[tuple[list[int], list[tuple[float, float]]]]:
-    """Runs of consecutive nodes with a location (extract edges cut ways)."""
+SKIP_SHORT_ROAD = "drivable way (or part) with fewer than 2 nodes inside the extract"
+SKIP_SHORT_CROSSING = "crossing way (or part) with fewer than 2 nodes inside the extract"
+
+
+def _runs(way: Any) -> tuple[list[tuple[list[int], list[tuple[float, float]]]], int]:
+    """Runs of consecutive nodes with a location (extract edges cut ways), and how many runs were too short
+    for a line (fewer than 2 located nodes: a way that only touches the extract)."""
     runs: list[tuple[list[int], list[tuple[float, float]]]] = [([], [])]
     for n in way.nodes:
         if n.location.valid():
@@ -66,7 +72,8 @@ def _runs(way: Any) -> list[tuple[list[int], list[tuple[float, float]]]]:
             runs[-1][1].append((n.lon, n.lat))
         elif runs[-1][0]:
             runs.append(([], []))
-    return [r for r in runs if len(r[0]) >= 2]
+    kept = [r for r in runs if len(r[0]) >= 2]
+    return kept, sum(1 for r in runs if 0 < len(r[0]) < 2) + (not kept and not any(r[0] for r in runs))
 
 
 def read_osm(path: Path) -> OsmData:
@@ -75,6 +82,7 @@ def read_osm(path: Path) -> OsmData:
     roads: list[OsmWay] = []
     cways: list[OsmWay] = []
     cnodes: list[tuple[int, F64, dict[str, str]]] = []
+    skipped: dict[str, int] = {}
     try:
         fp = osmium.FileProcessor(str(path)).with_locations()
         obj: Any
@@ -91,12 +99,16 @@ def read_osm(path: Path) -> OsmData:
                 if not (road or crossing):
                     continue
                 tags = {k: obj.tags[k] for k in KEPT_TAGS if k in obj.tags}
-                for ids, ll in _runs(obj):
+                runs, short = _runs(obj)
+                if short:
+                    key = SKIP_SHORT_ROAD if road else SKIP_SHORT_CROSSING
+                    skipped[key] = skipped.get(key, 0) + short
+                for ids, ll in runs:
                     w = OsmWay(obj.id, tags, np.asarray(ids, dtype=np.int64), np.asarray(ll, dtype=np.float64))
                     (roads if road else cways).append(w)
     except RuntimeError as exc:  # osmium's reader errors
         raise WorldSourceError(f"{path}: not a readable OSM file ({exc})") from exc
-    data = OsmData(roads, cways, cnodes)
+    data = OsmData(roads, cways, cnodes, skipped=tuple(sorted(skipped.items())))
     if not roads:
         raise WorldSourceError(f"{path}: no drivable highway ways")
     allll = np.concatenate([w.lonlat for w in roads])
@@ -136,13 +148,15 @@ def load_osm(path: str | Path, synthesize_hd: bool = False) -> MapWorld:
     data = read_osm(path)
     name = path.name.split(".")[0][:64] or "osm"
     version = _version(path)
-    meta = WorldMeta(name=name, source="osm", licence=LICENCE, version=version, hd_provenance=NO_HD)
+    meta = WorldMeta(name=name, source="osm", licence=LICENCE, version=version, hd_provenance=NO_HD,
+                     skipped=data.skipped)  # fmt: skip
     records = sd_records(data)
     if not synthesize_hd:
         return MapWorld.from_records(records, meta, origin=data.origin)
     from model.worlds.synth import SYNTH_VERSION
     from model.worlds.synth import synthesize_hd as synth
 
-    meta = WorldMeta(name, "osm", LICENCE, f"{version}+synth{SYNTH_VERSION}", hd_provenance=SYNTHESIZED)
+    meta = WorldMeta(name, "osm", LICENCE, f"{version}+synth{SYNTH_VERSION}", hd_provenance=SYNTHESIZED,
+                     skipped=data.skipped)  # fmt: skip
     elements = elements_from_records(data.origin, records) + elements_from_xy(data.origin, synth(data))
     return MapWorld(meta, data.origin, elements)

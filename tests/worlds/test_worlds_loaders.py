@@ -19,6 +19,7 @@ from model.worlds.errors import SourceUnavailable, WorldSourceError
 from model.worlds.gt import frame_gt
 from model.worlds.lanelet2_osm import lanelet2_available, lanelet2_records
 from model.worlds.loader import detect_format, load_world
+from model.worlds.osm import SKIP_SHORT_ROAD
 from model.worlds.stats import world_stats
 from model.worlds.world import SYNTHESIZED, MapWorld
 
@@ -166,8 +167,10 @@ def test_osm_synthesized_hd_helsinki(helsinki_hd: MapWorld):
 
 
 def test_osm_finland_sd_keeps_ways_cut_by_the_extract(data: Path):
-    c = world_stats(load_world(data / "osm/finland-test.osm.pbf"))["counts"]
-    assert c == {"centerline": 207}  # 215 drivable ways cut to 207 runs by the extract (recounted)
+    world = load_world(data / "osm/finland-test.osm.pbf")
+    assert world_stats(world)["counts"] == {"centerline": 207}  # 215 drivable ways cut to 207 runs (recounted)
+    # the 8 ways that only touch the extract are counted, not dropped in silence
+    assert dict(world.meta.skipped) == {SKIP_SHORT_ROAD: 8}
 
 
 def test_nuscenes_optional():
