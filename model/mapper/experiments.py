@@ -79,6 +79,7 @@ LARGE: dict[str, Any] = dict(
 # frames; one schedule sized for about an hour on this CPU beside other work.
 V2 = TrainConfig(epochs=3, max_frames=3000, warmup_steps=150, flip_p=0.5, val_spread=True)
 V2_MODEL: dict[str, Any] = dict(num_queries=80, topk=80)
+V2_SHORT = dataclasses.replace(V2, epochs=2, max_frames=2000, warmup_steps=100)  # 500 steps
 # The realistic prior setting: HD-EX outdated, local maps of other trips only; priors get a rigid error.
 V2_PRIORS = DataConfig(hd_mode=HDEX_OUTDATED, other_trips_only=True)
 
@@ -97,6 +98,12 @@ def _registry() -> dict[str, Experiment]:
             dataclasses.replace(V2, prior_shift_m=0.5, prior_rot_deg=1.0),
             V2_PRIORS,
             **{**pd, **V2_MODEL},
+        ),  # fmt: skip
+        _exp(
+            "priordrive-v2-nolocal-short",
+            dataclasses.replace(V2_SHORT, prior_shift_m=0.5, prior_rot_deg=1.0),
+            V2_PRIORS,
+            **{**pd, **V2_MODEL, "priors": ("sd", "hd")},
         ),  # fmt: skip
         _exp("baseline", full),
         _exp("priordrive", full, **pd),
