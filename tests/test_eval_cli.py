@@ -188,6 +188,18 @@ def test_plot_writes_a_png(files, tmp_path):
     assert res.exit_code == 0, res.stderr
     data = out.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+    # two prediction files: a panel each beside the GT, three panels wide
+    three = tmp_path / "three.png"
+    res = run("plot", "--gt", str(gt), "--pred", str(pred), "--pred", str(pred), "--label", "baseline",
+              "--label", "PriorDrive", "--token", "s00001", "--out", str(three))  # fmt: skip
+    assert res.exit_code == 0, res.stderr
+    from PIL import Image
+
+    with Image.open(out) as a, Image.open(three) as b:
+        assert b.size[1] == a.size[1] and abs(b.size[0] / a.size[0] - 1.5) < 0.01
+    res = run("plot", "--gt", str(gt), "--pred", str(pred), "--label", "a", "--label", "b", "--token", "s00001",
+              "--out", str(tmp_path / "x.png"))  # fmt: skip
+    assert_clear_error(res, "--label")
 
 
 def test_plot_bad_input_exits_2(files, tmp_path):

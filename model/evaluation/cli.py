@@ -97,7 +97,8 @@ def eval_command(
 
 def plot_command(
     gt: Path = typer.Option(..., "--gt", help="Ground-truth file (as for eval)."),
-    pred: Path = typer.Option(..., "--pred", help="Prediction file (as for eval)."),
+    pred: list[Path] = typer.Option(..., "--pred", help="Prediction file (as for eval); repeatable: a panel each."),
+    label: list[str] = typer.Option([], "--label", help="Title of each --pred panel, in order (default: file name)."),
     token: str = typer.Option(..., "--token", help="Sample token to draw."),
     out: Path = typer.Option(..., "--out", help="PNG to write."),
     priors: Path | None = typer.Option(None, "--priors", help="Priors JSON (prior service response shape)."),
@@ -107,9 +108,11 @@ def plot_command(
     """Draw one frame in the ego frame (x forward = up): GT and predictions side by side, priors muted."""
     from model.evaluation import plot  # matplotlib only when plotting
 
+    if label and len(label) != len(pred):
+        raise _fail(f"--label: give one per --pred ({len(pred)}), got {len(label)}")
     try:
         found = []
-        for path, is_pred in ((gt, False), (pred, True)):
+        for path, is_pred in ((gt, False), *((p, True) for p in pred)):
             match = [s for s in load_samples(path, is_pred) if s.token == token]
             if not match:
                 raise EvalInputError(f"{path}: sample token {token!r} not found")
@@ -117,7 +120,9 @@ def plot_command(
         prior_layers = plot.parse_priors(read_json(priors), str(priors)) if priors is not None else None
         lidar = plot.load_lidar(points) if points is not None else None
         score = plot.PLOT_MIN_SCORE if min_score is None else min_score
-        plot.plot_frame(found[0], found[1], out, prior_layers, lidar, score)
+        names = label or [p.name for p in pred]
+        preds = found[1] if len(pred) == 1 and not label else list(zip(names, found[1:], strict=True))
+        plot.plot_frame(found[0], preds, out, prior_layers, lidar, score)
     except EvalInputError as exc:
         raise _fail(str(exc)) from None
     except OSError as exc:

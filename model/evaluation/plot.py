@@ -139,20 +139,22 @@ def _frame(ax: Axes, window: Window, title: str) -> None:
 
 def plot_frame(
     gt: Checked,
-    pred: Checked,
+    pred: Checked | Sequence[tuple[str, Checked]],
     out: Path | str,
     priors: Mapping[str, Sequence[tuple[str, F64]]] | None = None,
     lidar: F64 | None = None,
     min_score: float = PLOT_MIN_SCORE,
     window: Window = DEFAULT_WINDOW,
 ) -> None:
-    """Write a PNG of one frame: GT panel and prediction panel, same priors / LiDAR underneath."""
-    fig, axes = plt.subplots(1, 2, figsize=(2 * PANEL_INCHES[0], PANEL_INCHES[1]), dpi=DPI)
-    shown = sum(1 for s in pred.scores.tolist() if s >= min_score)
-    panels = [
-        (axes[0], gt, None, f"ground truth ({len(gt.labels)})"),
-        (axes[1], pred, min_score, f"predictions, score >= {min_score:g} ({shown})"),
-    ]
+    """Write a PNG of one frame: the GT panel, then one panel per prediction (``pred``: one sample, or
+    (label, sample) pairs side by side), the same priors / LiDAR underneath each."""
+    preds = [("predictions", pred)] if isinstance(pred, Checked) else list(pred)
+    n = 1 + len(preds)
+    fig, axes = plt.subplots(1, n, figsize=(n * PANEL_INCHES[0], PANEL_INCHES[1]), dpi=DPI)
+    panels: list[tuple[Axes, Checked, float | None, str]] = [(axes[0], gt, None, f"ground truth ({len(gt.labels)})")]
+    for ax, (label, sample) in zip(axes[1:], preds, strict=True):
+        shown = sum(1 for s in sample.scores.tolist() if s >= min_score)
+        panels.append((ax, sample, min_score, f"{label}, score >= {min_score:g} ({shown})"))
     for ax, sample, thr, title in panels:
         if lidar is not None and len(lidar):
             ax.scatter(*_uv(lidar), s=LIDAR_SIZE, c=LIDAR_COLOUR, lw=0, zorder=0.5, rasterized=True)
