@@ -15,12 +15,14 @@ from service.deps import AppState
 from service.elements.endpoints import router as elements_router
 from service.maps.endpoints import router as maps_router
 from service.observability.install import install as install_observability
+from service.observability.metrics import instrument_engine
 from service.priors.endpoints import router as priors_router
 from service.repositories import Store
 from service.routing import openapi_document
 from service.settings import Settings, get_settings
 from service.store import make_engine, upgrade_schema
 from service.store.engine import is_sqlite
+from service.store.replicas import Databases, read_urls
 from service.system.endpoints import router as system_router
 from service.uploads.endpoints import router as uploads_router
 from service.viewer import install as install_viewer
@@ -38,20 +40,27 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # The embedded default creates or upgrades its schema on start; PostGIS uses `priordrive db upgrade`.
         upgrade_schema(settings.db)
     engine = make_engine(settings.db, settings.db_pool_size)
+    databases = Databases(engine, read_urls(settings.db_read), settings.db_read_max_lag_s,
+                          settings.db_read_check_interval_s, settings.db_pool_size)  # fmt: skip
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        databases.start()  # the standbys' monitor (no-op without PRIORDRIVE_DB_READ)
         yield
+        databases.dispose()
         engine.dispose()
 
     app = FastAPI(title="PriorDrive prior service", version="1", description=DESCRIPTION, lifespan=lifespan)
-    app.state.priordrive = AppState(settings, engine, Store(engine.dialect.name), KeyCache(settings.key_cache_ttl_s))
+    app.state.priordrive = AppState(settings, engine, databases, Store(engine.dialect.name),
+                                    KeyCache(settings.key_cache_ttl_s))  # fmt: skip
     problems.install(app)
     for router in (uploads_router, priors_router, elements_router, maps_router, system_router):
         app.include_router(router)
     install_viewer(app)
     app.add_middleware(BodyLimit, max_bytes=settings.limits.max_body_bytes)
     install_observability(app, settings, engine)  # last: the outermost middleware
+    for standby in databases.standbys:
+        instrument_engine(standby.engine)
     generate = app.openapi
 
     def openapi() -> dict[str, Any]:

@@ -57,6 +57,8 @@ def serve(
         fmt = prepare(host, log_format, metrics_dir, metrics_port)
     except ValueError as exc:
         fail(str(exc))
+    if settings.db_read and is_sqlite(url):
+        fail("PRIORDRIVE_DB_READ (hot standbys) needs a PostgreSQL --db / PRIORDRIVE_DB")
     if is_sqlite(url):
         upgrade_schema(url)  # once here, so that workers do not race on it
     uvicorn.run("service.app:app_from_env", factory=True, host=host, port=port, workers=workers,

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Hashable, Iterator
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
-from functools import partial
 
 from fastapi import Depends, Request
 from sqlalchemy import Connection, Engine
@@ -17,14 +16,15 @@ from service.observability.middleware import PRINCIPAL_ID, PRINCIPAL_ROLE
 from service.problems import Problem
 from service.repositories import Store
 from service.settings import Settings
-from service.store import unit_of_work
 from service.store.records import KeyRow
+from service.store.replicas import Databases
 
 
 @dataclass
 class AppState:
     settings: Settings
-    engine: Engine
+    engine: Engine  # the primary
+    databases: Databases  # the primary and the hot standbys: where each unit of work runs
     store: Store
     key_cache: KeyCache
 
@@ -34,30 +34,15 @@ def state(request: Request) -> AppState:
 
 
 Transactions = Callable[..., AbstractContextManager[Connection]]
-"""``tx(write=...)`` opens one unit of work: a transaction that commits when its block ends, rolls back on error."""
+"""``tx(write=..., reader=..., primary=...)`` opens one unit of work: a transaction that commits when its block
+ends, rolls back on error. Reads may run on a hot standby; ``reader`` (the principal) then still sees its own
+writes, ``primary=True`` reads the primary (service/store/replicas.py)."""
 
 
 async def transactions(request: Request) -> Transactions:
     """How this app opens units of work (no I/O here). The one dependency to override: the tests run every
     request of a test in a savepoint of one connection whose transaction is rolled back afterwards."""
-    return partial(unit_of_work, state(request).engine)
-
-
-def _connection(write: bool) -> Callable[..., Iterator[Connection]]:
-    def connection(tx: Transactions = Depends(transactions)) -> Iterator[Connection]:
-        with tx(write=write) as conn:
-            yield conn
-
-    connection.__name__ = "write_connection" if write else "read_connection"
-    return connection
-
-
-read_connection = _connection(write=False)
-write_connection = _connection(write=True)
-# scope="function": the transaction commits (or rolls back) when the endpoint returns, BEFORE the response is
-# sent, so a client that got 201 finds its upload stored, and a failing commit is answered as an error.
-ReadConn = Depends(read_connection, scope="function")
-WriteConn = Depends(write_connection, scope="function")
+    return state(request).databases.unit_of_work
 
 
 @dataclass(frozen=True)
@@ -65,6 +50,11 @@ class Principal:
     key_id: int
     role: Role
     vehicle_id: str | None
+
+    @property
+    def reader(self) -> Hashable:
+        """Whose writes its reads must see: the vehicle's (any of its keys), else the key's."""
+        return ("vehicle", self.vehicle_id) if self.vehicle_id is not None else ("key", self.key_id)
 
 
 _AUTH_HEADERS = {"WWW-Authenticate": 'Bearer realm="priordrive"'}
@@ -93,8 +83,29 @@ async def authenticate(request: Request, tx: Transactions = Depends(transactions
 
 
 def _find_key(tx: Transactions, store: Store, key_hash: str) -> KeyRow | None:
-    with tx(write=False) as conn:
+    # The primary: a key made a moment ago works at once (lookups are cached, so this is rare).
+    with tx(write=False, primary=True) as conn:
         return store.keys.find_key(conn, key_hash)
+
+
+def _connection(write: bool) -> Callable[..., Iterator[Connection]]:
+    # Depends on the principal (resolved once per request, shared with `require`): its reads see its writes.
+    def connection(
+        tx: Transactions = Depends(transactions), principal: Principal = Depends(authenticate)
+    ) -> Iterator[Connection]:
+        with tx(write=write, reader=principal.reader) as conn:
+            yield conn
+
+    connection.__name__ = "write_connection" if write else "read_connection"
+    return connection
+
+
+read_connection = _connection(write=False)
+write_connection = _connection(write=True)
+# scope="function": the transaction commits (or rolls back) when the endpoint returns, BEFORE the response is
+# sent, so a client that got 201 finds its upload stored, and a failing commit is answered as an error.
+ReadConn = Depends(read_connection, scope="function")
+WriteConn = Depends(write_connection, scope="function")
 
 
 def require(*roles: Role) -> Depends:  # type: ignore[valid-type]

@@ -60,6 +60,12 @@ class Settings(BaseSettings):
     # Key lookups are cached this long in each worker: a revoked key stops working within this time.
     key_cache_ttl_s: float = 30.0
     db_pool_size: int = 8
+    # Hot standbys for GET endpoints (docs/scaling.md): comma-separated PostgreSQL URLs; writes, key lookups and
+    # the fallback use `db`. A standby more than db_read_max_lag_s behind (or unreachable) is skipped and
+    # GET /v1/health says degraded; each worker checks them every db_read_check_interval_s.
+    db_read: str | None = Field(default=None, description="hot standby URLs for reads, comma-separated")
+    db_read_max_lag_s: float = Field(default=5.0, gt=0)
+    db_read_check_interval_s: float = Field(default=1.0, gt=0)
     # Observability (docs/api.md "Metrics and logs"): prometheus multiprocess folder (emptied at start; a
     # temporary one when unset), a separate unauthenticated metrics port (else GET /metrics for ops keys),
     # the request log's format.

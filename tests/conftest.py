@@ -200,7 +200,7 @@ def live(live_server: LiveServer) -> Iterator[Live]:
         turn = threading.Lock()
 
         @contextmanager
-        def savepoint(write: bool = False) -> Iterator[Connection]:
+        def savepoint(write: bool = False, **_route: object) -> Iterator[Connection]:  # reader=, primary=
             # Entered and left in different worker threads; a plain Lock may be released by another thread.
             with turn, conn.begin_nested():
                 yield conn

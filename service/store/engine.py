@@ -22,12 +22,15 @@ def is_sqlite(url: str) -> bool:
     return make_url(url).get_backend_name() == "sqlite"
 
 
-def make_engine(url: str, pool_size: int = 8) -> Engine:
+def make_engine(url: str, pool_size: int = 8, pre_ping: bool = False, connect_timeout_s: float | None = None) -> Engine:
+    """``pre_ping`` and ``connect_timeout_s``: for hot standbys (service/store/replicas.py), which may go away."""
     if is_sqlite(url):
         engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
         _setup_sqlite(engine)
         return engine
-    return create_engine(url, pool_size=pool_size, max_overflow=pool_size, pool_pre_ping=False)
+    connect_args = {} if connect_timeout_s is None else {"connect_timeout": max(1, round(connect_timeout_s))}
+    return create_engine(url, pool_size=pool_size, max_overflow=pool_size, pool_pre_ping=pre_ping,
+                         connect_args=connect_args)  # fmt: skip
 
 
 def _setup_sqlite(engine: Engine) -> None:
@@ -65,14 +68,20 @@ def unit_of_work(engine: Engine, write: bool = False) -> Iterator[Connection]:
     PostGIS reads (``write=False``) run in autocommit: no BEGIN/COMMIT round trips on the hot query path;
     each statement then sees its own snapshot, which is fine for reading priors.
     """
-    with engine.connect() as conn:
-        if conn.dialect.name == "sqlite":
-            if write:
-                conn = conn.execution_options(sqlite_begin="IMMEDIATE")
-        elif not write:
-            conn = conn.execution_options(isolation_level="AUTOCOMMIT")
-        with conn.begin():
-            yield conn
+    with engine.connect() as conn, transaction(conn, write) as c:
+        yield c
+
+
+@contextmanager
+def transaction(conn: Connection, write: bool = False) -> Iterator[Connection]:
+    """The unit of work's transaction on a connection already open (a standby's, in service/store/replicas.py)."""
+    if conn.dialect.name == "sqlite":
+        if write:
+            conn = conn.execution_options(sqlite_begin="IMMEDIATE")
+    elif not write:
+        conn = conn.execution_options(isolation_level="AUTOCOMMIT")
+    with conn.begin():
+        yield conn
 
 
 def ping(engine: Engine) -> None:

@@ -11,14 +11,21 @@ from service.system.schemas import CapabilitiesOut, HealthOut
 router = APIRouter(prefix="/v1", tags=["system"])
 
 
-@router.get("/health", response_model=HealthOut, summary="Database reachable: 200, else 503")
+@router.get(
+    "/health",
+    response_model=HealthOut,
+    summary="Primary reachable: 200 (status degraded when a read standby is behind or gone), else 503",
+)
 def health(request: Request) -> Response:
+    st = state(request)
     try:
-        ping(state(request).engine)
+        ping(st.engine)
     except Exception as exc:  # any driver error means unreachable
         return problem_response(503, "Service unavailable", f"database unreachable: {type(exc).__name__}",
                                 "unavailable", instance="/v1/health")  # fmt: skip
-    return FastJSON({"status": "ok", "database": state(request).engine.dialect.name})
+    # Standbys as this worker's monitor last saw them: reads skip those not "ok" and fall back to the primary.
+    status = "degraded" if st.databases.degraded else "ok"
+    return FastJSON({"status": status, "database": st.engine.dialect.name, "replicas": st.databases.replicas()})
 
 
 @router.get("/capabilities", response_model=CapabilitiesOut, summary="Every limit the API enforces, in numbers")

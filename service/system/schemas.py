@@ -2,12 +2,28 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel
+
+# A read standby's state (service/store/replicas.py); reads use only "ok" ones.
+ReplicaState = Literal["unknown", "ok", "lagging", "paused", "unreachable", "not_standby"]
+
+
+class ReplicaOut(BaseModel):
+    replica: int  # position in PRIORDRIVE_DB_READ
+    host: str
+    state: ReplicaState
+    lag_s: float | None  # at least this far behind the primary
+    lag_bytes: int | None  # WAL bytes not yet replayed
+    checked_s_ago: float | None
+    error: str | None
 
 
 class HealthOut(BaseModel):
-    status: str
+    status: Literal["ok", "degraded"]
     database: str
+    replicas: list[ReplicaOut]  # empty without PRIORDRIVE_DB_READ
 
 
 class FrameInfo(BaseModel):
