@@ -8,6 +8,10 @@ measures priors latency at 1 connection (sequential) and throughput at 8 concurr
 default 60x30 m window, then ingest through POST /v1/uploads (realistic 40-element uploads, 8 connections).
 The load comes from wrk (Debian package `wrk`: a C load generator that leaves the CPU to the server) when it
 is installed, else from httpx in this process (which then competes with the server for the 2 cores).
+With ``--read-replica URL`` (a hot standby streaming from --db, e.g. from `python -m tests.pgcluster up DIR`),
+the 8-connection priors phase runs twice in the one run: against the primary alone, then, once the standby has
+replayed the load, with ``PRIORDRIVE_DB_READ=URL`` (reads on the standby), then against the primary alone again;
+the ratio to the mean of the two primary-alone phases is reported (docs/scaling.md). The ingest phase then runs against the primary alone again.
 Prints a table, and as its last line one JSON object with the figures.
 """
 
@@ -244,8 +248,58 @@ def run_wrk(base: str, script: str, env: dict[str, str], conns: int, seconds: fl
     if "Non-2xx" in out or "Socket errors" in out:
         raise RuntimeError(f"wrk saw failed requests:\n{out}")
     pct = dict(re.findall(r"^\s+(50|99)%\s+(\S+)$", out, re.M))
+    if len(pct) != 2:
+        raise RuntimeError(f"wrk printed no latency percentiles:\n{out}")
     rps = float(re.search(r"Requests/sec:\s+([0-9.]+)", out).group(1))  # type: ignore[union-attr]
     return {"p50_ms": _ms(pct["50"]), "p99_ms": _ms(pct["99"]), "rps": rps}
+
+
+def start_server(db: str, port: int, workers: int, extra_env: dict[str, str]) -> subprocess.Popen[bytes]:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", **extra_env}
+    server = subprocess.Popen(
+        [sys.executable, "-m", "service.cli", "serve", "--db", db, "--port", str(port), "--workers", str(workers)],
+        env=env, cwd=Path(__file__).resolve().parent.parent,
+    )  # fmt: skip
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.time() + 60
+    while True:
+        try:
+            if httpx.get(base + "/v1/health").status_code == 200:
+                return server
+        except httpx.HTTPError:
+            pass
+        if server.poll() is not None or time.time() > deadline:
+            stop_server(server)
+            raise RuntimeError("server did not start")
+        time.sleep(0.2)
+
+
+def stop_server(server: subprocess.Popen[bytes]) -> None:
+    server.terminate()
+    server.wait(20)
+
+
+def wait_replayed(primary: str, standby: str, timeout: float = 300.0) -> float:
+    """Until the standby has replayed all the primary had written (the loaded map); seconds waited."""
+    t0 = time.perf_counter()
+    p, s = make_engine(primary), make_engine(standby)
+    try:
+        with p.connect() as c:
+            target = c.exec_driver_sql("SELECT pg_current_wal_lsn()::text").scalar_one()
+        while True:
+            with s.connect() as c:
+                if c.exec_driver_sql(f"SELECT pg_last_wal_replay_lsn() >= '{target}'::pg_lsn").scalar_one():
+                    return time.perf_counter() - t0
+            if time.perf_counter() - t0 > timeout:
+                raise RuntimeError(f"standby did not replay the load within {timeout:.0f} s")
+            time.sleep(0.5)
+    finally:
+        p.dispose()
+        s.dispose()
+
+
+def replica_states(base: str) -> list[str]:
+    return [r["state"] for r in httpx.get(base + "/v1/health").json().get("replicas", [])]
 
 
 def main() -> None:
@@ -258,7 +312,16 @@ def main() -> None:
     ap.add_argument("--per-upload", type=int, default=40, help="elements per upload")
     ap.add_argument("--workers", type=int, default=2, help="uvicorn worker processes")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--read-replica",
+        default=None,
+        metavar="URL",
+        help="a hot standby of --db: also measure 8-connection priors reads with it (PRIORDRIVE_DB_READ)",
+    )
     args = ap.parse_args()
+    if args.read_replica and (args.db is None or is_sqlite(args.db)):
+        ap.error("--read-replica needs --db, the PostgreSQL primary that the standby streams from")
+    load_avg = [os.getloadavg()]
     tmp = tempfile.mkdtemp(prefix="pd-bench-")
     db = args.db or f"sqlite:///{tmp}/bench.db"
     rng = np.random.default_rng(args.seed)
@@ -284,23 +347,31 @@ def main() -> None:
     del records
 
     port = free_port()
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    server = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve", "--db", db, "--port", str(port), "--workers", str(args.workers)],
-        env=env, cwd=Path(__file__).resolve().parent.parent,
-    )  # fmt: skip
     base = f"http://127.0.0.1:{port}"
+    server = start_server(db, port, args.workers, {})
+    replica: dict[str, object] = {}
+
+    def with_replica(measure_8: object) -> None:
+        """The same 8-connection phase with reads on the standby (a fresh server with PRIORDRIVE_DB_READ)."""
+        nonlocal server
+        replay_s = wait_replayed(db, args.read_replica)
+        stop_server(server)
+        server = start_server(db, port, args.workers, {"PRIORDRIVE_DB_READ": args.read_replica})
+        before = replica_states(base)
+        if before != ["ok"]:
+            raise RuntimeError(f"the standby is not serving reads: {before}")
+        measure_8(2.0)  # type: ignore[operator]  # warm-up: the new workers' pools and caches
+        p50, p99, rps = measure_8(args.seconds)  # type: ignore[operator]
+        replica.update(replay_wait_s=round(replay_s, 1), p50_ms_8=round(p50, 2), p99_ms_8=round(p99, 2),
+                       rps_8=round(rps, 1), states_before=before, states_after=replica_states(base))  # fmt: skip
+        stop_server(server)
+        server = start_server(db, port, args.workers, {})
+        # The primary alone once more, after: on a shared machine the load drifts, so the standby phase is
+        # bracketed by two primary phases and compared with their mean.
+        measure_8(2.0)  # type: ignore[operator]
+        replica["rps_8_primary_after"] = round(measure_8(args.seconds)[2], 1)  # type: ignore[operator]
+
     try:
-        deadline = time.time() + 60
-        while True:
-            try:
-                if httpx.get(base + "/v1/health").status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.time() > deadline:
-                raise RuntimeError("server did not start")
-            time.sleep(0.2)
         lat1, rps1, per_resp = sequential(base, key, side, args.queries, rng)
         if shutil.which("wrk"):
             generator = "wrk"
@@ -317,19 +388,33 @@ def main() -> None:
             cpu1 = (tree_cpu_s(server.pid), postgres_cpu_s())
             p50_1, p99_1, rps1 = w1["p50_ms"], w1["p99_ms"], w1["rps"]
             lat8_p50, lat8_p99, rps8 = w8["p50_ms"], w8["p99_ms"], w8["rps"]
+            if args.read_replica:
+
+                def wrk_8(seconds: float) -> tuple[float, float, float]:
+                    w = run_wrk(base, str(Path(tmp) / "q.lua"), {"PD_QUERIES": str(qfile), "PD_KEY": key}, 8, seconds)
+                    return w["p50_ms"], w["p99_ms"], w["rps"]
+
+                with_replica(wrk_8)
             uploads_per_s = wu["rps"]
         else:
             generator = "httpx"
             p50_1, p99_1 = percentile(lat1, 50), percentile(lat1, 99)
             lat8, rps8 = asyncio.run(concurrent(base, key, side, 8, args.seconds, args.seed + 1))
             lat8_p50, lat8_p99 = percentile(lat8, 50), percentile(lat8, 99)
+            if args.read_replica:
+
+                def httpx_8(seconds: float) -> tuple[float, float, float]:
+                    lat, rps = asyncio.run(concurrent(base, key, side, 8, seconds, args.seed + 1))
+                    return percentile(lat, 50), percentile(lat, 99), rps
+
+                with_replica(httpx_8)
             bodies = upload_bodies(args.uploads, args.per_upload, side, rng, tag)
             cpu0 = (tree_cpu_s(server.pid), postgres_cpu_s())
             uploads_per_s = args.uploads / asyncio.run(ingest(base, vkey, bodies, 8))
             cpu1 = (tree_cpu_s(server.pid), postgres_cpu_s())
     finally:
-        server.terminate()
-        server.wait(20)
+        stop_server(server)
+    load_avg.append(os.getloadavg())
     ingest_eps = uploads_per_s * args.per_upload
     n_up = uploads_per_s * args.seconds if generator == "wrk" else float(args.uploads)
     # Where an upload's CPU goes: the service (all workers) and a local PostgreSQL (0 for SQLite or a remote one).
@@ -343,7 +428,12 @@ def main() -> None:
         "ingest_elements_per_s": round(ingest_eps), "ingest_uploads_per_s": round(uploads_per_s, 1),
         "server_cpu_ms_per_upload": round(server_ms, 2), "db_cpu_ms_per_upload": round(db_ms, 2),
         "workers": args.workers, "load_generator": generator,
+        "load_avg_1m_start_end": [round(load_avg[0][0], 2), round(load_avg[-1][0], 2)],
     }  # fmt: skip
+    if replica:
+        figures["replica"] = replica
+        primary_rps = (rps8 + float(replica["rps_8_primary_after"])) / 2  # type: ignore[arg-type]
+        figures["rps_8_ratio_replica_vs_primary"] = round(float(replica["rps_8"]) / primary_rps, 3)  # type: ignore[arg-type]
     rows = [
         ("backend / elements", f"{backend} / {args.elements:,} ({result.status}, load {load_s:.1f} s)"),
         ("load generator", f"{generator} (1-conn sequential check with httpx: {percentile(lat1, 50):.2f} ms p50)"),
@@ -357,6 +447,17 @@ def main() -> None:
         ("CPU per upload: service / PostgreSQL", f"{figures['server_cpu_ms_per_upload']} ms / "
                                                  f"{figures['db_cpu_ms_per_upload']} ms"),
     ]  # fmt: skip
+    if replica:
+        rows += [
+            ("GET /v1/priors 8 conns, standby  p50 / p99", f"{replica['p50_ms_8']} ms / {replica['p99_ms_8']} ms"),
+            ("GET /v1/priors 8 conns, standby  throughput", f"{replica['rps_8']} req/s "
+             f"(x{figures['rps_8_ratio_replica_vs_primary']} of the primary alone; standby state "
+             f"{replica['states_before']} -> {replica['states_after']})"),
+            ("GET /v1/priors 8 conns, primary alone again", f"{replica['rps_8_primary_after']} req/s "
+             "(the ratio uses the mean of both primary-alone phases)"),
+        ]  # fmt: skip
+    rows.append(("load average (1 min) at start / end", f"{load_avg[0][0]:.2f} / {load_avg[-1][0]:.2f} "
+                                                         f"on {os.cpu_count()} cores"))  # fmt: skip
     width = max(len(a) for a, _ in rows)
     print(f"{'measure'.ljust(width)}  value")
     print(f"{'-' * width}  {'-' * 40}")

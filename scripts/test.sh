@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The whole test suite: sets up .venv, installs PostgreSQL 15 + PostGIS 3 and Chromium when missing, starts a throwaway
 # cluster on a free local port, runs ruff (lint + format check) and mypy, then pytest against the cluster (and
-# the embedded SQLite default), stops the cluster.
+# the embedded SQLite default), stops the cluster. tests/test_read_replicas.py starts its own primary + hot standby
+# pair with the same binaries (tests/pgcluster.py: pg_basebackup -R on loopback).
 # Extra arguments go to pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."

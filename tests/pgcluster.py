@@ -36,14 +36,23 @@ REPLICATION_USER = "replicator"
 START_TIMEOUT_S = 60.0
 STEP_TIMEOUT_S = 120.0  # initdb and pg_basebackup on a loaded 2-core machine
 STREAMING_TIMEOUT_S = 30.0
-# Speed over durability: these clusters are thrown away. (full_page_writes stays on: base backups rely on it.)
-_FAST = ("-c fsync=off -c synchronous_commit=off -c listen_addresses=127.0.0.1 -c wal_level=replica "
+# Speed over durability: these clusters are thrown away. (full_page_writes stays on: base backups rely on it;
+# synchronous_commit too: a commit is then written out before it returns, so `wait_caught_up` waits for it.)
+_FAST = ("-c fsync=off -c listen_addresses=127.0.0.1 -c wal_level=replica "
          "-c max_wal_senders=8 -c hot_standby=on -c max_connections=60")  # fmt: skip
 
 
 def missing_tools() -> list[str]:
-    """The PostgreSQL programs this helper needs that are not installed (Debian's postgresql-15)."""
-    return [t for t in TOOLS if not (PGBIN / t).is_file()]
+    """What this helper needs and lacks: PostgreSQL programs (Debian's postgresql-15), as root the postgres user."""
+    missing = [t for t in TOOLS if not (PGBIN / t).is_file()]
+    if os.geteuid() == 0:
+        import pwd
+
+        try:
+            pwd.getpwnam("postgres")
+        except KeyError:
+            missing.append("user postgres")
+    return missing
 
 
 def free_port() -> int:

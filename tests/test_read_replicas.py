@@ -13,6 +13,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -106,8 +107,9 @@ def local_uploads(c: httpx.Client) -> set[str]:
 
 
 def upload(c: httpx.Client, upload_id: str, vehicle: str) -> None:
-    r = c.post("/v1/uploads", json=upload_body(upload_id=upload_id, vehicle_id=vehicle, trip_id=f"trip-{upload_id}",
-                                               **POSE))  # fmt: skip
+    body = upload_body(upload_id=upload_id, vehicle_id=vehicle, trip_id=f"trip-{upload_id}", lat=POSE["lat"],
+                       lon=POSE["lon"], yaw=POSE["yaw"])  # fmt: skip
+    r = c.post("/v1/uploads", json=body)
     assert r.status_code == 201, r.text
 
 
@@ -171,3 +173,22 @@ def test_standby_gone_reads_fall_back_to_the_primary(server: Server, pair: Pair)
         rep = replica(server)
         assert rep["state"] == "unreachable" and rep["error"]
         assert "standby-gone" in local_uploads(veh7) and "standby-gone" in local_uploads(veh42)
+
+
+def test_compose_standby_streams_from_the_primary_and_serves_reads() -> None:
+    """docker-compose.yml is not run in CI: its replication wiring is checked for consistency here."""
+    import yaml
+    from sqlalchemy.engine import make_url
+
+    repo = Path(__file__).resolve().parent.parent
+    svc = yaml.safe_load((repo / "docker-compose.yml").read_text())["services"]
+    env = svc["priordrive"]["environment"]
+    (read,) = read_urls(env["PRIORDRIVE_DB_READ"])
+    assert make_url(read).host == "db-standby" and make_url(env["PRIORDRIVE_DB"]).host == "db"
+    assert "db-standby" in svc["priordrive"]["depends_on"]
+    script = " ".join(svc["db-standby"]["command"])
+    assert "pg_basebackup -h db -U replicator" in script and " -R " in script
+    (init,) = [v for v in svc["db"]["volumes"] if "/docker-entrypoint-initdb.d/" in v]
+    text_ = (repo / init.split(":")[0]).read_text()
+    assert "CREATE ROLE replicator WITH REPLICATION LOGIN" in text_ and "host replication replicator" in text_
+    assert svc["db"]["environment"]["REPLICATION_PASSWORD"] == svc["db-standby"]["environment"]["PGPASSWORD"]
