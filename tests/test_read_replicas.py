@@ -19,6 +19,7 @@ from typing import Any
 import httpx
 import pytest
 import uvicorn
+from prometheus_client import REGISTRY
 
 from service.app import create_app
 from service.auth.keys import Role, create_key
@@ -113,6 +114,12 @@ def upload(c: httpx.Client, upload_id: str, vehicle: str) -> None:
     assert r.status_code == 201, r.text
 
 
+def reads_by_target() -> dict[str, float]:
+    """priordrive_db_reads_total by target (the in-thread server counts in this process's registry)."""
+    targets = ("standby", "primary_own_write", "primary_no_standby", "primary_pinned")
+    return {t: REGISTRY.get_sample_value("priordrive_db_reads_total", {"target": t}) or 0.0 for t in targets}
+
+
 def replica(server: Server) -> dict[str, Any]:
     (only,) = server.health()["replicas"]
     return only  # type: ignore[no-any-return]
@@ -144,12 +151,17 @@ def test_paused_replay_uploader_reads_its_own_write_others_the_standby(server: S
         try:
             paused_at = time.monotonic()
             upload(veh42, "during-pause", "veh42")
+            before = reads_by_target()
             own, other = local_uploads(veh42), local_uploads(veh7)
+            delta = {t: n - before[t] for t, n in reads_by_target().items()}
             # Only meaningful while the standby is still within the bound (reads then go to it).
             assert time.monotonic() - paused_at < MAX_LAG_S, "machine too slow for the lag bound of this test"
             assert "during-pause" in own, "the uploader must read its own upload at once (primary, by LSN)"
             assert "during-pause" not in other and "before-pause" in other, "veh7 reads the paused standby"
             assert replica(server)["state"] == "ok"
+            # (key lookups, "primary_pinned", depend on the key cache's age: not counted here)
+            assert {t: delta[t] for t in ("standby", "primary_own_write", "primary_no_standby")} == {
+                "standby": 1, "primary_own_write": 1, "primary_no_standby": 0}  # fmt: skip
             # Past the bound: the standby is skipped, everyone reads the primary, health says degraded.
             wait_for("degraded health", lambda: server.health()["status"] == "degraded")
             rep = replica(server)

@@ -44,6 +44,9 @@ QUERY_SECONDS = Histogram("priordrive_store_query_duration_seconds",
 UPLOADS = Counter("priordrive_uploads", "Vehicle uploads received, by outcome (created | duplicate)", ["outcome"])
 ELEMENTS_INGESTED = Counter("priordrive_elements_ingested", "Elements stored through the API, by layer", ["layer"])
 AUTH_FAILURES = Counter("priordrive_auth_failures", "Refused requests by reason", ["reason"])
+# Only with PRIORDRIVE_DB_READ: where each read unit of work ran (standby | primary_own_write: the caller's write
+# was not replayed yet | primary_no_standby: none ok | primary_pinned: key lookups).
+DB_READS = Counter("priordrive_db_reads", "Reads with hot standbys configured, by where they ran", ["target"])
 
 
 def registry() -> CollectorRegistry:
@@ -76,6 +79,10 @@ def observe_upload(created: bool, elements: int, layer: str) -> None:
 def observe_import(layer: str, elements: int, imported: bool) -> None:
     if imported:
         ELEMENTS_INGESTED.labels(layer).inc(elements)
+
+
+def observe_db_read(target: str) -> None:
+    DB_READS.labels(target).inc()
 
 
 def observe_auth_failure(reason: str) -> None:

@@ -35,6 +35,7 @@ from sqlalchemy import Connection, Engine
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import DBAPIError
 
+from service.observability.metrics import observe_db_read
 from service.store.engine import is_sqlite, make_engine, transaction, unit_of_work
 from service.system.schemas import ReplicaState
 
@@ -126,7 +127,12 @@ class Databases:
             if self.standbys and reader is not None:
                 self._remember_write(reader)
             return
-        standby = None if primary or not self.standbys else self._standby_connection(reader)
+        if not self.standbys:
+            with unit_of_work(self.primary, write=False) as c:
+                yield c
+            return
+        standby, target = (None, "primary_pinned") if primary else self._standby_connection(reader)
+        observe_db_read(target)
         if standby is None:
             with unit_of_work(self.primary, write=False) as c:
                 yield c
@@ -145,14 +151,15 @@ class Databases:
             while len(self._pending) > MAX_PENDING_WRITERS:
                 self._pending.popitem(last=False)
 
-    def _standby_connection(self, reader: Hashable | None) -> Connection | None:
-        """A connection to a healthy standby that has ``reader``'s writes, or None (read the primary)."""
+    def _standby_connection(self, reader: Hashable | None) -> tuple[Connection | None, str]:
+        """A connection to a healthy standby that has ``reader``'s writes, or None (read the primary); and why."""
         need = None
         if reader is not None:
             with self._lock:
                 need = self._pending.get(reader)
         n = len(self.standbys)
         start = next(self._turn)
+        behind_own_write = False
         for k in range(n):
             s = self.standbys[(start + k) % n]
             status = s.status
@@ -164,7 +171,7 @@ class Databases:
                 self._mark_unreachable(s, "connect failed")
                 continue
             if need is None or (status.replay_lsn is not None and status.replay_lsn >= need):
-                return conn
+                return conn, "standby"
             try:
                 replay = parse_lsn(conn.exec_driver_sql(_REPLAY_LSN).scalar_one())
                 conn.rollback()
@@ -173,9 +180,10 @@ class Databases:
                 self._mark_unreachable(s, "query failed")
                 continue
             if replay is not None and replay >= need:
-                return conn
+                return conn, "standby"
             conn.close()
-        return None
+            behind_own_write = True
+        return None, "primary_own_write" if behind_own_write else "primary_no_standby"
 
     def _mark_unreachable(self, s: Standby, why: str) -> None:
         s.status = StandbyStatus("unreachable", checked_at=time.monotonic(), error=why)
