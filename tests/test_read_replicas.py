@@ -9,7 +9,6 @@ the bound, or goes away, is skipped (reads see the primary) and GET /v1/health s
 from __future__ import annotations
 
 import os
-import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -18,7 +17,6 @@ from typing import Any
 
 import httpx
 import pytest
-import uvicorn
 from prometheus_client import REGISTRY
 
 from service.app import create_app
@@ -30,6 +28,7 @@ from service.store.replicas import Databases, parse_lsn, read_urls
 from tests.conftest import free_port
 from tests.helpers import upload_body
 from tests.pgcluster import Primary, Standby, missing_tools
+from tests.servers import serve_in_thread
 
 MAX_LAG_S = 3.0
 CHECK_S = 0.2
@@ -79,19 +78,9 @@ def server(pair: Pair) -> Iterator[Server]:
     engine.dispose()
     settings = Settings(db=pair.primary.url(), db_read=pair.standby.url(), db_read_max_lag_s=MAX_LAG_S,
                         db_read_check_interval_s=CHECK_S)  # fmt: skip
-    app = create_app(settings)
-    port = free_port()
-    srv = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=srv.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 20
-    while not srv.started:
-        assert time.monotonic() < deadline, "test server did not start"
-        time.sleep(0.02)
-    pair.standby.wait_caught_up()  # the keys
-    yield Server(f"http://127.0.0.1:{port}", keys)
-    srv.should_exit = True
-    thread.join(10)
+    with serve_in_thread(create_app(settings), free_port()) as base:
+        pair.standby.wait_caught_up()  # the keys
+        yield Server(base, keys)
 
 
 def wait_for(what: str, ok: Callable[[], bool], timeout: float = WAIT_S) -> None:
@@ -133,6 +122,7 @@ def test_lsn_and_settings() -> None:
         Databases(make_engine("sqlite://"), ["postgresql+psycopg://u@127.0.0.1:1/x"])
 
 
+@pytest.mark.postgis  # its own PostgreSQL pair (the PostgreSQL 15 programs)
 def test_idle_standby_is_ok_and_reads_scale_out(server: Server, pair: Pair) -> None:
     time.sleep(MAX_LAG_S + 0.5)  # an idle primary: no WAL the standby lacks, so no lag however long
     body = server.health()
@@ -142,6 +132,7 @@ def test_idle_standby_is_ok_and_reads_scale_out(server: Server, pair: Pair) -> N
     assert rep["checked_s_ago"] < 5 and rep["error"] is None
 
 
+@pytest.mark.postgis  # its own PostgreSQL pair (the PostgreSQL 15 programs)
 def test_paused_replay_uploader_reads_its_own_write_others_the_standby(server: Server, pair: Pair) -> None:
     with server.client("veh42") as veh42, server.client("veh7") as veh7:
         upload(veh42, "before-pause", "veh42")
@@ -174,6 +165,7 @@ def test_paused_replay_uploader_reads_its_own_write_others_the_standby(server: S
         assert "during-pause" in local_uploads(veh7)  # from the standby again, now caught up
 
 
+@pytest.mark.postgis  # its own PostgreSQL pair (the PostgreSQL 15 programs)
 def test_standby_gone_reads_fall_back_to_the_primary(server: Server, pair: Pair) -> None:
     with server.client("veh42") as veh42, server.client("veh7") as veh7:
         assert local_uploads(veh7) is not None  # pooled standby connections exist
