@@ -192,6 +192,18 @@ class Mapper(nn.Module):
             nn.init.zeros_(last.weight)
             nn.init.zeros_(last.bias)
 
+    # Learned query embeddings: no weight decay (as DETR's and nanoGPT's embeddings), whatever their rank.
+    NO_DECAY = ("q_ins", "q_pt", "q_aux")
+
+    def configure_optimizer(self, lr: float, weight_decay: float) -> torch.optim.AdamW:
+        """AdamW with weight decay on weight matrices only: biases, norms and query embeddings take none."""
+        skip = {id(p) for name in self.NO_DECAY if (p := getattr(self, name)) is not None}
+        params = list(self.parameters())
+        decay = [p for p in params if p.ndim > 1 and id(p) not in skip]
+        rest = [p for p in params if not (p.ndim > 1 and id(p) not in skip)]
+        groups = [{"params": decay, "weight_decay": weight_decay}, {"params": rest, "weight_decay": 0.0}]
+        return torch.optim.AdamW(groups, lr=lr)
+
     def encode_priors(self, priors: PriorBatch | None) -> UVEOutput | None:
         if self.prior_encoder is None:
             return None

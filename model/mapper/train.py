@@ -20,8 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-from safetensors.torch import load_file, save_file
+from rich.progress import Progress, TextColumn
 from torch.utils.data import DataLoader, Subset
 
 from model.conventions import HD_CLASSES
@@ -35,6 +34,7 @@ from model.mapper.experiments import Experiment
 from model.mapper.model import Mapper, build, postprocess
 from model.priorbench.loader import BenchReader
 from model.priorbench.torch_data import PriorBenchDataset, collate
+from model.training import atomic_write, epoch_seed, load_optimizer, progress_bar, save_optimizer, warmup_cosine_lr
 
 OPTIM_FILE = "optimizer.safetensors"
 STATE_FILE = "state.json"
@@ -42,6 +42,7 @@ LOG_FILE = "log.jsonl"
 
 
 AUTO_THREADS_EVERY = 25  # steps
+AUGMENT_SEED_OFFSET = 7919  # the augmentation's generator: epoch seed + this (apart from the data order's)
 
 
 def pick_threads(current: int, cores: int | None = None, load: float | None = None) -> int:
@@ -53,13 +54,6 @@ def pick_threads(current: int, cores: int | None = None, load: float | None = No
     load = os.getloadavg()[0] if load is None else load
     others = load - current
     return cores if others < 0.5 else 1
-
-
-def lr_at(step: int, total: int, lr: float, warmup: int, min_ratio: float) -> float:
-    if step < warmup:
-        return lr * (step + 1) / warmup
-    t = (step - warmup) / max(1, total - warmup)
-    return lr * (min_ratio + (1 - min_ratio) * 0.5 * (1 + math.cos(math.pi * min(1.0, t))))
 
 
 def dataset_for(
@@ -162,35 +156,17 @@ def val_subset(n: int, frames: int, spread: bool) -> list[int]:
 
 
 def _progress(console: Console, enabled: bool) -> Progress:
-    return Progress(
-        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
-        TimeElapsedColumn(), TimeRemainingColumn(), console=console, disable=not enabled,
-    )  # fmt: skip
+    return progress_bar(TextColumn("[bold]{task.description}"), TextColumn("{task.fields[info]}"), console=console,
+                        enabled=enabled)  # fmt: skip
 
 
 def _save(out: Path, model: Mapper, opt: torch.optim.Optimizer, state: dict[str, Any]) -> None:
     meta = {"experiment": state["experiment"]["name"], "epoch": state["epoch"], "seed": state["seed"],
             "data": state["experiment"]["data"], "local_predictions": state.get("local_predictions", [])}  # fmt: skip
     save_mapper(out, model, meta)
-    tensors: dict[str, torch.Tensor] = {}
-    for i, st in opt.state_dict()["state"].items():
-        for k, v in st.items():
-            tensors[f"{i}.{k}"] = torch.as_tensor(v).clone()
-    save_file(tensors, str(out / OPTIM_FILE))
-    tmp = out / (STATE_FILE + ".tmp")
-    tmp.write_text(json.dumps(state, indent=2) + "\n")
-    tmp.replace(out / STATE_FILE)  # last: marks a complete checkpoint
-
-
-def _load_optimizer(opt: torch.optim.Optimizer, path: Path) -> None:
-    tensors = load_file(str(path))
-    sd = opt.state_dict()
-    state: dict[int, dict[str, torch.Tensor]] = {}
-    for key, v in tensors.items():
-        i, name = key.split(".", 1)
-        state.setdefault(int(i), {})[name] = v
-    sd["state"] = state
-    opt.load_state_dict(sd)
+    save_optimizer(opt, out / OPTIM_FILE)
+    # last: marks a complete checkpoint
+    atomic_write(out / STATE_FILE, lambda p: p.write_text(json.dumps(state, indent=2) + "\n"))
 
 
 def _batches(loader: DataLoader[Any], limit: int | None) -> Iterator[dict[str, Any]]:
@@ -225,10 +201,7 @@ def train(
     tc = exp.train
     torch.manual_seed(seed)
     model = build(exp.model)
-    decay = [p for n, p in model.named_parameters() if p.ndim > 1 and "q_" not in n]
-    no_decay = [p for n, p in model.named_parameters() if not (p.ndim > 1 and "q_" not in n)]
-    opt = torch.optim.AdamW([{"params": decay, "weight_decay": tc.weight_decay}, {"params": no_decay, "weight_decay": 0.0}],
-                            lr=tc.lr)  # fmt: skip
+    opt = model.configure_optimizer(tc.lr, tc.weight_decay)
     local = [str(p) for p in local_predictions]
     train_ds = dataset_for(exp, data, "train", local)
     check_window(train_ds.reader, exp.model)
@@ -248,7 +221,7 @@ def train(
             raise ValueError(f"--resume: the checkpoint in {out} was trained with another configuration or seed")
         loaded, _ = load_mapper(out)
         model.load_state_dict(loaded.state_dict())
-        _load_optimizer(opt, out / OPTIM_FILE)
+        load_optimizer(opt, out / OPTIM_FILE)
         state = {**prev, "experiment": exp.to_dict()}
     out.mkdir(parents=True, exist_ok=True)
     (out / "experiment.json").write_text(json.dumps(exp.to_dict(), indent=2) + "\n")
@@ -259,15 +232,14 @@ def train(
         task = bar.add_task(exp.name, total=total, completed=state["step"], info="")
         last = tc.epochs if stop_after is None else min(tc.epochs, state["epoch"] + stop_after)
         for epoch in range(state["epoch"], last):
-            torch.manual_seed(seed * 1000 + epoch)  # dropout of this epoch
+            es = epoch_seed(seed, epoch)
+            torch.manual_seed(es)  # dropout of this epoch
             model.train()
-            order = epoch_order(
-                train_ds, n_frames, torch.Generator().manual_seed(seed * 1000 + epoch), tc.balance_worlds
-            )
+            order = epoch_order(train_ds, n_frames, torch.Generator().manual_seed(es), tc.balance_worlds)
             loader = _loader(Subset(train_ds, order), tc.batch_size, None)
             t0, seen = time.perf_counter(), 0
             sums: dict[str, float] = {}
-            aug = torch.Generator().manual_seed(seed * 1000 + epoch + 7919)  # its own stream: the order stays
+            aug = torch.Generator().manual_seed(es + AUGMENT_SEED_OFFSET)  # its own stream: the order stays
             augmenting = tc.flip_p > 0 or tc.prior_shift_m > 0 or tc.prior_rot_deg > 0
             for batch in _batches(loader, None):
                 step = state["step"]
@@ -277,7 +249,7 @@ def train(
                     augment(batch, *draw_augmentation(len(batch["token"]), tc.flip_p, tc.prior_shift_m,
                                                       tc.prior_rot_deg, aug))  # fmt: skip
                 for group in opt.param_groups:
-                    group["lr"] = lr_at(step, total, tc.lr, tc.warmup_steps, tc.lr_min_ratio)
+                    group["lr"] = warmup_cosine_lr(step, total, tc.lr, tc.warmup_steps, tc.lr_min_ratio)
                 losses = criterion(forward_batch(model, batch), targets_of(batch, model.cfg), model.cfg)
                 opt.zero_grad(set_to_none=True)
                 losses["total"].backward()
@@ -315,4 +287,4 @@ def _epoch_line(rec: dict[str, Any]) -> str:
     return line
 
 
-__all__ = ["CONFIG_FILE", "WEIGHTS_FILE", "gt_samples", "lr_at", "predict", "train", "validate"]
+__all__ = ["CONFIG_FILE", "WEIGHTS_FILE", "gt_samples", "predict", "train", "validate"]

@@ -16,8 +16,6 @@ Corruption (all randomness from one ``torch.Generator``):
 from __future__ import annotations
 
 import json
-import math
-import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,16 +23,21 @@ from typing import Any
 
 import torch
 from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
     Progress,
     TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
 )
 from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
+from model.training import (
+    UVE_EPOCH_STRIDE,
+    atomic_write,
+    epoch_seed,
+    load_optimizer,
+    progress_bar,
+    save_optimizer,
+    warmup_cosine_lr,
+)
 from model.uve.config import PretrainConfig, UVEConfig
 from model.uve.data import PatchSource
 from model.uve.model import UVE, build
@@ -160,17 +163,11 @@ CONFIG_FILE = "config.json"
 
 
 def _lr_at(step: int, total: int, pcfg: PretrainConfig) -> float:
-    """Linear warm-up, then cosine to ``lr * lr_min_ratio``; a pure function of the step (resumable)."""
-    if step < pcfg.warmup_steps:
-        return pcfg.lr * (step + 1) / pcfg.warmup_steps
-    t = min(1.0, (step - pcfg.warmup_steps) / max(1, total - pcfg.warmup_steps))
-    return pcfg.lr * (pcfg.lr_min_ratio + (1 - pcfg.lr_min_ratio) * 0.5 * (1 + math.cos(math.pi * t)))
+    return warmup_cosine_lr(step, total, pcfg.lr, pcfg.warmup_steps, pcfg.lr_min_ratio)
 
 
 def _epoch_seed(seed: int, epoch: int) -> int:
-    # Every epoch reseeds data order, corruption and dropout, so a run resumed at an epoch boundary is
-    # bit-identical to an uninterrupted one.
-    return seed * 1_000_003 + epoch
+    return epoch_seed(seed, epoch, UVE_EPOCH_STRIDE)  # data order, corruption and dropout of the epoch
 
 
 def epoch_batches(sizes: Sequence[int], pcfg: PretrainConfig, g: torch.Generator) -> list[list[int]]:
@@ -191,38 +188,13 @@ def split_holdout(n: int, val_fraction: float) -> tuple[range, range]:
     return range(0, n - n_val), range(n - n_val, n)
 
 
-def _atomic_write(path: Path, write: Callable[[Path], object]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
-    os.replace(tmp, path)
-
-
-def _optim_tensors(opt: torch.optim.Optimizer) -> dict[str, Tensor]:
-    out: dict[str, Tensor] = {}
-    for i, st in opt.state_dict()["state"].items():
-        for k, v in st.items():
-            out[f"{i}.{k}"] = torch.as_tensor(v).detach().clone().contiguous()
-    return out
-
-
 def save_checkpoint(out: Path, model: UVEPretrainer, opt: torch.optim.Optimizer, meta: dict[str, Any]) -> None:
     out.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
-    _atomic_write(out / WEIGHTS_FILE, lambda p: save_file(state, str(p)))
-    _atomic_write(out / OPTIM_FILE, lambda p: save_file(_optim_tensors(opt), str(p)))
+    atomic_write(out / WEIGHTS_FILE, lambda p: save_file(state, str(p)))
+    save_optimizer(opt, out / OPTIM_FILE)
     # Written last: its epoch count marks the checkpoint as complete.
-    _atomic_write(out / CONFIG_FILE, lambda p: p.write_text(json.dumps(meta, indent=2)))
-
-
-def _load_optimizer(opt: torch.optim.Optimizer, path: Path) -> None:
-    flat = load_file(str(path))
-    sd = opt.state_dict()
-    state: dict[int, dict[str, Tensor]] = {}
-    for key, v in flat.items():
-        i, name = key.split(".", 1)
-        state.setdefault(int(i), {})[name] = v
-    sd["state"] = state
-    opt.load_state_dict(sd)
+    atomic_write(out / CONFIG_FILE, lambda p: p.write_text(json.dumps(meta, indent=2)))
 
 
 def load_pretrainer(out: str | Path) -> tuple[UVEPretrainer, dict[str, Any]]:
@@ -254,15 +226,8 @@ def evaluate_checkpoint(out: str | Path, source: PatchSource, mode: str | None =
 
 
 def _progress(enabled: bool) -> Progress:
-    return Progress(
-        TextColumn("[bold]epoch {task.fields[epoch]}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("loss {task.fields[loss]:.3f} m"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        disable=not enabled,
-    )
+    return progress_bar(TextColumn("[bold]epoch {task.fields[epoch]}"), TextColumn("loss {task.fields[loss]:.3f} m"),
+                        enabled=enabled)  # fmt: skip
 
 
 def train(
@@ -303,7 +268,7 @@ def train(
         if saved["uve"] != ucfg.to_dict() or diff:
             raise ValueError(f"checkpoint in {out} was trained with other settings ({sorted(diff) or 'uve'})")
         opt = torch.optim.AdamW(model.parameters(), lr=pcfg.lr, weight_decay=pcfg.weight_decay)
-        _load_optimizer(opt, out / OPTIM_FILE)
+        load_optimizer(opt, out / OPTIM_FILE)
         meta.update(epoch=saved["epoch"], step=saved["step"], history=saved["history"])
         log(f"resuming from epoch {saved['epoch']} (step {saved['step']}) in {out}")
     sizes = [m.num_vectors for m in train_maps]
