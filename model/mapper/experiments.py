@@ -100,6 +100,12 @@ def _registry() -> dict[str, Experiment]:
             **{**pd, **V2_MODEL},
         ),  # fmt: skip
         _exp(
+            "priordrive-v2-short",
+            dataclasses.replace(V2_SHORT, prior_shift_m=0.5, prior_rot_deg=1.0),
+            V2_PRIORS,
+            **{**pd, **V2_MODEL},
+        ),
+        _exp(
             "priordrive-v2-nolocal-short",
             dataclasses.replace(V2_SHORT, prior_shift_m=0.5, prior_rot_deg=1.0),
             V2_PRIORS,
