@@ -8,27 +8,20 @@ Every map of the data folder (``bench/world_gt.py``'s source list), each measure
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 from typing import Any
 
-from bench.world_gt import sources
-from model.data_paths import data_dir
+from bench.world_gt import sources, world_bench_args
 from model.worlds.calibration import world_profile
 from model.worlds.errors import WorldSourceError
 from model.worlds.loader import load_world
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=200)
-    ap.add_argument("--skip-large", action="store_true", help="skip OSM extracts over 1 MB (slow to build)")
-    args = ap.parse_args()
-    root = data_dir()
-    if not root.is_dir():
-        print(f"no data folder at {root}", file=sys.stderr)
+    got = world_bench_args(__doc__.splitlines()[0], 200)
+    if got is None:
         return 2
+    args, root = got
     out: dict[str, dict[str, Any]] = {}
     print(
         f"{'world':36s} {'frames':>6s} {'el/frame med':>12s} {'mean':>6s} {'p90':>5s} {'lane w (m)':>10s} {'cross/km':>8s}"

@@ -36,15 +36,25 @@ def sources(root: Path, skip_large: bool) -> list[tuple[str, Path, bool]]:
     return out
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=500)
+def world_bench_args(description: str, frames: int) -> tuple[argparse.Namespace, Path] | None:
+    """``--frames`` and ``--skip-large`` of a per-world benchmark, and the data folder (None: it is missing,
+    said on stderr)."""
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--frames", type=int, default=frames)
     ap.add_argument("--skip-large", action="store_true", help="skip OSM extracts over 1 MB (slow to build)")
     args = ap.parse_args()
     root = data_dir()
     if not root.is_dir():
         print(f"no data folder at {root}", file=sys.stderr)
+        return None
+    return args, root
+
+
+def main() -> int:
+    got = world_bench_args(__doc__.splitlines()[0], 500)
+    if got is None:
         return 2
+    args, root = got
     fps: dict[str, float] = {}
     for name, path, synth in sources(root, args.skip_large):
         t0 = time.perf_counter()

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
 
@@ -18,6 +19,19 @@ EXIT_BAD_INPUT = 2
 
 app = typer.Typer(help="PriorBench: datasets of trips through real maps with priors and LiDAR.", no_args_is_help=True)
 _err = Console(stderr=True)
+
+
+def _emit(table: object, doc: Mapping[str, object], out: Path | None) -> None:
+    """A scoring command's answer: its table on stderr, the JSON line on stdout (and in ``out``)."""
+    from model.evaluation.io import write_json
+
+    _err.print(table)
+    if out is not None:
+        try:
+            write_json(out, doc)
+        except OSError as exc:
+            raise _fail(f"--out: cannot write {out} ({exc})") from None
+    print(json.dumps(doc))
 
 
 def _fail(message: str) -> typer.Exit:
@@ -177,7 +191,7 @@ def subsets_command(
     from rich.table import Table
 
     from model.conventions import HD_CLASSES
-    from model.evaluation.io import load_samples, write_json
+    from model.evaluation.io import load_samples
     from model.evaluation.samples import EvalInputError
     from model.priorbench.loader import BenchDataError, BenchReader
     from model.priorbench.subsets import evaluate_subsets
@@ -196,13 +210,7 @@ def subsets_command(
         aps = {k: round(100 * v, 2) for k, v in res.ap.items()}
         table.add_row(name, str(frames), f"{100 * res.map:.2f}", *[f"{aps[c]:.2f}" for c in HD_CLASSES])
         doc[name] = {"frames": frames, "mAP": round(100 * res.map, 2), "AP": aps}
-    _err.print(table)
-    if out is not None:
-        try:
-            write_json(out, doc)
-        except OSError as exc:
-            raise _fail(f"--out: cannot write {out} ({exc})") from None
-    print(json.dumps(doc))
+    _emit(table, doc, out)
 
 
 @app.command("passthrough")
@@ -227,7 +235,6 @@ def passthrough_command(
     from rich.table import Table
 
     from model.conventions import HD_CLASSES
-    from model.evaluation.io import write_json
     from model.priorbench.loader import BenchDataError, BenchReader
     from model.priorbench.passthrough import PASSTHROUGH_ROWS, evaluate_passthrough
 
@@ -245,10 +252,4 @@ def passthrough_command(
         aps = {k: round(100 * v, 2) for k, v in res.ap.items()}
         table.add_row(name, f"{100 * res.map:.2f}", *[f"{aps[c]:.2f}" for c in HD_CLASSES])
         doc[name] = {"mAP": round(100 * res.map, 2), "AP": aps, "samples": res.samples}
-    _err.print(table)
-    if out is not None:
-        try:
-            write_json(out, doc)
-        except OSError as exc:
-            raise _fail(f"--out: cannot write {out} ({exc})") from None
-    print(json.dumps(doc))
+    _emit(table, doc, out)
