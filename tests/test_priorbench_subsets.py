@@ -97,9 +97,10 @@ def test_subsets_command_on_the_small_build(small_bench: Path, tmp_path: Path) -
     for name in ("rain", "fog"):
         assert doc[name]["frames"] == sum(t["frames"].get("test", 0) for t in trips if t["weather"] == name)
     assert doc["rain"]["frames"] == 52
-    # Occlusion has no second source: pinned to the seed-0 small build's value (16 of 245 frames at least
-    # half in the sweep's shadow); a change in the LiDAR simulation or shadow test moves it.
-    assert doc["occluded"]["frames"] == 16
+    # Occlusion has no second source: pinned to the seed-0 small build's value (72 of 245 frames at least
+    # half in the shadow of the accumulated 5-sweep frame; 16 with the single 32-beam sweep of format 1); a
+    # change in the LiDAR simulation or shadow test moves it.
+    assert doc["occluded"]["frames"] == 72
 
 
 @pytest.mark.parametrize(
