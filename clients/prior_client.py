@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from typing import Any
 
@@ -44,7 +45,8 @@ class PriorClient:
 
     def upload(self, body: UploadIn | dict[str, Any]) -> dict[str, Any]:
         """POST /v1/uploads; validated locally first. Retries of the same body are safe (idempotent)."""
-        model = body if isinstance(body, UploadIn) else UploadIn.model_validate(body)
+        # Validated from JSON, as the server does (strict types: a JSON number, never a numeric string).
+        model = body if isinstance(body, UploadIn) else UploadIn.model_validate_json(json.dumps(body))
         payload = model.model_dump(mode="json", by_alias=True, exclude_none=True)
         return self._check(self._http.post("/v1/uploads", json=payload)).json()  # type: ignore[no-any-return]
 

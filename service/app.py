@@ -11,6 +11,7 @@ from fastapi import FastAPI
 from service import problems
 from service.auth.keys import KeyCache
 from service.bodylimit import BodyLimit
+from service.deadline import Deadline
 from service.deps import AppState
 from service.elements.endpoints import router as elements_router
 from service.maps.endpoints import router as maps_router
@@ -20,7 +21,7 @@ from service.repositories import Store
 from service.routing import openapi_document
 from service.settings import Settings, get_settings
 from service.store import make_engine, upgrade_schema
-from service.store.engine import is_sqlite
+from service.store.engine import DbTimeouts, is_sqlite
 from service.system.endpoints import router as system_router
 from service.uploads.endpoints import router as uploads_router
 from service.viewer import install as install_viewer
@@ -37,7 +38,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     if is_sqlite(settings.db):
         # The embedded default creates or upgrades its schema on start; PostGIS uses `priordrive db upgrade`.
         upgrade_schema(settings.db)
-    engine = make_engine(settings.db, settings.db_pool_size)
+    t = settings.timeouts
+    engine = make_engine(settings.db, settings.db_pool_size, DbTimeouts(t.db_connect_s, t.db_statement_s, t.db_pool_s))
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
@@ -46,17 +48,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     app = FastAPI(title="PriorDrive prior service", version="1", description=DESCRIPTION, lifespan=lifespan)
     app.state.priordrive = AppState(settings, engine, Store(engine.dialect.name), KeyCache(settings.key_cache_ttl_s))
-    problems.install(app)
+    problems.install(app, settings.timeouts.retry_after_s)
     for router in (uploads_router, priors_router, elements_router, maps_router, system_router):
         app.include_router(router)
     install_viewer(app)
-    app.add_middleware(BodyLimit, max_bytes=settings.limits.max_body_bytes)
+    app.add_middleware(BodyLimit, max_bytes=settings.limits.max_body_bytes, read_timeout_s=t.body_read_s)
+    # Outside the body limit: the deadline also covers a body that is read slowly (that one gets 408 first).
+    app.add_middleware(Deadline, seconds=t.request_s, retry_after_s=t.retry_after_s,
+                       per_path={"/v1/health": t.health_s + 0.15})  # fmt: skip
     install_observability(app, settings, engine)  # last: the outermost middleware
     generate = app.openapi
 
     def openapi() -> dict[str, Any]:
         if app.openapi_schema is None:
-            app.openapi_schema = openapi_document(generate())
+            app.openapi_schema = openapi_document(generate(), settings.limits)
         return app.openapi_schema
 
     app.openapi = openapi  # type: ignore[method-assign]

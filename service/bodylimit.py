@@ -1,16 +1,21 @@
-"""ASGI middleware: refuse request bodies over the size cap with 413 problem+json, before parsing them."""
+"""ASGI middleware: refuse request bodies over the size cap with 413 problem+json, before parsing them, and
+bodies that do not arrive in time with 408 (a client that declares a body and sends part of it is not held on
+to for ever)."""
 
 from __future__ import annotations
 
+import asyncio
+import time
 from typing import Any
 
 from service.problems import Problem, problem_response
 
 
 class BodyLimit:
-    def __init__(self, app: Any, max_bytes: int) -> None:
+    def __init__(self, app: Any, max_bytes: int, read_timeout_s: float | None = None) -> None:
         self.app = app
         self.max_bytes = max_bytes
+        self.read_timeout_s = read_timeout_s
 
     def _problem(self) -> Problem:
         return Problem(413, "Payload too large", f"request body over {self.max_bytes} bytes", field="/")
@@ -24,12 +29,23 @@ class BodyLimit:
             await self._send_413(scope, receive, send)
             return
         seen = 0
+        complete = False
+        deadline = None if self.read_timeout_s is None else time.monotonic() + self.read_timeout_s
 
         async def limited() -> Any:
-            nonlocal seen
-            message = await receive()
+            nonlocal seen, complete
+            if complete or deadline is None:
+                message = await receive()  # after the body: waiting for a disconnect is no body read
+            else:
+                try:
+                    message = await asyncio.wait_for(receive(), max(deadline - time.monotonic(), 0.0))
+                except TimeoutError:
+                    # Raised inside the body read: it reaches the Problem handler as the 413 below does.
+                    raise Problem(408, "Request timeout", f"the request body did not arrive within "
+                                  f"{self.read_timeout_s} s", field="/") from None  # fmt: skip
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
+                complete = not message.get("more_body", False)
                 if seen > self.max_bytes:
                     # An HTTPException passes FastAPI's body parsing untouched and reaches the Problem handler.
                     raise self._problem()

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from functools import partial
 
 from fastapi import Depends, Request
+from fastapi.security import HTTPBearer
 from sqlalchemy import Connection, Engine
 from starlette.concurrency import run_in_threadpool
 
@@ -68,9 +69,13 @@ class Principal:
 
 
 _AUTH_HEADERS = {"WWW-Authenticate": 'Bearer realm="priordrive"'}
+# Declares the bearer scheme on every operation that authenticates (OpenAPI `security`); the header is read below.
+_BEARER = HTTPBearer(auto_error=False, scheme_name="bearer")
 
 
-async def authenticate(request: Request, tx: Transactions = Depends(transactions)) -> Principal:
+async def authenticate(
+    request: Request, tx: Transactions = Depends(transactions), _declared: object = Depends(_BEARER)
+) -> Principal:
     header = request.headers.get("authorization", "")
     scheme, _, token = header.partition(" ")
     if scheme.lower() != "bearer" or not token.strip():

@@ -10,8 +10,10 @@ import orjson
 from fastapi import FastAPI, HTTPException, Request
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ConfigDict, Field
-from sqlalchemy.exc import OperationalError
+from sqlalchemy.exc import DataError, OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeout
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.requests import ClientDisconnect
 from starlette.responses import Response
 
 from service.errors import Conflict, DomainError, InvalidInput
@@ -107,7 +109,17 @@ _DOMAIN_STATUS: dict[type[DomainError], tuple[int, str]] = {
 }
 
 
-def install(app: FastAPI) -> None:
+RETRY_AFTER_S = 5
+
+
+def unavailable(instance: str, detail: str = "the database is unreachable; retry later",
+                retry_after_s: int = RETRY_AFTER_S) -> Response:  # fmt: skip
+    """503 with Retry-After: the database is down, hung, or every connection is busy."""
+    return problem_response(503, "Service unavailable", detail, "unavailable", instance=instance,
+                            headers={"Retry-After": str(retry_after_s)})  # fmt: skip
+
+
+def install(app: FastAPI, retry_after_s: int = RETRY_AFTER_S) -> None:
     @app.exception_handler(DomainError)
     async def _domain(request: Request, exc: DomainError) -> Response:
         """The one mapping of domain errors to problem+json."""
@@ -153,9 +165,30 @@ def install(app: FastAPI) -> None:
 
     @app.exception_handler(OperationalError)
     async def _db_down(request: Request, exc: OperationalError) -> Response:
-        logging.getLogger("priordrive").error("database unavailable on %s: %s", request.url.path, exc.orig)
-        return problem_response(503, "Service unavailable", "the database is unreachable; retry later",
-                                "unavailable", instance=request.url.path, headers={"Retry-After": "5"})  # fmt: skip
+        # One line, no traceback: an outage logs once per request, not a stack each.
+        logging.getLogger("priordrive").warning("database unavailable on %s: %s", request.url.path,
+                                                str(exc.orig).strip().splitlines()[:1])  # fmt: skip
+        return unavailable(request.url.path, retry_after_s=retry_after_s)
+
+    @app.exception_handler(PoolTimeout)
+    async def _pool_busy(request: Request, exc: PoolTimeout) -> Response:
+        logging.getLogger("priordrive").warning("no database connection free in time on %s", request.url.path)
+        return unavailable(request.url.path, "every database connection is busy; retry later", retry_after_s)
+
+    @app.exception_handler(DataError)
+    async def _data(request: Request, exc: DataError) -> Response:
+        # A value the database refuses that validation let through: the client's, so 400, never a 500.
+        logging.getLogger("priordrive").warning("database refused a value on %s: %s", request.url.path,
+                                                str(exc.orig).strip().splitlines()[:1])  # fmt: skip
+        return problem_response(400, "Bad request", "a value of the request is not storable", "bad-request",
+                                instance=request.url.path)  # fmt: skip
+
+    @app.exception_handler(ClientDisconnect)
+    async def _gone(request: Request, exc: ClientDisconnect) -> Response:
+        # The client closed the connection before its body arrived: nobody reads this answer.
+        logging.getLogger("priordrive").info("client disconnected before its body arrived on %s", request.url.path)
+        return problem_response(400, "Bad request", "client disconnected", "client-disconnected",
+                                instance=request.url.path)  # fmt: skip
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> Response:

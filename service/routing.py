@@ -12,9 +12,11 @@ the model so that the OpenAPI document still shows the request body (``openapi_b
 
 from __future__ import annotations
 
-from collections.abc import Awaitable, Callable
+import re
+from collections.abc import Awaitable, Callable, Iterator
 from typing import Any, TypeVar
 
+import orjson
 from fastapi import Request
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
@@ -33,23 +35,102 @@ def _is_json(content_type: str) -> bool:
     return media == "application/json" or (media.startswith("application/") and media.endswith("+json"))
 
 
+# Object keys (a string followed by a colon) and braces; the general scanner, for bodies with escapes.
+_KEYS = re.compile(rb'"(?:[^"\\]|\\.)*"\s*:|[{}]')
+_NOT_BRACES = bytes(b for b in range(256) if b not in b"{}")
+
+
+def _key_tokens(raw: bytes) -> Iterator[bytes]:
+    """Braces and object keys (as their quoted text) in order. Without backslashes every quote delimits a
+    string, so splitting at quotes and keeping the braces between strings (``bytes.translate``, in C) walks a
+    point-heavy upload ~20x faster than a regex over every byte."""
+    if b"\\" in raw:
+        for m in _KEYS.finditer(raw):
+            tok = m.group()
+            yield tok if tok in (b"{", b"}") else orjson.dumps(orjson.loads(tok[: tok.rindex(b'"') + 1]))
+        return
+    parts = raw.split(b'"')
+    for i, part in enumerate(parts):
+        if i % 2:
+            if i + 1 < len(parts) and parts[i + 1].lstrip().startswith(b":"):
+                yield b'"' + part + b'"'
+        else:
+            for brace in part.translate(None, _NOT_BRACES):
+                yield b"{" if brace == 0x7B else b"}"
+
+
+def duplicate_key(raw: bytes) -> str | None:
+    """The first key that appears twice in one object of a (valid) JSON text, else None. JSON parsers keep the
+    last one silently; two readers of one body could then disagree on what it says."""
+    stack: list[set[bytes]] = []
+    for tok in _key_tokens(raw):
+        if tok == b"{":
+            stack.append(set())
+        elif tok == b"}":
+            if stack:
+                stack.pop()
+        elif stack:
+            if tok in stack[-1]:
+                return str(orjson.loads(tok))
+            stack[-1].add(tok)
+    return None
+
+
+def _strings_with_nul(value: Any, path: str = "") -> Iterator[str]:
+    if isinstance(value, str):
+        if "\x00" in value:
+            yield path or "/"
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            if "\x00" in k:
+                yield f"{path}/{k}"
+            yield from _strings_with_nul(v, f"{path}/{k}")
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            yield from _strings_with_nul(v, f"{path}/{i}")
+
+
+def _refuse(field: str, message: str) -> RequestValidationError:
+    return RequestValidationError([{"loc": ("body", *[p for p in field.split("/") if p]), "msg": message,
+                                    "type": "value_error"}])  # fmt: skip
+
+
+def check_raw_json(raw: bytes) -> None:
+    """What a schema cannot say about a body that parsed: no duplicate keys, no NUL characters in strings
+    (PostgreSQL text and jsonb refuse them)."""
+    if b"\\u0000" in raw:  # only then the (rarer, slower) walk that names the field
+        for field in _strings_with_nul(orjson.loads(raw)):
+            raise _refuse(field, "strings must not contain NUL characters")
+    key = duplicate_key(raw)
+    if key is not None:
+        raise RequestValidationError([{"loc": ("body",), "msg": f"duplicate object key {key!r}",
+                                       "type": "value_error"}])  # fmt: skip
+
+
+def _validate(model: type[M], raw: bytes) -> M:
+    try:
+        out = model.model_validate_json(raw)
+    except ValidationError as exc:
+        errors = [{**e, "loc": ("body", *e["loc"])} for e in exc.errors(include_url=False)]
+        raise RequestValidationError(errors) from None
+    check_raw_json(raw)
+    return out
+
+
 def json_body(model: type[M], in_thread: bool = False) -> Callable[[Request], Awaitable[M]]:
     """``in_thread``: validate in the threadpool (large bodies), not on the event loop (small, hot ones)."""
     register_schema(model)
 
     async def parse(request: Request) -> M:
-        content_type = request.headers.get("content-type", "application/json")
-        if not _is_json(content_type):
-            raise Problem(415, "Unsupported media type", f"the body must be application/json, not {content_type!r}",
+        content_type = request.headers.get("content-type")
+        if content_type is None or not _is_json(content_type):
+            got = "no Content-Type" if content_type is None else repr(content_type)
+            raise Problem(415, "Unsupported media type", f"the body must be application/json, not {got}",
                           field="Content-Type")  # fmt: skip
         raw = await request.body()
-        try:
-            if in_thread:
-                return await run_in_threadpool(model.model_validate_json, raw)
-            return model.model_validate_json(raw)
-        except ValidationError as exc:
-            errors = [{**e, "loc": ("body", *e["loc"])} for e in exc.errors(include_url=False)]
-            raise RequestValidationError(errors) from None
+        if in_thread:
+            return await run_in_threadpool(_validate, model, raw)
+        return _validate(model, raw)
 
     return parse
 
@@ -66,22 +147,95 @@ def openapi_body(model: type[BaseModel]) -> dict[str, Any]:
     return {"requestBody": {"required": True, "content": {"application/json": {"schema": ref}}}}
 
 
-def openapi_document(document: dict[str, Any]) -> dict[str, Any]:
-    """The generated document plus the hand-referenced models, with errors documented as problem+json."""
+_ERRORS = {
+    "400": "bad request (malformed JSON, a bad query value)",
+    "401": "no, an unknown or a revoked API key",
+    "403": "the key's role may not do this (or a vehicle key acts for another vehicle)",
+    "408": "the request body did not arrive within timeouts.body_read_s",
+    "409": "the idempotency key exists with a different body",
+    "413": "the body is over limits.max_body_bytes",
+    "415": "the body is not application/json (or has no Content-Type)",
+    "422": "a value breaks the schema or a limit (the problem names the field)",
+    "503": "the database is unreachable, hung or busy: retry after Retry-After seconds",
+}
+SECURITY_SCHEME = "bearer"
+
+
+def openapi_document(document: dict[str, Any], limits: Any = None) -> dict[str, Any]:
+    """The generated document plus the hand-referenced models, with errors documented as problem+json: every
+    status an operation can answer (its key: 401 / 403; its body: 408 / 413 / 415; any: 400 / 422 / 503 with
+    Retry-After), and the limits (settings) as schema bounds."""
     schemas = document.setdefault("components", {}).setdefault("schemas", {})
     for name, model in _MODELS.items():
         schema = model.model_json_schema(ref_template=_REF, by_alias=True)
         schemas.update(schema.pop("$defs", {}))
         schemas[name] = schema
     problem = {MEDIA_TYPE: {"schema": {"$ref": _REF.format(model=ProblemOut.__name__)}}}
+    retry_after = {"Retry-After": {"required": True, "description": "seconds", "schema": {"type": "string"}}}
     for operations in document.get("paths", {}).values():
         for op in operations.values():
             responses = op.setdefault("responses", {})
+            wanted = ["400", "422", "503"]
+            if op.get("security"):
+                wanted += ["401", "403"]
+            if "requestBody" in op:
+                wanted += ["408", "409", "413", "415"]
+            for status in wanted:
+                responses.setdefault(status, {"description": _ERRORS[status]})
             for status, response in responses.items():
                 if status != "default" and int(status) >= 400:
                     response["content"] = problem
+                    if status == "503":
+                        response["headers"] = retry_after
             responses["default"] = {"description": "an error, as problem+json (RFC 9457)", "content": problem}
     # FastAPI's own 422 shapes are never sent (service.problems answers every validation error).
     for name in ("HTTPValidationError", "ValidationError"):
         schemas.pop(name, None)
+    document["components"].setdefault("securitySchemes", {})[SECURITY_SCHEME] = {
+        "type": "http", "scheme": "bearer",
+        "description": "Authorization: Bearer <key>; roles vehicle, researcher, ops (`priordrive keys create`)",
+    }  # fmt: skip
+    if limits is not None:
+        _bounds(document, limits)
     return document
+
+
+def _number_schema(schema: dict[str, Any]) -> dict[str, Any]:
+    """The non-null branch of an optional parameter's schema."""
+    for branch in schema.get("anyOf", []):
+        if branch.get("type") != "null":
+            return branch  # type: ignore[no-any-return]
+    return schema
+
+
+def _bound_param(op: dict[str, Any], name: str, lo: float, hi: float) -> None:
+    for p in op.get("parameters", []):
+        if p["name"] == name:
+            _number_schema(p["schema"]).update(minimum=lo, maximum=hi)
+
+
+def _bounds(document: dict[str, Any], limits: Any) -> None:
+    """Every limit the endpoints enforce (from settings), in the schema, so the document tells the truth."""
+    paths = document.get("paths", {})
+    priors = paths.get("/v1/priors", {}).get("get")
+    if priors:
+        _bound_param(priors, "range_x", 1.0, limits.max_range_x_m)
+        _bound_param(priors, "range_y", 1.0, limits.max_range_y_m)
+        _bound_param(priors, "search_radius", 0.0, limits.max_search_radius_m)
+        _bound_param(priors, "max_local", 0, limits.max_max_local)
+        _bound_param(priors, "points", limits.min_points, limits.max_points)
+        _bound_param(priors, "max_age_s", 0.0, 1e10)
+    elements = paths.get("/v1/elements", {}).get("get")
+    if elements:
+        _bound_param(elements, "limit", 1, limits.elements_max_limit)
+    schemas = document["components"]["schemas"]
+    if "UploadIn" in schemas:
+        schemas["UploadIn"]["properties"]["elements"]["maxItems"] = limits.max_elements_per_upload
+    if "UploadElement" in schemas:
+        pts = schemas["UploadElement"]["properties"]["points"]
+        pts.update(minItems=limits.min_points_per_element, maxItems=limits.max_points_per_element)
+        x, y = pts["items"]["prefixItems"]
+        x.update(minimum=-(limits.upload_window_x_m + limits.upload_window_slack_m),
+                 maximum=limits.upload_window_x_m + limits.upload_window_slack_m)  # fmt: skip
+        y.update(minimum=-(limits.upload_window_y_m + limits.upload_window_slack_m),
+                 maximum=limits.upload_window_y_m + limits.upload_window_slack_m)  # fmt: skip

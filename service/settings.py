@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import secrets
 from functools import lru_cache
 from typing import Literal
 
@@ -25,9 +26,14 @@ class Limits(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="PRIORDRIVE_LIMIT_")
 
     max_body_bytes: int = 4 * 1024 * 1024
-    max_elements_per_upload: int = 500
+    # What one upload may hold, for its 60 m x 30 m ego window: a real online map has tens of elements of
+    # tens of points (MapTR: 50 queries x 20 points); these leave room for ten times that, not for 400 x 1,000.
+    max_elements_per_upload: int = 200
     max_points_per_element: int = 1000
     min_points_per_element: int = 2
+    max_vertices_per_upload: int = 10_000
+    # Vertices per metre of an element's length (beyond its first two): 5 = one every 20 cm.
+    max_vertices_per_m: float = 5.0
     upload_window_x_m: float = DEFAULT_WINDOW.range_x
     upload_window_y_m: float = DEFAULT_WINDOW.range_y
     upload_window_slack_m: float = WINDOW_SLACK_M
@@ -47,6 +53,35 @@ class Limits(BaseSettings):
     # Like the OpenStreetMap API's map call: refuse boxes over 0.25 square degrees.
     elements_max_bbox_deg2: float = 0.25
     max_id_length: int = 128
+    # Frame timestamps: at most this far in the future (clock skew) and this far in the past.
+    max_future_skew_s: float = 300.0
+    max_timestamp_age_s: float = 365 * 24 * 3600.0
+    # Local priors: at most this many of the k maps from any one vehicle (one vehicle cannot fill the slots).
+    max_local_per_vehicle: int = 1
+    # Every GET /v1/priors answer is bounded, whatever was uploaded or imported there: elements per SD / HD
+    # layer, elements per local map, points in the whole answer, bytes of the answer (then `truncated`).
+    max_answer_elements_per_layer: int = 2000
+    max_answer_elements_per_local_map: int = 200
+    max_answer_points: int = 40_000
+    max_answer_bytes: int = 1_000_000
+
+
+class Timeouts(BaseSettings):
+    """How long the service waits on a client or the database before it answers (seconds)."""
+
+    model_config = SettingsConfigDict(env_prefix="PRIORDRIVE_TIMEOUT_")
+
+    # A request body that has not fully arrived in this time is answered 408 (slow or stalled clients).
+    body_read_s: float = 10.0
+    # Any request not answered in this time gets 503 + Retry-After (a hung database); health has its own.
+    request_s: float = 10.0
+    health_s: float = 0.8
+    # PostgreSQL: connecting (libpq connect_timeout, whole seconds), one statement (server side), waiting for a
+    # pooled connection, and an idle transaction.
+    db_connect_s: int = 2
+    db_statement_s: float = 5.0
+    db_pool_s: float = 2.0
+    retry_after_s: int = 5
 
 
 class Settings(BaseSettings):
@@ -67,6 +102,10 @@ class Settings(BaseSettings):
     metrics_port: int | None = None
     log_format: Literal["json", "text"] = "json"
     limits: Limits = Field(default_factory=Limits)
+    timeouts: Timeouts = Field(default_factory=Timeouts)
+    # Key of the opaque ids a vehicle sees for other vehicles' uploads (HMAC-SHA256); `priordrive serve` sets one
+    # for all its workers when unset, else each process draws its own (ids then differ between processes).
+    opaque_id_key: str = Field(default_factory=lambda: secrets.token_hex(16))
 
 
 @lru_cache(maxsize=1)

@@ -6,9 +6,11 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+import httpx
 import numpy as np
 
 from model.geometry import Pose
+from service.auth.keys import Role
 from service.maps.importers import run_import
 from service.store import NewElement
 from tests.conftest import Live
@@ -114,26 +116,34 @@ def test_local_priors_transformed_into_the_query_frame(live: Live) -> None:
 
 
 def test_local_prior_order_other_trips_nearest_then_same_trip_latest(live: Live) -> None:
+    """Other trips (here: other vehicles, one map each) nearest first, then the caller's own trip latest first.
+    Other vehicles' ids are opaque to a vehicle key, so the maps are told apart by their distances."""
     q = Pose(47.14, 9.52, 0.0)
-    plan = [  # (upload id, trip, metres east of the query, seconds)
-        ("o-far", "A", 4.0, 0), ("o-near", "B", 1.0, 0), ("o-mid", "A", 2.5, 0), ("o-out", "C", 7.0, 0),
-        ("s-old", "me", 0.5, 0), ("s-new", "me", 0.7, 30),
+    plan = [  # (upload id, vehicle, trip, metres east of the query, seconds)
+        ("o-far", "vA1", "A", 4.0, 0), ("o-near", "vB", "B", 1.0, 0), ("o-mid", "vA2", "A", 2.5, 0),
+        ("o-out", "vC", "C", 7.0, 0), ("s-old", "veh42", "me", 0.5, 0), ("s-new", "veh42", "me", 0.7, 30),
     ]  # fmt: skip
+    by_distance = {dx: uid for uid, _, _, dx, _ in plan}
+    for uid, vid, trip, dx, dt in plan:
+        key = live.keys["vehicle"] if vid == "veh42" else live.new_key(Role.VEHICLE, vid)
+        lon, lat = ego_to_lonlat(q.lat, q.lon, q.yaw, dx, 0.0)
+        ts = f"2026-12-12T10:00:{dt:02d}Z"
+        body = upload_body(upload_id=uid, vehicle_id=vid, trip_id=trip, lat=float(lat), lon=float(lon), timestamp=ts)
+        r = httpx.post(live.base_url + "/v1/uploads", json=body, headers={"Authorization": f"Bearer {key}"})
+        assert r.status_code == 201, r.text
+
+    def names(maps: list[dict[str, Any]]) -> list[str]:
+        return [by_distance[min(by_distance, key=lambda d: abs(d - m["distance_m"]))] for m in maps]
+
     with live.client() as c:
-        for uid, trip, dx, dt in plan:
-            lon, lat = ego_to_lonlat(q.lat, q.lon, q.yaw, dx, 0.0)
-            ts = f"2026-12-12T10:00:{dt:02d}Z"
-            body = upload_body(upload_id=uid, trip_id=trip, lat=float(lat), lon=float(lon), timestamp=ts)
-            assert c.post("/v1/uploads", json=body).status_code == 201
         params: dict[str, Any] = {"lat": q.lat, "lon": q.lon, "yaw": 0.0, "layers": "local", "trip_id": "me"}
-        order = [m["upload_id"] for m in c.get("/v1/priors", params=params).json()["layers"]["local"]]
-        assert order == ["o-near", "o-mid", "o-far", "s-new", "s-old"]
+        maps = c.get("/v1/priors", params=params).json()["layers"]["local"]
+        assert names(maps) == ["o-near", "o-mid", "o-far", "s-new", "s-old"]
+        assert [m["upload_id"] for m in maps[3:]] == ["s-new", "s-old"]  # its own: real ids
         params["max_local"] = 2
-        assert [m["upload_id"] for m in c.get("/v1/priors", params=params).json()["layers"]["local"]] == [
-            "o-near", "o-mid",
-        ]  # fmt: skip
+        assert names(c.get("/v1/priors", params=params).json()["layers"]["local"]) == ["o-near", "o-mid"]
         params.update(max_local=5, search_radius=10)
-        order = [m["upload_id"] for m in c.get("/v1/priors", params=params).json()["layers"]["local"]]
+        order = names(c.get("/v1/priors", params=params).json()["layers"]["local"])
         assert order == ["o-near", "o-mid", "o-far", "o-out", "s-new"]
 
 

@@ -45,11 +45,18 @@ def encode_cursor(last: ElementKey) -> str:
     return base64.urlsafe_b64encode(orjson.dumps({"after": list(last)})).decode().rstrip("=")
 
 
+_MAX_KEY = 2**63 - 1  # row ids are 64-bit signed on both backends
+
+
 def decode_cursor(raw: str) -> ElementKey:
     try:
         data = orjson.loads(base64.urlsafe_b64decode(raw + "=" * (-len(raw) % 4)))
-        phase, pk, index = (int(v) for v in data["after"])
-        if phase not in (0, 1):
+        parts = data["after"]
+        # Integers only (1e300 is a float), and within the 64-bit range the databases bind.
+        if not isinstance(parts, list) or len(parts) != 3 or not all(type(v) is int for v in parts):
+            raise ValueError(parts)
+        phase, pk, index = parts
+        if phase not in (0, 1) or not (0 <= pk <= _MAX_KEY and 0 <= index <= _MAX_KEY):
             raise ValueError(phase)
     except (ValueError, KeyError, TypeError, orjson.JSONDecodeError):
         raise Problem(400, "Bad request", "cursor is not one this server issued", field="cursor") from None

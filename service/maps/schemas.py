@@ -6,15 +6,15 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
-from service.wire import Strict
+from service.wire import TEXT_PATTERN, Strict
 
 
 class MapImportIn(Strict):
     format: Literal["geojson"] = "geojson"
     source: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9._\-]+$")
     layer: Literal["sd", "hd"]
-    version: str = Field(min_length=1, max_length=64)
-    licence: str | None = Field(default=None, max_length=200)
+    version: str = Field(min_length=1, max_length=64, pattern=TEXT_PATTERN)
+    licence: str | None = Field(default=None, max_length=200, pattern=TEXT_PATTERN)
     data: dict[str, Any] = Field(description="a GeoJSON FeatureCollection in WGS84; features carry `class`")
 
 

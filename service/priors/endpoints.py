@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from dataclasses import replace
+
 from fastapi import APIRouter, Query, Request, Response
 from sqlalchemy import Connection
 
@@ -8,9 +10,10 @@ from model.geometry import Pose
 from service.auth.keys import Role
 from service.deps import Principal, ReadConn, require, state
 from service.priors.schemas import PriorsOut
-from service.priors.service import PriorQuery, fused_priors
-from service.problems import FastJSON, Problem
+from service.priors.service import PriorQuery, Viewer, answer_bytes, fused_priors
+from service.problems import Problem
 from service.settings import Limits
+from service.wire import ID_PATTERN
 
 router = APIRouter(prefix="/v1", tags=["priors"])
 # Defaults are settings (PRIORDRIVE_LIMIT_*): the document names them; GET /v1/capabilities has the numbers.
@@ -75,11 +78,19 @@ def get_priors(
     ),
     points: int | None = Query(None, description="points per element" + _DEFAULT.format("default_points")),
     max_age_s: float | None = Query(None, allow_inf_nan=False, description="ignore uploads older than this"),
-    trip_id: str | None = Query(None, max_length=64, description="the caller's trip, for local prior ordering"),
-    _principal: Principal = require(Role.VEHICLE, Role.RESEARCHER, Role.OPS),
+    trip_id: str | None = Query(
+        None, min_length=1, max_length=64, pattern=ID_PATTERN, description="the caller's trip, for local prior ordering"
+    ),  # fmt: skip
+    principal: Principal = require(Role.VEHICLE, Role.RESEARCHER, Role.OPS),
     conn: Connection = ReadConn,
 ) -> Response:
     st = state(request)
-    q = build_query(st.settings.limits, lat, lon, yaw, layers, range_x, range_y, search_radius, max_local, points,
+    limits = st.settings.limits
+    q = build_query(limits, lat, lon, yaw, layers, range_x, range_y, search_radius, max_local, points,
                     max_age_s, trip_id)  # fmt: skip
-    return FastJSON(fused_priors(conn, st.store, q))
+    # Vehicles see other vehicles' ids only as opaque per-key ids; researchers and ops see the real ones.
+    viewer = Viewer(principal.vehicle_id if principal.role == Role.VEHICLE else None, principal.key_id,
+                    st.settings.opaque_id_key.encode())  # fmt: skip
+    q = replace(q, viewer=viewer)
+    body = answer_bytes(fused_priors(conn, st.store, q, limits), limits.max_answer_bytes)
+    return Response(body, media_type="application/json")

@@ -39,6 +39,7 @@ class LocalElement(BaseModel):
 
 
 class LocalMap(BaseModel):
+    # A vehicle's key sees its own uploads' ids and opaque per-key ids for other vehicles'.
     upload_id: str
     vehicle_id: str
     trip_id: str
@@ -58,3 +59,7 @@ class PriorsOut(BaseModel):
     pose: Pose
     frame: Frame
     layers: Layers
+    truncated: bool = Field(
+        default=False,
+        description="elements were left out to keep the answer within limits.max_answer_* of GET /v1/capabilities",
+    )

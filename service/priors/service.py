@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import numpy as np
+import orjson
 from sqlalchemy import Connection
 
 from model.conventions import LAYER_HD, LAYER_LOCAL, LAYER_SD, RING_CLASSES, Window
@@ -16,6 +19,7 @@ from model.geometry.frames import metres_to_degrees_lat, metres_to_degrees_lon
 from model.geometry.resample import resample_polylines
 from model.priorbench import retrieval
 from service.repositories import Store
+from service.settings import Limits
 from service.store import BBox, UploadRow
 from service.store.geometry import decode_lines
 
@@ -33,6 +37,28 @@ class PriorQuery:
     max_local: int
     trip_id: str | None
     max_age_s: float | None
+    viewer: Viewer = field(default_factory=lambda: Viewer(None, 0, b""))
+
+
+@dataclass(frozen=True)
+class Viewer:
+    """Who asks. A vehicle (``vehicle_id`` set) sees its own uploads' ids and, for other vehicles' uploads,
+    opaque ids: stable for this key, unlinkable across keys. Researchers and ops (``vehicle_id`` None) see all."""
+
+    vehicle_id: str | None
+    key_id: int
+    secret: bytes
+
+    def ids(self, u: UploadRow) -> tuple[str, str, str]:
+        """(upload_id, vehicle_id, trip_id) as this viewer may see them."""
+        if self.vehicle_id is None or u.vehicle_id == self.vehicle_id:
+            return u.upload_id, u.vehicle_id, u.trip_id
+        return (self._opaque("u", u.vehicle_id, u.upload_id), self._opaque("v", u.vehicle_id),
+                self._opaque("t", u.vehicle_id, u.trip_id))  # fmt: skip
+
+    def _opaque(self, kind: str, *parts: str) -> str:
+        msg = "\x00".join((str(self.key_id), kind, *parts)).encode()
+        return f"{kind}-{hmac.new(self.secret, msg, hashlib.sha256).hexdigest()[:16]}"
 
 
 def _to_ego(pose: Pose, lonlats: list[np.ndarray]) -> list[np.ndarray]:
@@ -44,10 +70,19 @@ def _to_ego(pose: Pose, lonlats: list[np.ndarray]) -> list[np.ndarray]:
 
 
 def rank_local(
-    pose: Pose, others: list[UploadRow], same: list[UploadRow], radius_m: float, max_local: int
+    pose: Pose,
+    others: list[UploadRow],
+    same: list[UploadRow],
+    radius_m: float,
+    max_local: int,
+    max_per_vehicle: int | None = None,
+    own_same: bool = False,
 ) -> list[tuple[UploadRow, float]]:
     """The paper's retrieval (``model.priorbench.retrieval.rank_local``, the one implementation): other trips
-    nearest first, then the same trip latest first, within the radius; ties by primary key."""
+    nearest first, then the same trip latest first, within the radius; ties by primary key. With
+    ``max_per_vehicle``, a vehicle's maps past that many are passed over (one vehicle with many trip ids at
+    the query point cannot fill every slot); PriorBench ranks without it. ``own_same``: the same-trip maps
+    are the caller's own (a vehicle's query), exempt from that cap."""
     cands = others + same
     if not cands:
         return []
@@ -59,13 +94,68 @@ def rank_local(
         [u.trip_id for u in cands],
         [u.ts.timestamp() for u in cands],
         radius_m=radius_m,
-        max_maps=max_local,
+        max_maps=len(cands) if max_per_vehicle is not None else max_local,
         tiebreak=[u.pk for u in cands],
     )
-    return [(cands[i], float(d)) for i, d in zip(ranked.index, ranked.distance, strict=True)]
+    out: list[tuple[UploadRow, float]] = []
+    taken: dict[str, int] = {}
+    for i, d in zip(ranked.index, ranked.distance, strict=True):
+        u = cands[i]
+        if max_per_vehicle is not None and not (own_same and i >= len(others)):
+            if taken.get(u.vehicle_id, 0) >= max_per_vehicle:
+                continue
+            taken[u.vehicle_id] = taken.get(u.vehicle_id, 0) + 1
+        out.append((u, float(d)))
+        if len(out) >= max_local:
+            break
+    return out
 
 
-def fused_priors(conn: Connection, store: Store, q: PriorQuery) -> dict[str, Any]:
+def _cap_parts(rows: list[Any], clipped: list[list[np.ndarray]], limits: Limits, points: int) -> bool:
+    """Bound the answer in place, before any resampling: at most ``max_answer_elements_per_layer`` pieces per
+    map layer, ``max_answer_elements_per_local_map`` per local map, and ``max_answer_points`` points in all
+    (map layers first, then local maps in rank order). A line that leaves and re-enters the window is one piece
+    per stay, so a zigzag upload would otherwise answer thousands of elements. True if anything was cut."""
+    budget = max(limits.max_answer_points // points, 0)
+    per_group: dict[Any, int] = {}
+    cut = False
+    for row, parts in zip(rows, clipped, strict=True):
+        if not parts:
+            continue
+        group = ("local", row.upload_pk) if row.upload_pk is not None else ("map", row.layer)
+        cap = limits.max_answer_elements_per_local_map if row.upload_pk is not None else (
+            limits.max_answer_elements_per_layer)  # fmt: skip
+        keep = min(len(parts), cap - per_group.get(group, 0), budget)
+        if keep < len(parts):
+            cut = True
+            del parts[max(keep, 0) :]
+        per_group[group] = per_group.get(group, 0) + len(parts)
+        budget -= len(parts)
+    return cut
+
+
+def answer_bytes(answer: dict[str, Any], max_bytes: int) -> bytes:
+    """The answer as JSON, at most ``max_bytes``: when over (long attributes, many pieces), every element list
+    is cut by the overshoot and ``truncated`` is set, until it fits."""
+    body = orjson.dumps(answer, option=orjson.OPT_SERIALIZE_NUMPY)
+    layers = answer["layers"]
+    for _ in range(8):  # each round keeps about max_bytes / size of every list: it fits in a round or two
+        if len(body) <= max_bytes:
+            return body
+        keep = max_bytes / len(body) * 0.9
+        lists = [layers[n] for n in (LAYER_SD, LAYER_HD) if n in layers]
+        lists += [m["elements"] for m in layers.get(LAYER_LOCAL, [])]
+        for lst in lists:
+            del lst[int(len(lst) * keep) :]
+        answer["truncated"] = True
+        body = orjson.dumps(answer, option=orjson.OPT_SERIALIZE_NUMPY)
+    for name in layers:
+        layers[name] = []
+    return orjson.dumps(answer, option=orjson.OPT_SERIALIZE_NUMPY)
+
+
+def fused_priors(conn: Connection, store: Store, q: PriorQuery, limits: Limits | None = None) -> dict[str, Any]:
+    limits = limits or Limits()
     now = datetime.now(UTC)
     pose, window = q.pose, q.window
     layers: dict[str, list[Any]] = {name: [] for name in (LAYER_SD, LAYER_HD, LAYER_LOCAL) if name in q.layers}
@@ -84,15 +174,19 @@ def fused_priors(conn: Connection, store: Store, q: PriorQuery) -> dict[str, Any
         box = BBox(pose.lon - dlon, pose.lat - dlat, pose.lon + dlon, pose.lat + dlat)
         min_ts = now - timedelta(seconds=q.max_age_s) if q.max_age_s is not None else None
         lon_scale = math.cos(math.radians(pose.lat))
+        per_vehicle = limits.max_local_per_vehicle
         others, same = store.uploads.nearby_uploads(
-            conn, box, pose.lon, pose.lat, lon_scale, q.trip_id, min_ts, limit=2 * q.max_local + 4
-        )
-        picked = rank_local(pose, others, same, q.search_radius_m, q.max_local)
+            conn, box, pose.lon, pose.lat, lon_scale, q.trip_id, min_ts, limit=2 * q.max_local + 4,
+            per_vehicle=per_vehicle, vehicle_id=q.viewer.vehicle_id,
+        )  # fmt: skip
+        picked = rank_local(pose, others, same, q.search_radius_m, q.max_local, per_vehicle,
+                            own_same=q.viewer.vehicle_id is not None)  # fmt: skip
         local_rows = store.uploads.upload_elements(conn, [u.pk for u, _ in picked])
 
     rows = list(map_rows) + list(local_rows)
     ego = _to_ego(pose, decode_lines([r.wkb for r in rows]))
     clipped = clip_elements(ego, [r.cls in RING_CLASSES for r in rows], window)
+    truncated = _cap_parts(rows, clipped, limits, q.points)
 
     owners = [row for row, parts in zip(rows, clipped, strict=True) for _ in parts]
     # Kept as numpy: orjson serializes (contiguous) arrays natively, far faster than lists of floats.
@@ -107,14 +201,15 @@ def fused_priors(conn: Connection, store: Store, q: PriorQuery) -> dict[str, Any
                 el["attributes"] = row.attributes
             layers[row.layer].append(el)
     if LAYER_LOCAL in layers:
-        layers[LAYER_LOCAL] = [
-            {
-                "upload_id": u.upload_id, "vehicle_id": u.vehicle_id, "trip_id": u.trip_id, "model": u.model,
+        local = []
+        for u, d in picked:
+            upload_id, vehicle_id, trip_id = q.viewer.ids(u)
+            local.append({
+                "upload_id": upload_id, "vehicle_id": vehicle_id, "trip_id": trip_id, "model": u.model,
                 "distance_m": round(d, _DECIMALS), "age_s": round((now - u.ts).total_seconds(), 3),
                 "elements": by_upload[u.pk],
-            }
-            for u, d in picked
-        ]  # fmt: skip
+            })  # fmt: skip
+        layers[LAYER_LOCAL] = local
     return {
         "pose": {"lat": pose.lat, "lon": pose.lon, "yaw": pose.yaw},
         "frame": {
@@ -125,4 +220,5 @@ def fused_priors(conn: Connection, store: Store, q: PriorQuery) -> dict[str, Any
             "points": q.points,
         },  # fmt: skip
         "layers": layers,
+        "truncated": truncated,
     }

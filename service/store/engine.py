@@ -1,6 +1,8 @@
 """Engines, the schema migration, and the connection (unit of work) dependency.
 
-SQLite runs in WAL mode with a busy timeout. Its transactions are begun by us: writers ask for
+SQLite runs in WAL mode with synchronous=FULL (a commit is on disk before the 201; NORMAL could lose the last
+acknowledged uploads on power loss) and a busy timeout. PostgreSQL connections carry the timeouts of
+``DbTimeouts`` so a hung or slow server costs a bounded wait. Its transactions are begun by us: writers ask for
 ``BEGIN IMMEDIATE`` (execution option ``sqlite_begin``) so two writers never deadlock on a lock upgrade.
 """
 
@@ -8,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any
 
 from alembic import command
@@ -22,12 +25,28 @@ def is_sqlite(url: str) -> bool:
     return make_url(url).get_backend_name() == "sqlite"
 
 
-def make_engine(url: str, pool_size: int = 8) -> Engine:
+@dataclass(frozen=True)
+class DbTimeouts:
+    connect_s: int = 2  # libpq connect_timeout (whole seconds, at least 2)
+    statement_s: float = 5.0  # server-side statement_timeout; also idle_in_transaction_session_timeout
+    pool_s: float = 2.0  # waiting for a pooled connection, then sqlalchemy.exc.TimeoutError (503)
+
+
+def make_engine(url: str, pool_size: int = 8, timeouts: DbTimeouts | None = None) -> Engine:
     if is_sqlite(url):
         engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
         _setup_sqlite(engine)
         return engine
-    return create_engine(url, pool_size=pool_size, max_overflow=pool_size, pool_pre_ping=False)
+    if timeouts is None:  # the CLI's long imports: no statement timeout
+        return create_engine(url, pool_size=pool_size, max_overflow=pool_size, pool_pre_ping=False)
+    t = timeouts
+    ms = int(t.statement_s * 1000)
+    connect_args = {
+        "connect_timeout": max(int(t.connect_s), 2),
+        "options": f"-c statement_timeout={ms} -c idle_in_transaction_session_timeout={2 * ms}",
+    }
+    return create_engine(url, pool_size=pool_size, max_overflow=pool_size, pool_pre_ping=False,
+                         pool_timeout=t.pool_s, connect_args=connect_args)  # fmt: skip
 
 
 def _setup_sqlite(engine: Engine) -> None:
@@ -36,7 +55,7 @@ def _setup_sqlite(engine: Engine) -> None:
         dbapi_conn.isolation_level = None  # we emit BEGIN ourselves
         cur = dbapi_conn.cursor()
         cur.execute("PRAGMA journal_mode=WAL")
-        cur.execute("PRAGMA synchronous=NORMAL")
+        cur.execute("PRAGMA synchronous=FULL")
         cur.execute("PRAGMA foreign_keys=ON")
         cur.execute("PRAGMA busy_timeout=30000")
         cur.close()

@@ -104,7 +104,7 @@ uploads = Table(
     "uploads",
     metadata,
     Column("id", Id, primary_key=True, autoincrement=True),
-    Column("upload_id", String(128), nullable=False, unique=True),
+    Column("upload_id", String(128), nullable=False),
     Column("vehicle_id", String(64), nullable=False),
     Column("trip_id", String(64), nullable=False),
     Column("ts", DateTime(timezone=True), nullable=False),
@@ -119,6 +119,8 @@ uploads = Table(
     Column("geoms", geometry("MULTILINESTRING")),  # NULL when the upload has no elements
     Column("classes", Text, nullable=False),
     Column("scores", Text, nullable=False),
+    # The idempotency key is the vehicle's own (migration 0003).
+    UniqueConstraint("vehicle_id", "upload_id", name="uq_uploads_vehicle_upload"),
     Index("ix_uploads_trip_ts", "trip_id", "ts"),
     Index("ix_uploads_pose", "pose", postgresql_using="gist"),
     Index("ix_uploads_geoms", "geoms", postgresql_using="gist"),

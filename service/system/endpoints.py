@@ -1,24 +1,35 @@
 from __future__ import annotations
 
+import asyncio
+
+from anyio import to_thread
 from fastapi import APIRouter, Request, Response
 
 from model.conventions import ALL_CLASSES, HD_CLASSES, LAYERS, NUM_POINTS
 from service.deps import state
-from service.problems import FastJSON, problem_response
+from service.problems import FastJSON, unavailable
 from service.store.engine import ping
 from service.system.schemas import CapabilitiesOut, HealthOut
 
 router = APIRouter(prefix="/v1", tags=["system"])
 
 
-@router.get("/health", response_model=HealthOut, summary="Database reachable: 200, else 503")
-def health(request: Request) -> Response:
+@router.get("/health", response_model=HealthOut, summary="Database reachable: 200, else 503 (within timeouts.health_s)")
+async def health(request: Request) -> Response:
+    st = state(request)
+    # One probe at a time, shared by concurrent health checks: a hung database holds one thread, not one per
+    # check; each check waits at most timeouts.health_s for it.
+    probe: asyncio.Future[None] | None = getattr(request.app.state, "health_probe", None)
+    if probe is None or probe.done():
+        probe = asyncio.ensure_future(to_thread.run_sync(ping, st.engine, abandon_on_cancel=True))
+        probe.add_done_callback(lambda f: f.cancelled() or f.exception())  # retrieved: no "never retrieved" log
+        request.app.state.health_probe = probe
     try:
-        ping(state(request).engine)
-    except Exception as exc:  # any driver error means unreachable
-        return problem_response(503, "Service unavailable", f"database unreachable: {type(exc).__name__}",
-                                "unavailable", instance="/v1/health")  # fmt: skip
-    return FastJSON({"status": "ok", "database": state(request).engine.dialect.name})
+        await asyncio.wait_for(asyncio.shield(probe), st.settings.timeouts.health_s)
+    except Exception as exc:  # any driver error, or no answer in time, means unavailable
+        why = "no answer in time" if isinstance(exc, TimeoutError) else type(exc).__name__
+        return unavailable("/v1/health", f"database unreachable: {why}", st.settings.timeouts.retry_after_s)
+    return FastJSON({"status": "ok", "database": st.engine.dialect.name})
 
 
 @router.get("/capabilities", response_model=CapabilitiesOut, summary="Every limit the API enforces, in numbers")

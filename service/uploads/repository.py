@@ -20,7 +20,7 @@ _UPLOAD_INSERT = (
     "INSERT INTO uploads (upload_id, vehicle_id, trip_id, ts, lat, lon, yaw, pose, model, received_at, body_hash, "
     "element_count, geoms, classes, scores) VALUES (:upload_id, :vehicle_id, :trip_id, :ts, :lat, :lon, :yaw, "
     "{pose}, :model, :received_at, :body_hash, :n, {geoms}, :classes, :scores) "
-    "ON CONFLICT (upload_id) DO NOTHING RETURNING id"
+    "ON CONFLICT (vehicle_id, upload_id) DO NOTHING RETURNING id"
 )
 
 
@@ -62,7 +62,7 @@ class UploadRepository:
         }  # fmt: skip
         row = conn.execute(self._put, params).first()
         if row is None:
-            existing = self.get_upload(conn, up.upload_id)
+            existing = self.get_upload(conn, up.vehicle_id, up.upload_id)
             if existing is None:  # deleted between the two statements; let the client retry
                 raise StoreConflict(f"upload {up.upload_id!r} is being written concurrently")
             if existing.body_hash != up.body_hash:
@@ -76,8 +76,12 @@ class UploadRepository:
         )  # fmt: skip
         return UploadOutcome(stored, created=True)
 
-    def get_upload(self, conn: Connection, upload_id: str) -> UploadRow | None:
-        r = conn.execute(text(f"SELECT {UPLOAD_COLS} FROM uploads WHERE upload_id = :u"), {"u": upload_id}).first()
+    def get_upload(self, conn: Connection, vehicle_id: str, upload_id: str) -> UploadRow | None:
+        """An upload by its idempotency key: (vehicle, the vehicle's upload id)."""
+        r = conn.execute(
+            text(f"SELECT {UPLOAD_COLS} FROM uploads WHERE vehicle_id = :v AND upload_id = :u"),
+            {"v": vehicle_id, "u": upload_id},
+        ).first()
         return None if r is None else upload_row(r)
 
     def nearby_uploads(
@@ -90,33 +94,44 @@ class UploadRepository:
         trip_id: str | None,
         min_ts: datetime | None,
         limit: int,
+        per_vehicle: int | None = None,
+        vehicle_id: str | None = None,
     ) -> tuple[list[UploadRow], list[UploadRow]]:
         """Candidates in ``box``: (other trips by approximate distance, same trip latest first).
 
         ``lon_scale`` = metres per degree of longitude / metres per degree of latitude at the query, so the
-        SQL ordering is by (nearly) metric distance; callers re-rank exactly.
+        SQL ordering is by (nearly) metric distance; callers re-rank exactly. ``per_vehicle``: at most that
+        many of each vehicle's nearest among the others (so one vehicle's many uploads at the query point do not
+        crowd everyone else out of the ``limit``). ``vehicle_id``: the same trip is that vehicle's only (trip ids
+        are the vehicles' own names).
         """
         frm, where = self.dialect.bbox_join("uploads", "u")
         params: dict[str, Any] = {
             "minlon": box.minlon, "minlat": box.minlat, "maxlon": box.maxlon, "maxlat": box.maxlat,
             "lon": lon, "lat": lat, "k": lon_scale**2, "n": limit, "trip": trip_id or "", "min_ts": self.dialect.ts(min_ts),
+            "per_vehicle": per_vehicle, "veh": vehicle_id,
         }  # fmt: skip
         age = " AND u.ts >= :min_ts" if min_ts is not None else ""
         cols = ", ".join(f"u.{c.strip()}" for c in UPLOAD_COLS.split(","))
         dist = "(u.lon - :lon) * (u.lon - :lon) * :k + (u.lat - :lat) * (u.lat - :lat)"
         frm_where = f"FROM {frm} WHERE {where}{age}"
+        if per_vehicle is None:
+            sql_others = f"SELECT {cols} {frm_where} AND u.trip_id <> :trip ORDER BY {dist} LIMIT :n"
+        else:
+            inner = (f"SELECT {cols}, {dist} AS d, ROW_NUMBER() OVER (PARTITION BY u.vehicle_id ORDER BY {dist}, u.id) "
+                     f"AS rn {frm_where} AND u.trip_id <> :trip")  # fmt: skip
+            outer = ", ".join(f"q.{c.strip()}" for c in UPLOAD_COLS.split(","))
+            sql_others = f"SELECT {outer} FROM ({inner}) q WHERE q.rn <= :per_vehicle ORDER BY q.d, q.id LIMIT :n"
         others = conn.execute(
-            self.dialect.stmt(
-                ("others", age), lambda: f"SELECT {cols} {frm_where} AND u.trip_id <> :trip ORDER BY {dist} LIMIT :n"
-            ),
-            params,
+            self.dialect.stmt(("others", age, str(per_vehicle is None)), lambda: sql_others), params
         ).all()
         same: Sequence[Any] = []
         if trip_id:
+            own = " AND u.vehicle_id = :veh" if vehicle_id is not None else ""
             same = conn.execute(
                 self.dialect.stmt(
-                    ("same", age),
-                    lambda: f"SELECT {cols} {frm_where} AND u.trip_id = :trip ORDER BY u.ts DESC LIMIT :n",
+                    ("same", age, own),
+                    lambda: f"SELECT {cols} {frm_where} AND u.trip_id = :trip{own} ORDER BY u.ts DESC LIMIT :n",
                 ),
                 params,
             ).all()

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import hashlib
-from datetime import UTC
+from datetime import UTC, datetime, timedelta
 from itertools import chain
 
 import numpy as np
@@ -28,9 +28,24 @@ def _points(body: UploadIn) -> tuple[np.ndarray, np.ndarray]:
     return flat, counts
 
 
+def check_timestamp(body: UploadIn, limits: Limits, now: datetime | None = None) -> None:
+    """A frame time in the future would rank as the newest map for ever (negative ages pass ``max_age_s``)."""
+    now = now or datetime.now(UTC)
+    ts = body.timestamp.astimezone(UTC)
+    if ts > now + timedelta(seconds=limits.max_future_skew_s):
+        raise InvalidInput(f"timestamp {body.timestamp.isoformat()} is more than {limits.max_future_skew_s} s ahead "
+                           "of the server's clock", field="/timestamp")  # fmt: skip
+    if ts < now - timedelta(seconds=limits.max_timestamp_age_s):
+        raise InvalidInput(f"timestamp {body.timestamp.isoformat()} is more than {limits.max_timestamp_age_s} s "
+                           "old", field="/timestamp")  # fmt: skip
+
+
 def check_limits(body: UploadIn, limits: Limits, flat: np.ndarray, counts: np.ndarray) -> None:
     if len(body.elements) > limits.max_elements_per_upload:
         raise InvalidInput(f"more than {limits.max_elements_per_upload} elements", field="/elements")
+    if len(flat) > limits.max_vertices_per_upload:
+        raise InvalidInput(f"{len(flat)} points in all, more than {limits.max_vertices_per_upload} per upload",
+                           field="/elements")  # fmt: skip
     for i in np.flatnonzero((counts < limits.min_points_per_element) | (counts > limits.max_points_per_element))[:1]:
         few = counts[i] < limits.min_points_per_element
         msg = f"fewer than {limits.min_points_per_element}" if few else f"more than {limits.max_points_per_element}"
@@ -47,6 +62,24 @@ def check_limits(body: UploadIn, limits: Limits, flat: np.ndarray, counts: np.nd
             f"|x| <= {limits.upload_window_x_m}, |y| <= {limits.upload_window_y_m}",
             field=f"/elements/{i}/points/{j}",
         )  # fmt: skip
+    _check_density(limits, flat, counts)
+
+
+def _check_density(limits: Limits, flat: np.ndarray, counts: np.ndarray) -> None:
+    """At most ``max_vertices_per_m`` points per metre of an element's length beyond its first two: a line that
+    zigzags in place, or piles its points up, is refused (each of its pieces in a window costs a whole element)."""
+    if not len(flat):
+        return
+    seg = np.hypot(*np.diff(flat, axis=0).T)  # (N-1,) lengths, including the jumps between elements
+    ends = np.cumsum(counts)
+    starts = ends - counts
+    csum = np.concatenate([[0.0], np.cumsum(seg)])
+    length = csum[ends - 1] - csum[starts]  # (E,) metres along each element
+    bad = np.flatnonzero(counts - 2 > limits.max_vertices_per_m * length)
+    if len(bad):
+        i = int(bad[0])
+        raise InvalidInput(f"{int(counts[i])} points along {float(length[i]):.3g} m: more than "
+                           f"{limits.max_vertices_per_m} points per metre", field=f"/elements/{i}/points")  # fmt: skip
 
 
 def body_hash(body: UploadIn, flat: np.ndarray, counts: np.ndarray) -> str:
@@ -81,6 +114,7 @@ def to_new_upload(body: UploadIn, flat: np.ndarray, counts: np.ndarray) -> NewUp
 
 
 def store_upload(conn: Connection, store: Store, body: UploadIn, limits: Limits) -> UploadOutcome:
+    check_timestamp(body, limits)
     flat, counts = _points(body)
     check_limits(body, limits, flat, counts)
     try:
