@@ -27,11 +27,12 @@ class Limits(BaseSettings):
 
     max_body_bytes: int = 4 * 1024 * 1024
     # What one upload may hold, for its 60 m x 30 m ego window: a real online map has tens of elements of
-    # tens of points (MapTR: 50 queries x 20 points); these leave room for ten times that, not for 400 x 1,000.
-    max_elements_per_upload: int = 200
+    # 20 points (MapTR: 50 queries x 20 points = 1,000 vertices); these leave twice that, not 400 x 1,000. The
+    # vertex cap is what bounds a priors answer's work (20 local maps x 2,000 vertices to transform and clip).
+    max_elements_per_upload: int = 100
     max_points_per_element: int = 1000
     min_points_per_element: int = 2
-    max_vertices_per_upload: int = 10_000
+    max_vertices_per_upload: int = 2000
     # Vertices per metre of an element's length (beyond its first two): 5 = one every 20 cm.
     max_vertices_per_m: float = 5.0
     upload_window_x_m: float = DEFAULT_WINDOW.range_x

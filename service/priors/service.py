@@ -111,6 +111,56 @@ def rank_local(
     return out
 
 
+def _precut(ego: list[np.ndarray], rows: list[Any], window: Window, limits: Limits, points: int) -> bool:
+    """Bound the clipping work before it is done (in place): a piece inside the window starts at an element's
+    first vertex or at a segment that enters it, i.e. has an end outside and a bounding box meeting the window.
+    Counting those per element (numpy, linear in vertices) bounds each element's pieces from above; an element
+    is cut at the vertex where its group (map layer, or local map) or the whole answer runs out of pieces, and
+    the rest of the group is dropped. Without it a zigzag upload costs GEOS ~100k pieces (2.5 s) to clip.
+    True if anything was cut."""
+    if not ego:
+        return False
+    counts = np.fromiter((len(e) for e in ego), dtype=np.intp, count=len(ego))
+    flat = np.concatenate(ego) if counts.sum() else np.zeros((0, 2))
+    rx, ry = window.range_x, window.range_y
+    inside = (np.abs(flat[:, 0]) <= rx) & (np.abs(flat[:, 1]) <= ry)  # (N,)
+    a, b = flat[:-1], flat[1:]  # (N-1, 2) segments, including the jumps between elements
+    meets = (
+        (np.minimum(a[:, 0], b[:, 0]) <= rx) & (np.maximum(a[:, 0], b[:, 0]) >= -rx)
+        & (np.minimum(a[:, 1], b[:, 1]) <= ry) & (np.maximum(a[:, 1], b[:, 1]) >= -ry)
+    )  # fmt: skip
+    enters = np.concatenate([[0], np.cumsum(~(inside[:-1] & inside[1:]) & meets)])  # (N,) entering segments so far
+    starts = np.cumsum(counts) - counts
+    budget = max(limits.max_answer_points // points, 0)
+    used: dict[Any, int] = {}
+    cut = False
+    for i, (row, n) in enumerate(zip(rows, counts.tolist(), strict=True)):
+        if n == 0:
+            continue
+        local = row.upload_pk is not None
+        group = ("local", row.upload_pk) if local else ("map", row.layer)
+        cap = limits.max_answer_elements_per_local_map if local else limits.max_answer_elements_per_layer
+        room = min(cap - used.get(group, 0), budget)
+        s0 = int(starts[i])
+        upper = int(enters[s0 + n - 1] - enters[s0]) + 1  # pieces of this element, at most
+        if room <= 0:
+            ego[i] = ego[i][:0]
+            cut = True
+            continue
+        if upper > room:
+            cut = True
+            if row.cls in RING_CLASSES:  # a ring cut open is no ring: leave it out
+                ego[i] = ego[i][:0]
+                continue
+            # The first vertex after which `room` entering segments have been passed.
+            k = int(np.searchsorted(enters[s0 : s0 + n] - enters[s0], room, side="left"))
+            ego[i] = ego[i][: max(k, 1)]
+            upper = room
+        used[group] = used.get(group, 0) + upper
+        budget -= upper
+    return cut
+
+
 def _cap_parts(rows: list[Any], clipped: list[list[np.ndarray]], limits: Limits, points: int) -> bool:
     """Bound the answer in place, before any resampling: at most ``max_answer_elements_per_layer`` pieces per
     map layer, ``max_answer_elements_per_local_map`` per local map, and ``max_answer_points`` points in all
@@ -185,8 +235,9 @@ def fused_priors(conn: Connection, store: Store, q: PriorQuery, limits: Limits |
 
     rows = list(map_rows) + list(local_rows)
     ego = _to_ego(pose, decode_lines([r.wkb for r in rows]))
+    truncated = _precut(ego, rows, window, limits, q.points)
     clipped = clip_elements(ego, [r.cls in RING_CLASSES for r in rows], window)
-    truncated = _cap_parts(rows, clipped, limits, q.points)
+    truncated = _cap_parts(rows, clipped, limits, q.points) or truncated
 
     owners = [row for row, parts in zip(rows, clipped, strict=True) for _ in parts]
     # Kept as numpy: orjson serializes (contiguous) arrays natively, far faster than lists of floats.
