@@ -6,9 +6,11 @@ with JSON Schema 2020-12 (what OpenAPI 3.1 uses), so the published schema cannot
 
 from __future__ import annotations
 
+import base64
 from typing import Any
 
 import httpx
+import orjson
 from jsonschema import Draft202012Validator
 
 from tests.conftest import Live
@@ -89,6 +91,13 @@ def test_every_endpoint_answers_what_openapi_says(live: Live) -> None:
         assert contract.check("/v1/uploads", other).status_code == 403
         raw = veh.post("/v1/uploads", content=b"x", headers={"content-type": "text/plain"})
         assert contract.check("/v1/uploads", raw).status_code == 415
+        bare = veh.post("/v1/uploads", content=orjson.dumps(upload_body("u5")))  # no Content-Type
+        assert contract.check("/v1/uploads", bare).status_code == 415
+        big = veh.post("/v1/uploads", content=b" " * (live.settings.limits.max_body_bytes + 1),
+                       headers={"content-type": "application/json"})  # fmt: skip
+        assert contract.check("/v1/uploads", big).status_code == 413
+        broken = veh.post("/v1/uploads", content=b'{"upload_id": ', headers={"content-type": "application/json"})
+        assert contract.check("/v1/uploads", broken).status_code == 400
         r = contract.check("/v1/priors", veh.get("/v1/priors", params={"lat": lat, "lon": lon, "yaw": 0.3,
                                                                          "trip_id": "trip1"}))  # fmt: skip
         layers = r.json()["layers"]
@@ -104,5 +113,35 @@ def test_every_endpoint_answers_what_openapi_says(live: Live) -> None:
         )
         assert last.status_code == 200 and "next" not in last.json()
         assert contract.check("/v1/elements", res.get("/v1/elements", params={"bbox": "1,2"})).status_code == 400
+        huge = base64.urlsafe_b64encode(b'{"after":[0,1e300,0]}').decode()
+        r = res.get("/v1/elements", params={"bbox": box, "cursor": huge})
+        assert contract.check("/v1/elements", r).status_code == 400
         assert contract.check("/v1/maps/import", res.post("/v1/maps/import", json=body)).status_code == 403
     assert contract.seen == contract.operations()
+
+
+def test_openapi_declares_security_every_error_status_and_the_limits(live: Live) -> None:
+    doc = httpx.get(live.base_url + "/openapi.json").json()
+    assert doc["components"]["securitySchemes"]["bearer"] == {**doc["components"]["securitySchemes"]["bearer"],
+                                                                "type": "http", "scheme": "bearer"}  # fmt: skip
+    problem = {"$ref": "#/components/schemas/ProblemOut"}
+    for path, ops in doc["paths"].items():
+        for method, op in ops.items():
+            responses = op["responses"]
+            wanted = {"400", "422", "503"} | ({"401", "403"} if op.get("security") else set())
+            if "requestBody" in op:
+                wanted |= {"408", "409", "413", "415"}
+            assert wanted <= set(responses), (method, path, sorted(wanted - set(responses)))
+            for status in wanted:
+                assert responses[status]["content"] == {"application/problem+json": {"schema": problem}}
+            assert "Retry-After" in responses["503"]["headers"]
+    assert {p for p, ops in doc["paths"].items() for op in ops.values() if op.get("security")} == {
+        "/v1/uploads", "/v1/priors", "/v1/elements", "/v1/maps/import", "/metrics"}  # fmt: skip
+    lim = live.settings.limits
+    params = {p["name"]: p["schema"] for p in doc["paths"]["/v1/priors"]["get"]["parameters"]}
+    assert params["lat"]["minimum"] == -90 and params["lat"]["maximum"] == 90
+    points = next(b for b in params["points"]["anyOf"] if b.get("type") == "integer")
+    assert (points["minimum"], points["maximum"]) == (lim.min_points, lim.max_points)
+    schemas = doc["components"]["schemas"]
+    assert schemas["UploadIn"]["properties"]["elements"]["maxItems"] == lim.max_elements_per_upload
+    assert schemas["UploadElement"]["properties"]["points"]["maxItems"] == lim.max_points_per_element

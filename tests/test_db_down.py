@@ -22,9 +22,11 @@ def down_server() -> Iterator[str]:
         yield url
 
 
-def test_health_is_503(down_server: str) -> None:
+def test_health_is_503_with_retry_after(down_server: str) -> None:
+    t0 = time.monotonic()
     r = httpx.get(down_server + "/v1/health")
     assert r.status_code == 503 and r.headers["content-type"] == "application/problem+json"
+    assert int(r.headers["retry-after"]) > 0 and time.monotonic() - t0 < 1.0
 
 
 def test_requests_needing_the_database_are_503(down_server: str) -> None:

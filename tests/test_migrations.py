@@ -11,6 +11,7 @@ import pytest
 import shapely
 from alembic import command
 from sqlalchemy import text
+from sqlalchemy.exc import IntegrityError
 
 from service.store import BBox, ElementKey, unit_of_work, upgrade_schema
 from service.store.engine import alembic_config
@@ -126,3 +127,39 @@ def test_tables_py_is_what_the_migrations_build(backend: Backend) -> None:
         opts = {"compare_type": True, "include_object": autogenerate_includes(c.dialect.name)}
         diff = compare_metadata(MigrationContext.configure(c, opts=opts), metadata)
     assert diff == [], diff
+
+
+@pytest.fixture(params=BACKENDS)
+def at_0002(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Backend]:
+    yield from _make_backend(request.param, tmp_path, revision="0002")
+
+
+def test_0003_scopes_upload_ids_to_their_vehicle_and_downgrade_restores(at_0002: Backend) -> None:
+    """Under 0002 a second vehicle's upload under a taken id conflicts; after 0003 it is its own upload; the
+    downgrade restores the global key (and refuses while two vehicles share an id)."""
+    b = at_0002
+    cols = "upload_id, vehicle_id, trip_id, ts, lat, lon, yaw, model, received_at, body_hash, element_count"
+    insert = text(f"INSERT INTO uploads ({cols}) VALUES (:u, :v, 't', '2026-12-12 10:00:00+00', 47.14, 9.52, 0.1, "
+                  "'m', '2026-12-12 10:00:01+00', 'h', 0)")  # fmt: skip
+    with unit_of_work(b.engine, write=True) as c:
+        c.execute(insert, {"u": "shared-id", "v": "veh42"})
+    with pytest.raises(IntegrityError), unit_of_work(b.engine, write=True) as c:
+        c.execute(insert, {"u": "shared-id", "v": "veh7"})
+    upgrade_schema(b.url)
+    with unit_of_work(b.engine, write=True) as c:
+        c.execute(insert, {"u": "shared-id", "v": "veh7"})
+    with pytest.raises(IntegrityError), unit_of_work(b.engine, write=True) as c:
+        c.execute(insert, {"u": "shared-id", "v": "veh7"})  # the vehicle's own key is still unique
+    with b.engine.connect() as c:
+        assert b.store.uploads.get_upload(c, "veh7", "shared-id") is not None
+    b.engine.dispose()
+    with pytest.raises(RuntimeError, match="several vehicles"):
+        command.downgrade(alembic_config(b.url), "0002")
+    with unit_of_work(b.engine, write=True) as c:
+        c.execute(text("DELETE FROM uploads WHERE vehicle_id = 'veh7'"))
+    b.engine.dispose()
+    command.downgrade(alembic_config(b.url), "0002")
+    with pytest.raises(IntegrityError), unit_of_work(b.engine, write=True) as c:
+        c.execute(insert, {"u": "shared-id", "v": "veh7"})
+    with unit_of_work(b.engine) as c:
+        assert c.execute(text("SELECT vehicle_id FROM uploads")).scalars().all() == ["veh42"]
