@@ -96,6 +96,10 @@ def test_maps_import_body_that_does_not_parse_is_400_with_field(live: Live) -> N
         )
         body = _problem(r, 400, "/")
         assert body["errors"][0]["field"] == "/"
+        bad = {"type": "FeatureCollection", "features": [{"type": "Feature", "properties": {"class": "divider"},
+               "geometry": {"type": "LineString", "coordinates": [[9.52, 47.14], ["9.521", 47.14]]}}]}  # fmt: skip
+        r = ops.post("/v1/maps/import", json={"source": "bad", "layer": "hd", "version": "v1", "data": bad})
+        _problem(r, 422, "/data/features/0/geometry")  # the feature at fault, not just "/data"
 
 
 def test_upload_bounds_vertices_and_density(live: Live) -> None:

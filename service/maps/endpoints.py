@@ -38,7 +38,7 @@ def import_map(
         records = geojson_records(body.data, body.layer)
         result = run_import(conn, st.store, body.source, body.layer, body.version, records, body.licence)
     except MapImportError as exc:
-        raise InvalidInput(exc.message, field="/data") from exc
+        raise InvalidInput(exc.message, field="/data" + exc.pointer) from exc
     except StoreConflict as exc:
         raise Conflict(str(exc), field="/version") from exc
     observe_import(result.layer, result.elements, result.status == "imported")

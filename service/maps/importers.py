@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import gzip
 import hashlib
+import re
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +33,17 @@ _LAYER_CLASSES = {LAYER_SD: SD_CLASSES, LAYER_HD: ALL_CLASSES}
 
 
 class MapImportError(InvalidInput):
-    """A map that cannot be imported; the message names the feature and field."""
+    """A map that cannot be imported; the message names the feature and field. ``pointer``: that place as a JSON
+    pointer into the FeatureCollection ("features[3].geometry: ..." -> "/features/3/geometry"), else ""."""
+
+    def __init__(self, message: str, field: str | None = None) -> None:
+        super().__init__(message, field)
+        m = _WHERE.match(message)
+        self.pointer = "" if m is None else re.sub(r"\[(\d+)\]", r"/\1", m.group(1)).replace(".", "/")
+        self.pointer = self.pointer if self.pointer.startswith("/") or not self.pointer else "/" + self.pointer
+
+
+_WHERE = re.compile(r"^(features\[\d+\](?:\.\w+|\[\d+\])*)")
 
 
 def file_digest(path: Path) -> str:
@@ -45,9 +56,12 @@ def file_digest(path: Path) -> str:
 
 def _coords(raw: Any, where: str) -> np.ndarray:
     try:
-        arr = np.asarray(raw, dtype=np.float64)
+        arr = np.asarray(raw)
     except (TypeError, ValueError):
         raise MapImportError(f"{where}: coordinates must be numbers") from None
+    if arr.dtype.kind not in "iuf":  # strict: "9.52" (a string) or true is no coordinate
+        raise MapImportError(f"{where}: coordinates must be numbers")
+    arr = arr.astype(np.float64)
     if arr.ndim != 2 or arr.shape[1] < 2 or len(arr) < 2:
         raise MapImportError(f"{where}: need at least 2 positions of [lon, lat]")
     arr = arr[:, :2]
