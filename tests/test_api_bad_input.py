@@ -150,7 +150,11 @@ def test_bad_map_import(live: Live) -> None:
         {"type": "Feature", "properties": {"class": "divider"}, "geometry": {"type": "Point", "coordinates": [9, 47]}}]}  # fmt: skip
     with live.client("ops") as c:
         r = c.post("/v1/maps/import", json={"source": "x", "layer": "hd", "version": "1", "data": bad_feature})
-        assert r.status_code == 422 and r.json()["field"].startswith("/data/features/0") and "features[0]" in r.json()["detail"]
+        assert (
+            r.status_code == 422
+            and r.json()["field"].startswith("/data/features/0")
+            and "features[0]" in r.json()["detail"]
+        )
         r = c.post("/v1/maps/import", json={"source": "bad name", "layer": "hd", "version": "1", "data": {}})
         assert r.status_code == 422 and r.json()["field"] == "/source"
         r = c.post("/v1/maps/import", json={"source": "x", "layer": "local", "version": "1", "data": {}})

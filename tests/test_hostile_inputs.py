@@ -146,7 +146,7 @@ def test_upload_ids_belong_to_their_vehicle(live: Live) -> None:
 def test_vehicles_see_other_vehicles_ids_only_as_opaque_per_key_ids(live: Live) -> None:
     with live.client() as own:
         assert own.post("/v1/uploads", json=upload_body("veh42-secret-1", trip_id="home-to-work")).status_code == 201
-    params = {"lat": 47.14, "lon": 9.52, "yaw": 0.3, "layers": "local"}
+    params: dict[str, Any] = {"lat": 47.14, "lon": 9.52, "yaw": 0.3, "layers": "local"}
     other2 = live.new_key(Role.VEHICLE, "veh7")
 
     def local(key: str) -> dict[str, Any]:

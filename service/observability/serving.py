@@ -1,9 +1,11 @@
-"""What `priordrive serve` sets up before uvicorn starts its workers: the metrics folder and port, log format."""
+"""What `priordrive serve` sets up before uvicorn starts its workers: the metrics folder and port, log format, the
+key of the opaque vehicle ids."""
 
 from __future__ import annotations
 
 import atexit
 import os
+import secrets
 import shutil
 import tempfile
 from pathlib import Path
@@ -14,6 +16,7 @@ ENV_METRICS_DIR = "PRIORDRIVE_METRICS_DIR"
 ENV_METRICS_PORT = "PRIORDRIVE_METRICS_PORT"
 ENV_LOG_FORMAT = "PRIORDRIVE_LOG_FORMAT"
 MULTIPROC_ENV = "PROMETHEUS_MULTIPROC_DIR"
+ENV_OPAQUE_ID_KEY = "PRIORDRIVE_OPAQUE_ID_KEY"
 
 
 def prepare_multiprocess_dir(path: str | None) -> Path:
@@ -34,6 +37,8 @@ def prepare(host: str, log_format: str | None, metrics_dir: str | None, metrics_
     metrics port, serves every worker's metrics there from this (the supervising) process. Returns the log format.
 
     Raises ValueError on a bad choice (the CLI turns it into exit 2)."""
+    # One key of the opaque ids vehicles see (service/priors/service.py Viewer) for all workers of this server.
+    os.environ.setdefault(ENV_OPAQUE_ID_KEY, secrets.token_hex(16))
     fmt = log_format or os.environ.get(ENV_LOG_FORMAT) or "json"
     if fmt not in LOG_FORMATS:
         raise ValueError(f"--log-format must be one of {', '.join(LOG_FORMATS)}")

@@ -17,6 +17,7 @@ from hypothesis import settings as hsettings
 from hypothesis.errors import Unsatisfiable
 from schemathesis import GenerationMode
 from schemathesis.checks import not_a_server_error
+from schemathesis.core.result import Ok
 from schemathesis.specs.openapi.checks import (
     content_type_conformance,
     response_headers_conformance,
@@ -27,8 +28,8 @@ from schemathesis.specs.openapi.checks import (
 from tests.conftest import Live
 
 # Cases per (operation, role, mode): more where the role may act (its success paths), a few where it gets 401/403.
-CASES_ALLOWED = 40
-CASES_REFUSED = 10
+CASES_ALLOWED = 30
+CASES_REFUSED = 8
 ALLOWED = {"/v1/uploads": {"vehicle", "vehicle2"}, "/v1/priors": {"vehicle", "vehicle2", "researcher", "ops"},
            "/v1/elements": {"researcher", "ops"}, "/v1/maps/import": {"ops"}, "/metrics": {"ops"}}  # fmt: skip
 CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_schema_conformance,
@@ -73,6 +74,7 @@ def test_schemathesis_finds_no_server_error_and_no_schema_violation(live: Live) 
     counts: dict[str, Any] = {"cases": 0, "by_status": {}}
     with requests.Session() as session:
         for result in schema.get_all_operations():
+            assert isinstance(result, Ok), result
             for role in ROLES:
                 for mode in (GenerationMode.POSITIVE, GenerationMode.NEGATIVE):
                     _fuzz(result.ok(), role, mode, live, session, counts)

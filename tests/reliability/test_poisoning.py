@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import time
 from datetime import UTC, datetime
+from typing import Any
 
 import httpx
 
@@ -53,11 +54,15 @@ def test_one_vehicle_gets_at_most_one_of_five_slots(live: Live) -> None:
     for role in ("vehicle", "researcher"):
         with live.client(role) as c:
             for k in (5, 20):
-                params = {"lat": Q.lat, "lon": Q.lon, "yaw": 0.0, "layers": "local", "max_local": k}
+                params: dict[str, Any] = {"lat": Q.lat, "lon": Q.lon, "yaw": 0.0, "layers": "local", "max_local": k}
                 maps = c.get("/v1/priors", params=params).json()["layers"]["local"]
                 dists = [m["distance_m"] for m in maps]
                 attacker_slots = sum(d < 1.0 for d in dists)  # the honest vehicles are all >= 2 m away
                 assert attacker_slots <= 1, (role, k, dists)
                 assert len(maps) == min(k, len(HONEST) + 1)
                 assert dists == sorted(dists)  # nearest first among the vehicles kept
+                print(
+                    f"\nRELIABILITY poisoning [{live.backend.name}] {role} k={k}: attacker {attacker_slots} of "
+                    f"{len(maps)} slots"
+                )
     assert time.monotonic() - t0 < 60
