@@ -10,39 +10,26 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
 
 import httpx
-import uvicorn
 
 from service.app import create_app
 from service.settings import Settings
 from tests.conftest import free_port
+from tests.servers import serve_in_thread
 
 PGBIN = Path("/usr/lib/postgresql/15/bin")
 
 
 @contextmanager
 def thread_server(settings: Settings) -> Iterator[str]:
-    app = create_app(settings)
-    port = free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="critical"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 20
-    while not server.started:
-        if time.monotonic() > deadline:
-            raise RuntimeError("test server did not start")
-        time.sleep(0.02)
-    try:
-        yield f"http://127.0.0.1:{port}"
-    finally:
-        server.should_exit = True
-        thread.join(10)
+    """The app of ``settings`` on a free port (tests/servers.py ``serve_in_thread``: start deadline)."""
+    with serve_in_thread(create_app(settings), free_port(), log_level="critical") as base:
+        yield base
 
 
 class Serve:
