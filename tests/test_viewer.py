@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from model.conventions import LAYERS
+from service.auth.keys import Role
 from tests.conftest import DATA_DIR, Live
 from tests.data_required import require_data
 from tests.helpers import upload_body
@@ -142,13 +143,15 @@ def test_viewer_draws_layers_shows_properties_and_the_pose_tool(live: Live, page
     lon, lat = coords[len(coords) // 2]
     (lon1, lat1) = coords[len(coords) // 2 + 1]
     yaw = float(np.arctan2((lat1 - lat) * 111_320.0, (lon1 - lon) * 111_320.0 * np.cos(np.radians(lat))))
-    with live.client("vehicle") as veh:
-        for i in range(3):
-            els = [{"class": "divider", "points": [[-20.0, 0.0], [20.0, 0.2 * i]], "score": 0.8},
-                   {"class": "boundary", "points": [[-25.0, 6.0], [25.0, 6.0]], "score": 0.7}]  # fmt: skip
-            body = upload_body(upload_id=f"veh42-viewer-{i}", trip_id=f"t{i}", lat=lat, lon=lon, yaw=yaw,
-                               elements=els)  # fmt: skip
-            assert veh.post("/v1/uploads", json=body).status_code == 201
+    # Three vehicles: an answer holds at most limits.max_local_per_vehicle (1) map of each.
+    for i, vid in enumerate(("veh42", "veh42-b", "veh42-c")):
+        key = live.keys["vehicle"] if vid == "veh42" else live.new_key(Role.VEHICLE, vid)
+        els = [{"class": "divider", "points": [[-20.0, 0.0], [20.0, 0.2 * i]], "score": 0.8},
+               {"class": "boundary", "points": [[-25.0, 6.0], [25.0, 6.0]], "score": 0.7}]  # fmt: skip
+        body = upload_body(upload_id=f"veh42-viewer-{i}", vehicle_id=vid, trip_id=f"t{i}", lat=lat, lon=lon, yaw=yaw,
+                           elements=els)  # fmt: skip
+        r = httpx.post(live.base_url + "/v1/uploads", json=body, headers={"Authorization": f"Bearer {key}"})
+        assert r.status_code == 201, r.text
 
     key = live.keys["researcher"]
     _open_bbox(page, live, key, VADUZ_BBOX)
@@ -160,7 +163,11 @@ def test_viewer_draws_layers_shows_properties_and_the_pose_tool(live: Live, page
     page.mouse.click(*_px(page, lon, lat))
     page.wait_for_function("window.priordriveViewer.selected !== null")
     sel = page.evaluate("window.priordriveViewer.selected")
-    assert sel["layer"] == "local" and sel["vehicle_id"] == "veh42" and sel["upload_id"].startswith("veh42-viewer")
+    assert (
+        sel["layer"] == "local"
+        and sel["vehicle_id"].startswith("veh42")
+        and sel["upload_id"].startswith("veh42-viewer")
+    )
     assert sel["score"] in (0.8, 0.7) and isinstance(sel["age_s"], float) and "timestamp" in sel
     assert "veh42" in page.inner_text("#props")
 
