@@ -56,7 +56,7 @@ class Limits(BaseSettings):
     max_id_length: int = 128
     # Frame timestamps: at most this far in the future (clock skew) and this far in the past.
     max_future_skew_s: float = 300.0
-    max_timestamp_age_s: float = 365 * 24 * 3600.0
+    max_timestamp_age_s: float = 10 * 365 * 24 * 3600.0  # 10 years: logs replayed late are fine, 1970 is not
     # Local priors: at most this many of the k maps from any one vehicle (one vehicle cannot fill the slots).
     max_local_per_vehicle: int = 1
     # Every GET /v1/priors answer is bounded, whatever was uploaded or imported there: elements per SD / HD
