@@ -1,6 +1,8 @@
 """Engines, the schema migration, and the connection (unit of work) dependency.
 
-SQLite runs in WAL mode with a busy timeout. Its transactions are begun by us: writers ask for
+SQLite runs in WAL mode with synchronous=FULL (a commit is on disk before the 201; NORMAL could lose the last
+acknowledged uploads on power loss) and a busy timeout. PostgreSQL connections carry the timeouts of
+``DbTimeouts`` so a hung or slow server costs a bounded wait. Its transactions are begun by us: writers ask for
 ``BEGIN IMMEDIATE`` (execution option ``sqlite_begin``) so two writers never deadlock on a lock upgrade.
 """
 
@@ -8,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from typing import Any
 
 from alembic import command
@@ -22,15 +25,38 @@ def is_sqlite(url: str) -> bool:
     return make_url(url).get_backend_name() == "sqlite"
 
 
-def make_engine(url: str, pool_size: int = 8, pre_ping: bool = False, connect_timeout_s: float | None = None) -> Engine:
-    """``pre_ping`` and ``connect_timeout_s``: for hot standbys (service/store/replicas.py), which may go away."""
+@dataclass(frozen=True)
+class DbTimeouts:
+    connect_s: int = 2  # libpq connect_timeout (whole seconds, at least 2)
+    statement_s: float = 5.0  # server-side statement_timeout; also idle_in_transaction_session_timeout
+    pool_s: float = 2.0  # waiting for a pooled connection, then sqlalchemy.exc.TimeoutError (503)
+
+
+def make_engine(
+    url: str,
+    pool_size: int = 8,
+    timeouts: DbTimeouts | None = None,
+    pre_ping: bool = False,
+    connect_timeout_s: float | None = None,
+) -> Engine:
+    """``timeouts``: the service's (None: the CLI's long imports, no statement timeout); ``pre_ping`` and
+    ``connect_timeout_s``: for hot standbys (service/store/replicas.py), which may go away."""
     if is_sqlite(url):
         engine = create_engine(url, connect_args={"check_same_thread": False, "timeout": 30})
         _setup_sqlite(engine)
         return engine
-    connect_args = {} if connect_timeout_s is None else {"connect_timeout": max(1, round(connect_timeout_s))}
+    if timeouts is None:  # the CLI's long imports (or a standby's reads): no statement timeout
+        plain = {} if connect_timeout_s is None else {"connect_timeout": max(1, round(connect_timeout_s))}
+        return create_engine(url, pool_size=pool_size, max_overflow=pool_size, pool_pre_ping=pre_ping,
+                             connect_args=plain)  # fmt: skip
+    t = timeouts
+    ms = int(t.statement_s * 1000)
+    connect_args = {
+        "connect_timeout": max(int(t.connect_s), 2),
+        "options": f"-c statement_timeout={ms} -c idle_in_transaction_session_timeout={2 * ms}",
+    }
     return create_engine(url, pool_size=pool_size, max_overflow=pool_size, pool_pre_ping=pre_ping,
-                         connect_args=connect_args)  # fmt: skip
+                         pool_timeout=t.pool_s, connect_args=connect_args)  # fmt: skip
 
 
 def _setup_sqlite(engine: Engine) -> None:
@@ -39,7 +65,7 @@ def _setup_sqlite(engine: Engine) -> None:
         dbapi_conn.isolation_level = None  # we emit BEGIN ourselves
         cur = dbapi_conn.cursor()
         cur.execute("PRAGMA journal_mode=WAL")
-        cur.execute("PRAGMA synchronous=NORMAL")
+        cur.execute("PRAGMA synchronous=FULL")
         cur.execute("PRAGMA foreign_keys=ON")
         cur.execute("PRAGMA busy_timeout=30000")
         cur.close()

@@ -1,10 +1,13 @@
 from __future__ import annotations
 
+import asyncio
+
+from anyio import to_thread
 from fastapi import APIRouter, Request, Response
 
 from model.conventions import ALL_CLASSES, HD_CLASSES, LAYERS, NUM_POINTS
 from service.deps import state
-from service.problems import FastJSON, problem_response
+from service.problems import FastJSON, unavailable
 from service.store.engine import ping
 from service.system.schemas import CapabilitiesOut, HealthOut
 
@@ -14,15 +17,23 @@ router = APIRouter(prefix="/v1", tags=["system"])
 @router.get(
     "/health",
     response_model=HealthOut,
-    summary="Primary reachable: 200 (status degraded when a read standby is behind or gone), else 503",
+    summary="Primary reachable: 200 (status degraded when a read standby is behind or gone), else 503 "
+    "(within timeouts.health_s)",
 )
-def health(request: Request) -> Response:
+async def health(request: Request) -> Response:
     st = state(request)
+    # One probe at a time, shared by concurrent health checks: a hung database holds one thread, not one per
+    # check; each check waits at most timeouts.health_s for it.
+    probe: asyncio.Future[None] | None = getattr(request.app.state, "health_probe", None)
+    if probe is None or probe.done():
+        probe = asyncio.ensure_future(to_thread.run_sync(ping, st.engine, abandon_on_cancel=True))
+        probe.add_done_callback(lambda f: f.cancelled() or f.exception())  # retrieved: no "never retrieved" log
+        request.app.state.health_probe = probe
     try:
-        ping(st.engine)
-    except Exception as exc:  # any driver error means unreachable
-        return problem_response(503, "Service unavailable", f"database unreachable: {type(exc).__name__}",
-                                "unavailable", instance="/v1/health")  # fmt: skip
+        await asyncio.wait_for(asyncio.shield(probe), st.settings.timeouts.health_s)
+    except Exception as exc:  # any driver error, or no answer in time, means unavailable
+        why = "no answer in time" if isinstance(exc, TimeoutError) else type(exc).__name__
+        return unavailable("/v1/health", f"database unreachable: {why}", st.settings.timeouts.retry_after_s)
     # Standbys as this worker's monitor last saw them: reads skip those not "ok" and fall back to the primary.
     status = "degraded" if st.databases.degraded else "ok"
     return FastJSON({"status": status, "database": st.engine.dialect.name, "replicas": st.databases.replicas()})
