@@ -22,7 +22,7 @@ from prometheus_client import REGISTRY
 from service.app import create_app
 from service.auth.keys import Role, create_key
 from service.repositories import Store
-from service.settings import Settings
+from service.settings import Limits, Settings
 from service.store import make_engine, unit_of_work, upgrade_schema
 from service.store.replicas import Databases, parse_lsn, read_urls
 from tests.conftest import free_port
@@ -76,8 +76,10 @@ def server(pair: Pair) -> Iterator[Server]:
         keys = {"veh42": create_key(store, c, Role.VEHICLE, "veh42")[0],
                 "veh7": create_key(store, c, Role.VEHICLE, "veh7")[0]}  # fmt: skip
     engine.dispose()
+    # Every map of one vehicle may be served here (the per-vehicle cap against poisoning is tested elsewhere):
+    # veh7 has to see each of veh42's uploads as they replicate.
     settings = Settings(db=pair.primary.url(), db_read=pair.standby.url(), db_read_max_lag_s=MAX_LAG_S,
-                        db_read_check_interval_s=CHECK_S)  # fmt: skip
+                        db_read_check_interval_s=CHECK_S, limits=Limits(max_local_per_vehicle=20))  # fmt: skip
     with serve_in_thread(create_app(settings), free_port()) as base:
         pair.standby.wait_caught_up()  # the keys
         yield Server(base, keys)
@@ -93,12 +95,14 @@ def wait_for(what: str, ok: Callable[[], bool], timeout: float = WAIT_S) -> None
 def local_uploads(c: httpx.Client) -> set[str]:
     r = c.get("/v1/priors", params={**POSE, "layers": "local"})
     assert r.status_code == 200, r.text
-    return {m["upload_id"] for m in r.json()["layers"]["local"]}
+    # By the model string the upload carries: another vehicle's upload ids reach a vehicle key as opaque ids.
+    return {m["model"] for m in r.json()["layers"]["local"]}
 
 
 def upload(c: httpx.Client, upload_id: str, vehicle: str) -> None:
     body = upload_body(upload_id=upload_id, vehicle_id=vehicle, trip_id=f"trip-{upload_id}", lat=POSE["lat"],
                        lon=POSE["lon"], yaw=POSE["yaw"])  # fmt: skip
+    body["model"] = upload_id  # what local_uploads identifies it by
     r = c.post("/v1/uploads", json=body)
     assert r.status_code == 201, r.text
 
