@@ -31,7 +31,7 @@ from model.mapper.data import priors_of, sweeps_of  # noqa: E402
 from model.mapper.experiments import get  # noqa: E402
 from model.mapper.model import Mapper, build, postprocess  # noqa: E402
 from model.mapper.train import dataset_for  # noqa: E402
-from model.priorbench.torch_data import collate  # noqa: E402
+from model.priorbench.torch_data import Batch, collate  # noqa: E402
 
 COMPONENTS = ("pillarize", "bev_encoder", "uve", "decoder", "postprocess")
 
@@ -46,7 +46,7 @@ def model_for(name: str) -> tuple[Mapper, str]:
 
 
 @torch.no_grad()
-def time_frame(model: Mapper, batch: dict) -> dict[str, float]:  # type: ignore[type-arg]
+def time_frame(model: Mapper, batch: Batch) -> dict[str, float]:
     from model.mapper.bev import pillarize
 
     t: dict[str, float] = {}
@@ -96,7 +96,7 @@ def main() -> None:
             if i >= args.warmup:
                 times.append(t)
                 vectors.append(
-                    min(int(batch["prior_mask"].sum()), model.cfg.max_prior_vectors) if model.cfg.uses_priors else 0
+                    min(int(batch.priors.mask.sum()), model.cfg.max_prior_vectors) if model.cfg.uses_priors else 0
                 )
         rows[name] = {
             "source": source, "frames": len(times),

@@ -29,7 +29,7 @@ import torch
 
 from model.uve.config import UVEConfig
 from model.uve.model import UVEOutput, build
-from model.uve.packing import PriorBatch, PriorVector, pack_priors
+from model.uve.packing import PriorBatch, PriorVector, pack_maps
 from model.uve.reference import dense_forward, matmul_flops
 
 THREADS = 2
@@ -49,7 +49,7 @@ def make_batch(cfg: UVEConfig, batch: int, seed: int = 0) -> PriorBatch:
             pts = start + np.cumsum(rng.normal(0, 1.5, (int(rng.integers(2, 40)), 2)), axis=0)
             vecs.append(PriorVector(pts, CLASSES[i % len(CLASSES)], layer="hd"))
         maps.append(vecs)
-    return pack_priors(maps, cfg)
+    return pack_maps(maps, cfg)
 
 
 def _time_ms(fn: Callable[[], object]) -> float:

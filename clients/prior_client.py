@@ -1,4 +1,5 @@
-"""A small typed client for the prior service: upload online maps, fetch fused priors, page raw elements."""
+"""A small typed client for the prior service: upload online maps, fetch fused priors, page raw elements, run
+the served models (predict, encode, models)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from typing import Any
 
 import httpx
 
+from service.inference.schemas import ARROW_STREAM, EncodeIn, PredictOptions, sweep_to_arrow
 from service.uploads.schemas import UploadIn
 
 
@@ -72,3 +74,34 @@ class PriorClient:
 
     def capabilities(self) -> dict[str, Any]:
         return self._check(self._http.get("/v1/capabilities")).json()  # type: ignore[no-any-return]
+
+    def models(self) -> list[dict[str, Any]]:
+        """GET /v1/models: the served models (name, model id, config hash, prior layers, window, ...)."""
+        return self._check(self._http.get("/v1/models")).json()["models"]  # type: ignore[no-any-return]
+
+    def predict(self, pose: dict[str, float], sweep: Any, **options: Any) -> dict[str, Any]:
+        """POST /v1/predict with the sweep ((N, 4) or (N, 5) float32 array) as an Arrow IPC stream; options:
+        model, layers, hd_mode, trip_id, timestamp, store, upload_id (validated locally first)."""
+        import numpy as np
+
+        opts = PredictOptions.model_validate_json(
+            json.dumps({"pose": pose, **{k: v for k, v in options.items() if v is not None}})
+        )
+        body = sweep_to_arrow(np.asarray(sweep, np.float32), opts.model_dump(mode="json", exclude_none=True))
+        r = self._http.post("/v1/predict", content=body, headers={"content-type": ARROW_STREAM})
+        return self._check(r).json()  # type: ignore[no-any-return]
+
+    def encode(self, vectors: list[dict[str, Any]] | None = None, pose: dict[str, float] | None = None,
+               **options: Any) -> dict[str, Any]:  # fmt: skip
+        """POST /v1/encode (JSON form): [VEC] embeddings of ego-frame vectors, or of the store's priors at a pose."""
+        body = EncodeIn.model_validate_json(json.dumps({"vectors": vectors, "pose": pose, **options}))
+        payload = body.model_dump(mode="json", by_alias=True, exclude_none=True)
+        return self._check(self._http.post("/v1/encode", json=payload)).json()  # type: ignore[no-any-return]
+
+    def put_sweep(self, upload_id: str, sweep: Any) -> dict[str, Any]:
+        """PUT /v1/uploads/{upload_id}/sweep: attach the LiDAR sweep ((N, 4 or 5) float32) to this vehicle's upload."""
+        import numpy as np
+
+        body = sweep_to_arrow(np.asarray(sweep, np.float32), {})
+        r = self._http.put(f"/v1/uploads/{upload_id}/sweep", content=body, headers={"content-type": ARROW_STREAM})
+        return self._check(r).json()  # type: ignore[no-any-return]

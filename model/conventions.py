@@ -68,6 +68,11 @@ WINDOW_SLACK_M: Final = 10.0
 # Online local prior retrieval (the paper's best): search radius in metres and maximum number of maps.
 LOCAL_SEARCH_RADIUS_M: Final = 5.0
 LOCAL_MAX_MAPS: Final = 5
+SECONDS_PER_DAY: Final = 86_400.0  # local-prior ages are in days (the UVE's age input)
+# A LiDAR sweep's columns (ego frame metres; intensity in [0, 1]); the time lag (seconds behind the sweep's
+# reference time, accumulated sweeps) is optional.
+SWEEP_COLUMNS: Final[tuple[str, ...]] = ("x", "y", "z", "intensity")
+SWEEP_OPTIONAL: Final[tuple[str, ...]] = ("time_lag",)
 
 # OpenStreetMap highway classes that carry cars (the SD prior); the official code uses trunk ... residential
 # and the *_link classes; we add the remaining public car roads.

@@ -6,6 +6,7 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
 
+import torch
 from fastapi import FastAPI
 
 from service import problems
@@ -14,6 +15,9 @@ from service.bodylimit import BodyLimit
 from service.deadline import Deadline
 from service.deps import AppState
 from service.elements.endpoints import router as elements_router
+from service.inference.endpoints import router as inference_router
+from service.inference.pool import InferencePool
+from service.inference.registry import ModelRegistry
 from service.maps.endpoints import router as maps_router
 from service.observability.install import install as install_observability
 from service.observability.metrics import instrument_engine
@@ -44,22 +48,28 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     engine = make_engine(settings.db, settings.db_pool_size, DbTimeouts(t.db_connect_s, t.db_statement_s, t.db_pool_s))
     databases = Databases(engine, read_urls(settings.db_read), settings.db_read_max_lag_s,
                           settings.db_read_check_interval_s, settings.db_pool_size)  # fmt: skip
+    torch.set_num_threads(settings.torch_threads)
+    models = ModelRegistry.load(settings.models)  # once per worker; WeightsError: the worker does not start
+    pool = InferencePool(settings.inference_workers, settings.inference_queue)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
         databases.start()  # the standbys' monitor (no-op without PRIORDRIVE_DB_READ)
         yield
+        pool.shutdown()
         databases.dispose()
         engine.dispose()
 
     app = FastAPI(title="PriorDrive prior service", version="1", description=DESCRIPTION, lifespan=lifespan)
     app.state.priordrive = AppState(settings, engine, databases, Store(engine.dialect.name),
-                                    KeyCache(settings.key_cache_ttl_s))  # fmt: skip
+                                    KeyCache(settings.key_cache_ttl_s), models, pool)  # fmt: skip
     problems.install(app, settings.timeouts.retry_after_s)
-    for router in (uploads_router, priors_router, elements_router, maps_router, system_router):
+    for router in (uploads_router, priors_router, elements_router, maps_router, system_router, inference_router):
         app.include_router(router)
     install_viewer(app)
-    app.add_middleware(BodyLimit, max_bytes=settings.limits.max_body_bytes, read_timeout_s=t.body_read_s)
+    app.add_middleware(BodyLimit, max_bytes=settings.limits.max_body_bytes, read_timeout_s=t.body_read_s,
+                       sweep_bytes=settings.limits.max_sweep_body_bytes,
+                       sweep_paths=("/v1/predict", "/v1/uploads/"))  # fmt: skip
     # Outside the body limit: the deadline also covers a body that is read slowly (that one gets 408 first).
     app.add_middleware(Deadline, seconds=t.request_s, retry_after_s=t.retry_after_s,
                        per_path={"/v1/health": t.health_s + 0.15})  # fmt: skip

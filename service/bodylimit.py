@@ -12,21 +12,33 @@ from service.problems import Problem, problem_response
 
 
 class BodyLimit:
-    def __init__(self, app: Any, max_bytes: int, read_timeout_s: float | None = None) -> None:
+    """``max_bytes`` for every path; ``sweep_bytes`` for the paths that carry a LiDAR sweep (``sweep_paths``);
+    ``read_timeout_s``: the whole body must arrive within it (408)."""
+
+    def __init__(self, app: Any, max_bytes: int, read_timeout_s: float | None = None, sweep_bytes: int | None = None,
+                 sweep_paths: tuple[str, ...] = ()) -> None:  # fmt: skip
         self.app = app
         self.max_bytes = max_bytes
         self.read_timeout_s = read_timeout_s
+        self.sweep_bytes = max_bytes if sweep_bytes is None else sweep_bytes
+        self.sweep_paths = sweep_paths
 
-    def _problem(self) -> Problem:
-        return Problem(413, "Payload too large", f"request body over {self.max_bytes} bytes", field="/")
+    def _limit(self, path: str) -> int:
+        sweep = any(path == p or (p.endswith("/") and path.startswith(p) and path.endswith("/sweep"))
+                    for p in self.sweep_paths)  # fmt: skip
+        return self.sweep_bytes if sweep else self.max_bytes
+
+    def _problem(self, limit: int) -> Problem:
+        return Problem(413, "Payload too large", f"request body over {limit} bytes", field="/")
 
     async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
+        limit = self._limit(scope["path"])
         declared = dict(scope.get("headers") or []).get(b"content-length")
-        if declared is not None and declared.isdigit() and int(declared) > self.max_bytes:
-            await self._send_413(scope, receive, send)
+        if declared is not None and declared.isdigit() and int(declared) > limit:
+            await self._send_413(scope, receive, send, limit)
             return
         seen = 0
         complete = False
@@ -46,14 +58,14 @@ class BodyLimit:
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 complete = not message.get("more_body", False)
-                if seen > self.max_bytes:
+                if seen > limit:
                     # An HTTPException passes FastAPI's body parsing untouched and reaches the Problem handler.
-                    raise self._problem()
+                    raise self._problem(limit)
             return message
 
         await self.app(scope, limited, send)
 
-    async def _send_413(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
-        p = self._problem()
+    async def _send_413(self, scope: dict[str, Any], receive: Any, send: Any, limit: int) -> None:
+        p = self._problem(limit)
         errors = [{"field": "/", "message": p.detail}]
         await problem_response(413, p.title, p.detail, p.kind, errors, scope["path"])(scope, receive, send)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import time
@@ -38,10 +39,18 @@ def serve(
     log_format: str | None = typer.Option(None, "--log-format", help="request log: json | text (default json)"),
     metrics_dir: str | None = typer.Option(None, "--metrics-dir", help="prometheus multiprocess folder (emptied)"),
     metrics_port: int | None = typer.Option(None, "--metrics-port", help="serve /metrics here, without a key"),
+    model: list[str] = typer.Option(
+        [],
+        "--model",
+        help="a shipped model name or a checkpoint folder to serve; repeatable; the first is the "
+        "default (default: $PRIORDRIVE_MODELS or priordrive)",
+    ),
 ) -> None:
     """Run the HTTP API (uvicorn); one log line per request on stderr; Prometheus metrics (docs/api.md)."""
     import uvicorn
 
+    from model.mapper.predictor import WeightsError
+    from service.inference.registry import ModelRegistry
     from service.observability.logs import log_config
     from service.observability.serving import prepare
     from service.settings import Settings
@@ -59,6 +68,13 @@ def serve(
         fail(str(exc))
     if settings.db_read and is_sqlite(url):
         fail("PRIORDRIVE_DB_READ (hot standbys) needs a PostgreSQL --db / PRIORDRIVE_DB")
+    if model:
+        settings = settings.model_copy(update={"models": list(model)})
+        os.environ["PRIORDRIVE_MODELS"] = json.dumps(list(model))
+    try:  # refuse to start on missing or corrupt weights, before any worker does
+        ModelRegistry.load(settings.models)
+    except WeightsError as exc:
+        fail(f"--model: {exc}")
     if is_sqlite(url):
         upgrade_schema(url)  # once here, so that workers do not race on it
     uvicorn.run("service.app:app_from_env", factory=True, host=host, port=port, workers=workers,

@@ -12,6 +12,8 @@ from sqlalchemy import Connection, Engine
 from starlette.concurrency import run_in_threadpool
 
 from service.auth.keys import KeyCache, Role, hash_key
+from service.inference.pool import InferencePool
+from service.inference.registry import ModelRegistry
 from service.observability.metrics import observe_auth_failure
 from service.observability.middleware import PRINCIPAL_ID, PRINCIPAL_ROLE
 from service.problems import Problem
@@ -28,6 +30,8 @@ class AppState:
     databases: Databases  # the primary and the hot standbys: where each unit of work runs
     store: Store
     key_cache: KeyCache
+    models: ModelRegistry  # loaded once per worker (Settings.models)
+    pool: InferencePool  # the bounded threads model calls run in
 
 
 def state(request: Request) -> AppState:

@@ -20,3 +20,23 @@ class InvalidInput(DomainError):
 
 class Conflict(DomainError):
     """The same idempotency key (upload id, or source + version) with different content."""
+
+
+class Busy(DomainError):
+    """The bounded inference queue is full: try again after ``retry_after_s``."""
+
+    def __init__(self, message: str, retry_after_s: int = 1) -> None:
+        super().__init__(message)
+        self.retry_after_s = retry_after_s
+
+
+class NotFound(DomainError):
+    """The named thing (an upload, its sweep) does not exist."""
+
+
+class Forbidden(DomainError):
+    """The caller may not touch this thing (another vehicle's upload)."""
+
+
+class StoreFull(DomainError):
+    """A bounded store (kept sweeps) is at its limit."""

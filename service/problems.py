@@ -16,7 +16,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import ClientDisconnect
 from starlette.responses import Response
 
-from service.errors import Conflict, DomainError, InvalidInput
+from service.errors import Busy, Conflict, DomainError, Forbidden, InvalidInput, NotFound, StoreFull
 
 PROBLEM_TYPE_BASE = "https://priordrive.dev/problems/"
 MEDIA_TYPE = "application/problem+json"
@@ -106,6 +106,10 @@ _STATUS_TITLES = {
 _DOMAIN_STATUS: dict[type[DomainError], tuple[int, str]] = {
     InvalidInput: (422, "Invalid request"),
     Conflict: (409, "Conflict"),
+    Busy: (503, "Service unavailable"),
+    NotFound: (404, "Not found"),
+    Forbidden: (403, "Forbidden"),
+    StoreFull: (507, "Insufficient storage"),
 }
 
 
@@ -125,7 +129,9 @@ def install(app: FastAPI, retry_after_s: int = RETRY_AFTER_S) -> None:
         """The one mapping of domain errors to problem+json."""
         status, title = next((v for k, v in _DOMAIN_STATUS.items() if isinstance(exc, k)), (422, "Invalid request"))
         errors = [{"field": exc.field, "message": exc.message}] if exc.field else None
-        return problem_response(status, title, exc.message, title.lower().replace(" ", "-"), errors, request.url.path)
+        headers = {"Retry-After": str(exc.retry_after_s)} if isinstance(exc, Busy) else None
+        kind = "unavailable" if isinstance(exc, Busy) else title.lower().replace(" ", "-")
+        return problem_response(status, title, exc.message, kind, errors, request.url.path, headers=headers)
 
     @app.exception_handler(Problem)
     async def _problem(request: Request, exc: Problem) -> Response:

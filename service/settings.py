@@ -66,6 +66,14 @@ class Limits(BaseSettings):
     max_answer_points: int = 40_000
     max_answer_bytes: int = 1_000_000
 
+    # POST /v1/predict, /v1/encode and sweeps: points per sweep, body bytes of those endpoints (a 5-column float32
+    # sweep is 20 bytes a point), vectors per /v1/encode call, stored sweeps (compressed bytes each).
+    max_sweep_points: int = 300_000
+    max_sweep_body_bytes: int = 8 * 1024 * 1024
+    max_encode_vectors: int = 512
+    max_stored_sweeps: int = 100_000
+    max_stored_sweep_bytes: int = 20 * 1024**3
+
 
 class Timeouts(BaseSettings):
     """How long the service waits on a client or the database before it answers (seconds)."""
@@ -113,6 +121,13 @@ class Settings(BaseSettings):
     # Key of the opaque ids a vehicle sees for other vehicles' uploads (HMAC-SHA256); `priordrive serve` sets one
     # for all its workers when unset, else each process draws its own (ids then differ between processes).
     opaque_id_key: str = Field(default_factory=lambda: secrets.token_hex(16))
+    # Inference (POST /v1/predict, /v1/encode): the models each worker loads once (shipped names under weights/
+    # or checkpoint folders; the first is the default), torch's CPU threads, the pool's threads and how many
+    # more requests may wait for them before a 503 with Retry-After.
+    models: list[str] = Field(default_factory=lambda: ["priordrive"])
+    torch_threads: int = Field(default=1, ge=1)
+    inference_workers: int = Field(default=1, ge=1)
+    inference_queue: int = Field(default=4, ge=0)
 
 
 @lru_cache(maxsize=1)

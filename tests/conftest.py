@@ -74,6 +74,7 @@ class Backend:
                     "elements_rtree",
                     "uploads_rtree",
                     "upload_extents_rtree",
+                    "upload_sweeps",
                     "elements",
                     "uploads",
                     "map_versions",

@@ -10,9 +10,11 @@ import base64
 from typing import Any
 
 import httpx
+import numpy as np
 import orjson
 from jsonschema import Draft202012Validator
 
+from service.inference.schemas import sweep_to_arrow
 from tests.conftest import Live
 from tests.helpers import upload_body
 
@@ -117,6 +119,22 @@ def test_every_endpoint_answers_what_openapi_says(live: Live) -> None:
         r = res.get("/v1/elements", params={"bbox": box, "cursor": huge})
         assert contract.check("/v1/elements", r).status_code == 400
         assert contract.check("/v1/maps/import", res.post("/v1/maps/import", json=body)).status_code == 403
+        assert contract.check("/v1/models", res.get("/v1/models")).status_code == 200
+        sweep = [[float(x), 1.0, -1.5, 0.5] for x in range(-20, 20)]
+        pr = contract.check("/v1/predict", res.post("/v1/predict", json={"pose": {"lat": lat, "lon": lon, "yaw": 0},
+                                                                          "sweep": sweep}))  # fmt: skip
+        assert pr.status_code == 200
+        bad = res.post("/v1/predict", json={"pose": {"lat": lat, "lon": lon, "yaw": 0}, "sweep": [[1.0, 2.0]]})
+        assert contract.check("/v1/predict", bad).status_code == 422
+        enc = res.post("/v1/encode", json={"vectors": [{"class": "divider", "points": [[0, 0], [5, 1]]}]})
+        assert contract.check("/v1/encode", enc).status_code == 200
+        sweep_body = sweep_to_arrow(np.asarray(sweep, np.float32), {})
+        arrow = {"content-type": "application/vnd.apache.arrow.stream"}
+    with live.client("vehicle") as veh, live.client("ops") as ops:
+        put = veh.put("/v1/uploads/u0/sweep", content=sweep_body, headers=arrow)
+        assert contract.check("/v1/uploads/{upload_id}/sweep", put).status_code == 201
+        assert contract.check("/v1/uploads/{upload_id}/sweep", ops.get("/v1/uploads/u0/sweep")).status_code == 200
+        assert contract.check("/v1/uploads/{upload_id}/sweep", ops.get("/v1/uploads/zz/sweep")).status_code == 404
     assert contract.seen == contract.operations()
 
 
@@ -136,7 +154,8 @@ def test_openapi_declares_security_every_error_status_and_the_limits(live: Live)
                 assert responses[status]["content"] == {"application/problem+json": {"schema": problem}}
             assert "Retry-After" in responses["503"]["headers"]
     assert {p for p, ops in doc["paths"].items() for op in ops.values() if op.get("security")} == {
-        "/v1/uploads", "/v1/priors", "/v1/elements", "/v1/maps/import", "/metrics"}  # fmt: skip
+        "/v1/uploads", "/v1/priors", "/v1/elements", "/v1/maps/import", "/metrics", "/v1/models", "/v1/predict",
+        "/v1/encode", "/v1/uploads/{upload_id}/sweep"}  # fmt: skip
     lim = live.settings.limits
     params = {p["name"]: p["schema"] for p in doc["paths"]["/v1/priors"]["get"]["parameters"]}
     assert params["lat"]["minimum"] == -90 and params["lat"]["maximum"] == 90

@@ -19,13 +19,20 @@ ENDPOINTS: dict[str, tuple[str, str, dict[str, Any]]] = {
     "import": ("POST", "/v1/maps/import", {"json": {"source": "v", "layer": "hd", "version": "1", "data": FC}}),
     "health": ("GET", "/v1/health", {}),
     "capabilities": ("GET", "/v1/capabilities", {}),
+    "models": ("GET", "/v1/models", {}),
+    "predict": (
+        "POST",
+        "/v1/predict",
+        {"json": {"pose": {"lat": 47.14, "lon": 9.52, "yaw": 0}, "sweep": [[1.0, 0.0, -1.5, 0.5]] * 8}},
+    ),
+    "encode": ("POST", "/v1/encode", {"json": {"vectors": [{"class": "divider", "points": [[0, 0], [5, 0]]}]}}),
 }
 OK = {200, 201}
 # role -> endpoints it may use; everything else is 403 (401 without a valid key, except the public ones).
 ALLOWED = {
-    "vehicle": {"upload", "priors", "health", "capabilities"},
-    "researcher": {"priors", "elements", "health", "capabilities"},
-    "ops": {"priors", "elements", "import", "health", "capabilities"},
+    "vehicle": {"upload", "priors", "health", "capabilities", "models", "predict", "encode"},
+    "researcher": {"priors", "elements", "health", "capabilities", "models", "predict", "encode"},
+    "ops": {"priors", "elements", "import", "health", "capabilities", "models"},
 }
 PUBLIC = {"health", "capabilities"}
 

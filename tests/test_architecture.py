@@ -56,3 +56,11 @@ def test_domain_modules_speak_neither_http_nor_cli(web: str) -> None:
     assert len(domain) >= 8, domain
     bad = [(p, m) for p, m in _imports("service") if p in domain and (m == web or m.startswith(web + "."))]
     assert not bad, bad
+
+
+def test_service_never_imports_priorbench() -> None:
+    """Shared prior algorithms live in ``model/priors/``; the service takes nothing from the benchmark package
+    (only the root CLI, ``service/cli.py``, registers the ``priordrive bench`` commands)."""
+    cli = REPO / "service" / "cli.py"
+    bad = [(p, m) for p, m in _imports("service") if p != cli and m.startswith("model.priorbench")]
+    assert not bad, bad

@@ -16,8 +16,10 @@ from model.mapper.config import MapperConfig
 from model.mapper.criterion import Targets, best_orders, criterion, match, order_distance, seg_targets, targets_from_gt
 from model.mapper.data import augment, draw_augmentation
 from model.mapper.model import build, postprocess, to_metres, to_unit
+from model.priorbench.torch_data import Batch
+from model.priors.packing import PaddedPriors
 from model.uve.config import UVEConfig
-from model.uve.packing import PriorVector, pack_priors
+from model.uve.packing import PriorVector, pack_maps
 from model.worlds.gt import target_orders
 
 TINY_UVE = UVEConfig(dim=16, heads=2, intra_layers=1, inter_layers=1, max_vectors=16)
@@ -60,7 +62,7 @@ def priors_for(cfg: MapperConfig, b: int, counts: list[int]) -> object:
                      layer=["hd", "sd", "local"][i % 3], score=0.5 if i % 3 == 2 else None) for i in range(n)]
         for n in counts[:b]
     ]  # fmt: skip
-    return pack_priors(maps, cfg.uve)
+    return pack_maps(maps, cfg.uve)
 
 
 MODES = [
@@ -323,30 +325,47 @@ def test_large_window_experiments_build_with_the_pretrained_uve() -> None:
         assert out.logits[-1].shape[1] >= cfg.num_queries and torch.isfinite(out.points[-1]).all()
 
 
+def _batch(sweep: torch.Tensor, gt_points: torch.Tensor, gt_orders: torch.Tensor, prior_points: torch.Tensor,
+           prior_mask: torch.Tensor) -> Batch:  # fmt: skip
+    b, m = prior_mask.shape
+    ids = torch.zeros(b, m, dtype=torch.long)
+    priors = PaddedPriors(prior_points, ids, ids, ids, torch.zeros(b, m), torch.zeros(b, m), prior_mask, prior_mask)
+    g = gt_points.shape[1]
+    return Batch(["a", "b"][:b], ["t"] * b, torch.zeros(b, dtype=torch.long), torch.zeros(b, dtype=torch.long),
+                 torch.zeros(b, 3, dtype=torch.float64), sweep, torch.ones(sweep.shape[:2], dtype=torch.bool),
+                 gt_points, torch.zeros(b, g, dtype=torch.long), gt_orders, torch.ones(gt_orders.shape[:3], dtype=torch.bool),
+                 torch.ones(b, g, dtype=torch.bool), [[] for _ in range(b)], priors)  # fmt: skip
+
+
 def test_augment_mirrors_everything_and_moves_only_the_priors() -> None:
     g = torch.Generator().manual_seed(0)
-    batch = {
-        "sweep": torch.randn(2, 7, 5, generator=g), "gt_points": torch.randn(2, 3, 4, 2, generator=g),
-        "gt_orders": torch.randn(2, 3, 6, 4, 2, generator=g), "prior_points": torch.randn(2, 4, 4, 2, generator=g),
-        "prior_mask": torch.tensor([[True, True, False, False], [True, False, False, False]]),
-    }  # fmt: skip
-    orig = {k: v.clone() for k, v in batch.items()}
+    mask = torch.tensor([[True, True, False, False], [True, False, False, False]])
+    batch = _batch(torch.randn(2, 7, 5, generator=g), torch.randn(2, 3, 4, 2, generator=g),
+                   torch.randn(2, 3, 6, 4, 2, generator=g), torch.randn(2, 4, 4, 2, generator=g), mask)  # fmt: skip
+
+    def fields(b: Batch) -> dict[str, torch.Tensor]:
+        return {"sweep": b.sweep.clone(), "gt_points": b.gt_points.clone(), "gt_orders": b.gt_orders.clone(),
+                "prior_points": b.priors.points.clone()}  # fmt: skip
+
+    orig = fields(batch)
     fy, fx = torch.tensor([True, False]), torch.tensor([True, True])
     none = torch.zeros(2, 2), torch.zeros(2)
     augment(batch, fy, fx, *none)
-    assert torch.equal(batch["sweep"][0, :, :2], -orig["sweep"][0, :, :2])  # both axes mirrored
-    assert torch.equal(batch["sweep"][1, :, 0], -orig["sweep"][1, :, 0])
-    assert torch.equal(batch["sweep"][1, :, 1], orig["sweep"][1, :, 1])
-    assert torch.equal(batch["sweep"][..., 2:], orig["sweep"][..., 2:])  # z, intensity, lag untouched
+    assert torch.equal(batch.sweep[0, :, :2], -orig["sweep"][0, :, :2])  # both axes mirrored
+    assert torch.equal(batch.sweep[1, :, 0], -orig["sweep"][1, :, 0])
+    assert torch.equal(batch.sweep[1, :, 1], orig["sweep"][1, :, 1])
+    assert torch.equal(batch.sweep[..., 2:], orig["sweep"][..., 2:])  # z, intensity, lag untouched
     augment(batch, fy, fx, *none)
-    assert all(torch.equal(batch[k], orig[k]) for k in orig)  # a mirror twice is the identity
+    now = fields(batch)
+    assert all(torch.equal(now[k], orig[k]) for k in orig)  # a mirror twice is the identity
     shift, rot = torch.tensor([[1.0, -2.0], [0.0, 0.0]]), torch.tensor([math.pi / 2, 0.0])
     augment(batch, torch.zeros(2, dtype=torch.bool), torch.zeros(2, dtype=torch.bool), shift, rot)
     x, y = orig["prior_points"][0, 0].unbind(-1)
-    assert torch.allclose(batch["prior_points"][0, 0], torch.stack([-y + 1.0, x - 2.0], -1), atol=1e-6)
-    assert torch.equal(batch["prior_points"][0, 2:], orig["prior_points"][0, 2:])  # padding stays
-    assert torch.equal(batch["prior_points"][1], orig["prior_points"][1]) and torch.equal(batch["sweep"], orig["sweep"])
-    assert torch.equal(batch["gt_orders"], orig["gt_orders"])
+    pp = batch.priors.points
+    assert torch.allclose(pp[0, 0], torch.stack([-y + 1.0, x - 2.0], -1), atol=1e-6)
+    assert torch.equal(pp[0, 2:], orig["prior_points"][0, 2:])  # padding stays
+    assert torch.equal(pp[1], orig["prior_points"][1]) and torch.equal(batch.sweep, orig["sweep"])
+    assert torch.equal(batch.gt_orders, orig["gt_orders"])
     a = draw_augmentation(4, 0.5, 0.3, 1.0, torch.Generator().manual_seed(5))
     b = draw_augmentation(4, 0.5, 0.3, 1.0, torch.Generator().manual_seed(5))
     assert all(torch.equal(u, v) for u, v in zip(a, b, strict=True))

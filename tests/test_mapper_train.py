@@ -116,7 +116,7 @@ def test_train_resume_predict_and_cli(small_bench: Path, tmp_path: Path) -> None
     ds = dataset_for(exp, small_bench, "test", [npz])
     stand_in = dataset_for(exp, small_bench, "test")
     item = next(ds[i] for i in range(len(ds)) if len(ds.reader.frame(int(ds.ids[i])).local_keys))
-    fid = int(item["frame_id"])
+    fid = int(item.frame_id)
     pts, _, scores = ds.reader.predicted(fid)
     assert 0 < len(scores) <= exp.model.topk
     assert not torch.equal(torch.as_tensor(pts[:1]), torch.as_tensor(stand_in.reader.predicted(fid)[0][:1]))

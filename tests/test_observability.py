@@ -137,7 +137,9 @@ def _serve(tmp: Path, *args: str, env: dict[str, str] | None = None) -> Iterator
         stdout=subprocess.DEVNULL, stderr=err.open("w"), text=True, env={**os.environ, **(env or {})},
     )  # fmt: skip
     base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
+    # Each worker imports torch and loads the served models (GET /v1/models) before it answers: minutes at worst on
+    # a loaded 2-core machine.
+    deadline = time.monotonic() + 180
     while True:
         try:
             if httpx.get(f"{base}/v1/health", timeout=2).status_code == 200:

@@ -19,11 +19,12 @@ from model.evaluation.io import load_samples
 from model.geometry.frames import wgs84_to_ecef
 from model.priorbench.build import build
 from model.priorbench.config import MANIFEST, BuildConfig, WorldSpec
-from model.priorbench.loader import BenchDataError, BenchReader, clip_and_resample, pack_priors
-from model.priorbench.retrieval import to_query_frame_wgs84
+from model.priorbench.loader import BenchDataError, BenchReader, frame_priors
 from model.priorbench.shards import SWEEP_XYZ_SCALE_M, decode_sweep, encode_lag, encode_sweep
 from model.priorbench.splits import WorldSplit
 from model.priorbench.torch_data import PriorBenchDataset
+from model.priors.retrieval import to_query_frame_wgs84
+from model.priors.window import clip_and_resample
 from model.worlds.gt import PAD_VALUE
 from service.cli import app
 from tests.data_required import require_data
@@ -148,22 +149,28 @@ def test_torch_loader_and_collate(small: Path) -> None:
     ds = PriorBenchDataset(small, "train", hd_mode="outdated")
     items = [ds[i] for i in (0, 5, 17)]
     b = collate(items)
-    n = max(len(it["sweep"]) for it in items)
-    assert b["sweep"].shape == (3, n, 5) and b["sweep_mask"].sum(1).tolist() == [len(it["sweep"]) for it in items]
-    k = max(len(it["gt_labels"]) for it in items)
-    assert b["gt_points"].shape == (3, k, NUM_POINTS, 2) and b["gt_orders"].shape[:3] == (3, k, 38)
-    assert (b["gt_labels"][~b["gt_mask"]] == -1).all() and (b["gt_orders"][~b["gt_mask"]] == PAD_VALUE).all()
-    m = b["prior_mask"]
-    assert b["prior_points"].shape[:2] == m.shape and (b["prior_cls"][~m] == -1).all()
-    layers = set(b["prior_layer"][m].tolist())
+    n = max(len(it.sweep) for it in items)
+    assert b.sweep.shape == (3, n, 5) and b.sweep_mask.sum(1).tolist() == [len(it.sweep) for it in items]
+    k = max(len(it.gt_labels) for it in items)
+    assert b.gt_points.shape == (3, k, NUM_POINTS, 2) and b.gt_orders.shape[:3] == (3, k, 38)
+    assert (b.gt_labels[~b.gt_mask] == -1).all() and (b.gt_orders[~b.gt_mask] == PAD_VALUE).all()
+    assert [len(lines) for lines in b.gt_lines] == [len(it.gt_labels) for it in items]  # carried for validation
+    p = b.priors
+    m = p.mask
+    assert p.points.shape[:2] == m.shape and (p.cls[~m] == -1).all()
+    layers = set(p.layer[m].tolist())
     assert layers <= set(LAYER_IDS.values()) and LAYER_IDS["local"] in layers
-    sd = b["prior_layer"] == LAYER_IDS["sd"]
-    assert (b["prior_cls"][sd] == CLASS_IDS["centerline"]).all()
-    local = b["prior_layer"] == LAYER_IDS["local"]
-    assert (b["prior_local_index"][local] >= 0).all() and (b["prior_local_index"][m & ~local] == -1).all()
-    assert b["prior_age_valid"][local].all()
-    only_hd = pack_priors(ds.reader, ds.reader.frame(int(ds.ids[0])), layers=("hd",))
+    sd = p.layer == LAYER_IDS["sd"]
+    assert (p.cls[sd] == CLASS_IDS["centerline"]).all()
+    local = p.layer == LAYER_IDS["local"]
+    assert (p.local_index[local] >= 0).all() and (p.local_index[m & ~local] == -1).all()
+    assert p.age_valid[local].all()
+    only_hd = frame_priors(ds.reader, ds.reader.frame(int(ds.ids[0])), layers=("hd",))
     assert set(only_hd.layer.tolist()) <= {LAYER_IDS["hd"]}
+    f = ds.reader.frame(int(ds.ids[0]))  # the one order, whatever order the layers are named in
+    assert np.array_equal(frame_priors(ds.reader, f, ("local", "sd", "hd")).layer, frame_priors(ds.reader, f).layer)
+    first = [int(x) for x in dict.fromkeys(frame_priors(ds.reader, f).layer.tolist())]
+    assert first == [LAYER_IDS[x] for x in ("hd", "sd", "local") if LAYER_IDS[x] in first]
 
 
 def test_export_gt_eval_and_plot(small: Path, tmp_path: Path) -> None:
@@ -231,7 +238,7 @@ def test_large_window_build(tmp_path: Path) -> None:
     beyond = 0
     for fid in r.frame_ids("test"):
         f, g = r.frame(int(fid)), std.frame(int(fid))
-        pri = pack_priors(r, f)
+        pri = frame_priors(r, f)
         for pts in (f.gt_points, f.sd_points, f.hd["paper"][0], pri.points):  # raw stand-in maps overshoot
             assert np.all(np.abs(pts[..., 0]) <= 60 + 1e-3) and np.all(np.abs(pts[..., 1]) <= 30 + 1e-3)
         beyond += int((np.abs(f.gt_points[..., 0]) > 31).any())

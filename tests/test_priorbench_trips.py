@@ -7,9 +7,10 @@ import pytest
 from scipy.spatial import cKDTree
 
 from model.conventions import LOCAL_MAX_MAPS, LOCAL_SEARCH_RADIUS_M
-from model.priorbench.retrieval import RetrievalConfig, rank_local, retrieval_keys, retrieval_keys_wgs84
+from model.priorbench.retrieval import retrieval_keys, retrieval_keys_wgs84
 from model.priorbench.splits import TEST, TRAIN, VAL, SplitConfig, WorldSplit, assign_splits
 from model.priorbench.trips import REPLAYED, SYNTHESIZED, TripConfig, lane_graph, make_trips, stack_frames
+from model.priors.retrieval import RetrievalConfig, rank_local
 from tests.priorbench_helpers import AV2_A, loop, real_world, town
 
 

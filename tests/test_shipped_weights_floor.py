@@ -32,9 +32,9 @@ from model.evaluation.evaluator import evaluate_checked
 from model.evaluation.io import load_samples
 from model.evaluation.samples import check_sample
 from model.mapper.checkpoint import load_mapper
-from model.mapper.data import PRIOR_ORDER
 from model.mapper.train import predict
 from model.priorbench.torch_data import PriorBenchDataset
+from model.priors.vectors import PRIOR_ORDER
 from service.cli import app
 
 STRIDE = 5  # every fifth test frame

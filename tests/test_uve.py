@@ -9,7 +9,7 @@ import torch
 from model.conventions import CLASS_IDS, LAYER_HD, LAYER_LOCAL, LAYER_SD
 from model.uve.config import UVEConfig, source_id
 from model.uve.model import UVE, build
-from model.uve.packing import PriorBatch, PriorVector, collate, pack_map, pack_priors
+from model.uve.packing import PriorBatch, PriorVector, collate, pack_map, pack_maps
 from model.uve.reference import dense_forward, matmul_flops
 
 TINY = UVEConfig(dim=32, heads=4, intra_layers=1, inter_layers=1, max_vectors=16, num_points=8, pos_bands=8,
@@ -39,7 +39,7 @@ def random_map(rng: np.random.Generator, n: int, max_raw_points: int = 30) -> li
 
 def batch_of(cfg: UVEConfig, counts: list[int], seed: int = 0, pad_to: int | None = None) -> PriorBatch:
     rng = np.random.default_rng(seed)
-    return pack_priors([random_map(rng, n) for n in counts], cfg, pad_to=pad_to)
+    return pack_maps([random_map(rng, n) for n in counts], cfg, pad_to=pad_to)
 
 
 def model_of(cfg: UVEConfig, seed: int = 0, train: bool = False) -> UVE:
@@ -119,8 +119,8 @@ def test_other_samples_change_nothing() -> None:
     rng = np.random.default_rng(1)
     m1, m2 = random_map(rng, 3), random_map(rng, 9)
     with torch.no_grad():
-        alone = model(pack_priors([m1], TINY))
-        together = model(pack_priors([m1, m2], TINY))
+        alone = model(pack_maps([m1], TINY))
+        together = model(pack_maps([m1, m2], TINY))
     assert torch.allclose(alone.points[0], together.points[0, :3], atol=1e-5)
 
 
@@ -189,7 +189,7 @@ def test_every_parameter_gets_a_gradient() -> None:
 )
 def test_no_nan_for_empty_or_degenerate_maps(vectors: list[PriorVector]) -> None:
     model = model_of(TINY, train=True)
-    for batch in (pack_priors([vectors], TINY), pack_priors([vectors, []], TINY)):
+    for batch in (pack_maps([vectors], TINY), pack_maps([vectors, []], TINY)):
         out = model(batch)
         assert torch.isfinite(out.points).all() and torch.isfinite(out.instance).all()
         (out.points.sum() + out.instance.sum()).backward()

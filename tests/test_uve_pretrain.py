@@ -15,7 +15,7 @@ from typer.testing import CliRunner
 from model.conventions import DEFAULT_WINDOW
 from model.uve.config import PretrainConfig, UVEConfig
 from model.uve.data import ListSource, PatchSource, SyntheticPatches, load_patches, open_source, save_patches
-from model.uve.packing import PriorBatch, pack_map, pack_priors
+from model.uve.packing import PriorBatch, pack_map, pack_maps
 from model.uve.pretrain import (
     CONFIG_FILE,
     WEIGHTS_FILE,
@@ -42,7 +42,7 @@ def run(src: PatchSource, out: Path, pcfg: PretrainConfig, resume: bool = False)
 
 def synthetic_batch(n: int, cfg: UVEConfig = TINY, seed: int = 0) -> PriorBatch:
     src = SyntheticPatches(n, seed)
-    return pack_priors([src[i] for i in range(n)], cfg)
+    return pack_maps([src[i] for i in range(n)], cfg)
 
 
 @pytest.mark.parametrize("mode", ["noise", "mask", "noise+mask"])
@@ -222,7 +222,7 @@ def test_world_patches_from_real_osm() -> None:
             assert np.all(np.abs(pts[:, 1]) <= DEFAULT_WINDOW.range_y + 1e-6)
     again = open_source(f"world:12:4:{path}")[3]
     assert [np.asarray(v.points).tolist() for v in again] == [np.asarray(v.points).tolist() for v in patches[3]]
-    packed = pack_priors(patches[:4], UVEConfig())
+    packed = pack_maps(patches[:4], UVEConfig())
     assert packed.vec_mask.any()
     for bad in ("world:", "world:x:path", "world:0:" + str(path), "world:3:"):
         with pytest.raises(ValueError):

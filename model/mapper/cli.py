@@ -86,19 +86,19 @@ def predict_command(
 
     from model.conventions import LAYER_LOCAL
     from model.evaluation.io import write_json
-    from model.mapper.checkpoint import load_mapper
-    from model.mapper.data import PRIOR_ORDER
+    from model.mapper.predictor import Predictor, WeightsError
     from model.mapper.train import check_window, predict, prediction_document
     from model.priorbench.config import HDEX_PAPER
     from model.priorbench.loader import HD_MODES, BenchDataError, BenchReader, save_predictions
     from model.priorbench.torch_data import PriorBenchDataset
+    from model.priors.vectors import ordered_layers
 
     torch.set_num_threads(max(1, threads))
     try:
-        model, meta = load_mapper(weights)
-    except (FileNotFoundError, ValueError, KeyError) as e:
+        predictor = Predictor.load(weights)  # loaded once; the same object the service serves
+    except WeightsError as e:
         raise _fail(f"--weights: {e}") from None
-    cfg = model.cfg
+    cfg, meta = predictor.cfg, predictor.meta
     if priors is not None and no_priors:
         raise _fail("--priors and --no-priors exclude each other")
     layers = list(cfg.priors)
@@ -111,7 +111,7 @@ def predict_command(
             raise _fail(
                 f"--priors: {', '.join(bad)} not among this model's prior layers ({', '.join(cfg.priors) or 'none'})"
             )
-    layers = [layer for layer in PRIOR_ORDER if layer in layers]
+    layers = list(ordered_layers(layers))
     if out is None and npz is None:
         raise _fail("give --out and/or --npz")
     if LAYER_LOCAL in layers and not local_priors and not standin_local:
@@ -130,7 +130,7 @@ def predict_command(
                                       max_local_maps=dcfg.get("max_local_maps"), local_predictions=local_priors,
                                       search_radius_m=dcfg.get("search_radius_m"), other_trips_only=others)
                     for s in splits]  # fmt: skip
-        samples = [s for ds in datasets for s in predict(model, ds, batch_size)]
+        samples = [s for ds in datasets for s in predict(predictor.model, ds, batch_size)]
     except (BenchDataError, ValueError) as e:
         raise _fail(f"--data: {e}") from None
     if out is not None:

@@ -29,11 +29,13 @@ from model.evaluation.samples import Sample
 from model.mapper.checkpoint import CONFIG_FILE, WEIGHTS_FILE, load_mapper, save_mapper
 from model.mapper.config import MapperConfig
 from model.mapper.criterion import criterion
-from model.mapper.data import PRIOR_ORDER, augment, draw_augmentation, priors_of, sweeps_of, targets_of
+from model.mapper.data import augment, draw_augmentation, priors_of, sweeps_of, targets_of
 from model.mapper.experiments import Experiment
-from model.mapper.model import Mapper, build, postprocess
+from model.mapper.model import Mapper, build
+from model.mapper.predictor import Predictor
 from model.priorbench.loader import BenchReader
-from model.priorbench.torch_data import PriorBenchDataset, collate
+from model.priorbench.torch_data import Batch, PriorBenchDataset, collate
+from model.priors.vectors import ordered_layers
 from model.training import atomic_write, epoch_seed, load_optimizer, progress_bar, save_optimizer, warmup_cosine_lr
 
 OPTIM_FILE = "optimizer.safetensors"
@@ -59,7 +61,7 @@ def pick_threads(current: int, cores: int | None = None, load: float | None = No
 def dataset_for(
     exp: Experiment, data: str | Path, split: str, local_predictions: Sequence[str | Path] = ()
 ) -> PriorBenchDataset:
-    layers = [layer for layer in PRIOR_ORDER if layer in exp.model.priors]
+    layers = ordered_layers(exp.model.priors)
     return PriorBenchDataset(data, split, layers=layers, hd_mode=exp.data.hd_mode,
                              max_local_maps=exp.data.max_local_maps, local_predictions=local_predictions,
                              search_radius_m=exp.data.search_radius_m,
@@ -93,24 +95,34 @@ def _loader(ds: Any, batch_size: int, shuffle_seed: int | None) -> DataLoader[An
     return DataLoader(ds, batch_size=batch_size, shuffle=g is not None, generator=g, collate_fn=collate, num_workers=0)
 
 
-def forward_batch(model: Mapper, batch: dict[str, Any]) -> Any:
+def forward_batch(model: Mapper, batch: Batch) -> Any:
     priors = priors_of(batch, model.cfg) if model.cfg.uses_priors else None
     return model(sweeps_of(batch), priors)
 
 
 @torch.no_grad()
+def predict_with_gt(
+    model: Mapper, ds: Any, batch_size: int = 8, on_batch: Callable[[int], None] | None = None
+) -> tuple[list[Sample], list[Sample]]:
+    """Predictions for every frame of ``ds`` in the evaluator's form (metres, ego frame, sigmoid scores) and
+    the frames' GT samples (the clipped lines the items carry)."""
+    predictor = Predictor(model, {}, model.cfg.name)
+    out: list[Sample] = []
+    gt: list[Sample] = []
+    for batch in _loader(ds, batch_size, None):
+        preds = predictor.predict_batch(sweeps_of(batch), batch.priors)
+        for i, (token, pr) in enumerate(zip(batch.token, preds, strict=True)):
+            out.append(Sample(token, pr.labels, list(pr.points.astype(np.float64)), pr.scores.astype(np.float64)))
+            labels = batch.gt_labels[i][batch.gt_mask[i]].numpy()
+            gt.append(Sample(token, labels, [ln.astype(np.float64) for ln in batch.gt_lines[i]]))
+        if on_batch:
+            on_batch(len(batch))
+    return out, gt
+
+
 def predict(model: Mapper, ds: Any, batch_size: int = 8, on_batch: Callable[[int], None] | None = None) -> list[Sample]:
     """Predictions for every frame of ``ds`` in the evaluator's form (metres, ego frame, sigmoid scores)."""
-    model.eval()
-    out: list[Sample] = []
-    for batch in _loader(ds, batch_size, None):
-        dets = postprocess(forward_batch(model, batch), model.cfg)
-        for token, det in zip(batch["token"], dets, strict=True):
-            pts = det.points.double().numpy()
-            out.append(Sample(token, det.labels.numpy(), list(pts), det.scores.double().numpy()))
-        if on_batch:
-            on_batch(len(batch["token"]))
-    return out
+    return predict_with_gt(model, ds, batch_size, on_batch)[0]
 
 
 def prediction_document(samples: Sequence[Sample]) -> dict[str, Any]:
@@ -128,22 +140,12 @@ def prediction_document(samples: Sequence[Sample]) -> dict[str, Any]:
     return {"samples": docs}
 
 
-def gt_samples(reader: BenchReader, frame_ids: Sequence[int]) -> list[Sample]:
-    """The evaluator's GT (the clipped lines, before resampling) of some frames."""
-    samples = []
-    for fid in frame_ids:
-        f = reader.frame(int(fid))
-        samples.append(Sample(f.token, f.gt_labels, [ln.astype(np.float64) for ln in f.gt_lines]))
-    return samples
-
-
 def validate(
     model: Mapper, exp: Experiment, data: str | Path, frames: int, local_predictions: Sequence[str | Path] = ()
 ) -> EvalResult:
     ds = dataset_for(exp, data, "val", local_predictions)
     idx = val_subset(len(ds), frames, exp.train.val_spread)
-    pred = predict(model, Subset(ds, idx), exp.train.batch_size)
-    gt = gt_samples(ds.reader, [int(ds.ids[i]) for i in idx])
+    pred, gt = predict_with_gt(model, Subset(ds, idx), exp.train.batch_size)  # GT from the items: no second read
     return evaluate(gt, pred)
 
 
@@ -169,7 +171,7 @@ def _save(out: Path, model: Mapper, opt: torch.optim.Optimizer, state: dict[str,
     atomic_write(out / STATE_FILE, lambda p: p.write_text(json.dumps(state, indent=2) + "\n"))
 
 
-def _batches(loader: DataLoader[Any], limit: int | None) -> Iterator[dict[str, Any]]:
+def _batches(loader: DataLoader[Any], limit: int | None) -> Iterator[Batch]:
     for i, batch in enumerate(loader):
         if limit is not None and i >= limit:
             return
@@ -246,7 +248,7 @@ def train(
                 if auto_threads and step % AUTO_THREADS_EVERY == 0:
                     torch.set_num_threads(pick_threads(torch.get_num_threads()))
                 if augmenting:
-                    augment(batch, *draw_augmentation(len(batch["token"]), tc.flip_p, tc.prior_shift_m,
+                    augment(batch, *draw_augmentation(len(batch), tc.flip_p, tc.prior_shift_m,
                                                       tc.prior_rot_deg, aug))  # fmt: skip
                 for group in opt.param_groups:
                     group["lr"] = warmup_cosine_lr(step, total, tc.lr, tc.warmup_steps, tc.lr_min_ratio)
@@ -256,7 +258,7 @@ def train(
                 torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
                 opt.step()
                 state["step"] = step + 1
-                seen += len(batch["token"])
+                seen += len(batch)
                 for k, v in losses.items():
                     sums[k] = sums.get(k, 0.0) + float(v.detach())
                 n_b = state["step"] - epoch * steps_per_epoch
@@ -287,4 +289,4 @@ def _epoch_line(rec: dict[str, Any]) -> str:
     return line
 
 
-__all__ = ["CONFIG_FILE", "WEIGHTS_FILE", "gt_samples", "predict", "train", "validate"]
+__all__ = ["CONFIG_FILE", "WEIGHTS_FILE", "predict", "train", "validate"]

@@ -10,11 +10,11 @@ from model.conventions import DEFAULT_WINDOW, Window
 from model.priorbench.hdex import HdExConfig
 from model.priorbench.lidar_config import LidarConfig
 from model.priorbench.occluders import OccluderConfig
-from model.priorbench.retrieval import RetrievalConfig
 from model.priorbench.sd import SdConfig
 from model.priorbench.splits import SplitConfig, WorldSplit
 from model.priorbench.standin import StandInConfig
 from model.priorbench.trips import TripConfig
+from model.priors.retrieval import RetrievalConfig
 from model.worlds.loader import detect_format
 
 FORMAT = "priordrive-bench"
@@ -24,7 +24,6 @@ MANIFEST = "manifest.json"
 SOURCE_KINDS = ("av2", "lanelet2", "opendrive", "osm")
 SIZES = ("small", "full")
 HDEX_PAPER, HDEX_OUTDATED = "paper", "outdated"
-SECONDS_PER_DAY = 86_400.0
 MAX_WINDOW_HALF_M = 75.0  # the simulated LiDAR reaches 80 m: a window's half-range stays inside it
 
 

@@ -2,11 +2,9 @@
 
 :class:`BenchReader` (numpy only) opens a built folder and reads any frame by id; :class:`PriorBenchDataset`
 (torch) turns frames of one split into training items: the sweep, GT targets (with MapTR's target orders) and
-the packed priors: per frame a flat list of prior vectors (points resampled to ``NUM_POINTS``, class ids of
-``CLASS_IDS``, layer ids of ``LAYER_IDS``, the local map index, score and age), which :func:`collate` pads
-with masks. The online local priors are assembled here from the retrieval keys: the maps predicted at the
+the frame's priors (:func:`frame_priors`: a ``model.priors.vectors.FramePriors``, the one packer's input). The online local priors are assembled here from the retrieval keys: the maps predicted at the
 key frames, carried from their ego frame into this frame's (through WGS84, as the service does), clipped to
-the window and resampled. The packing is independent of the UVE encoder's own (it takes these lists as is).
+the window and resampled.
 """
 
 from __future__ import annotations
@@ -27,31 +25,23 @@ from model.conventions import (
     CLASS_IDS,
     DEFAULT_WINDOW,
     HD_CLASSES,
-    LABEL_IDS,
     LAYER_HD,
-    LAYER_IDS,
     LAYER_LOCAL,
     LAYER_SD,
     LAYERS,
     LOCAL_MAX_MAPS,
     LOCAL_SEARCH_RADIUS_M,
     NUM_POINTS,
-    PED_CROSSING,
+    SECONDS_PER_DAY,
     Window,
 )
-from model.geometry.clip import clip_elements
 from model.geometry.frames import Pose
-from model.geometry.resample import resample_polylines
-from model.priorbench.config import (
-    FORMAT,
-    HDEX_OUTDATED,
-    HDEX_PAPER,
-    MANIFEST,
-    READABLE_FORMAT_VERSIONS,
-    SECONDS_PER_DAY,
-)
-from model.priorbench.retrieval import RetrievalConfig, retrieval_keys_wgs84, to_query_frame_wgs84
+from model.priorbench.config import FORMAT, HDEX_OUTDATED, HDEX_PAPER, MANIFEST, READABLE_FORMAT_VERSIONS
+from model.priorbench.retrieval import retrieval_keys_wgs84
 from model.priorbench.shards import decode_sweep, frame_key
+from model.priors.retrieval import RetrievalConfig, to_query_frame_wgs84
+from model.priors.vectors import FramePriors, ordered_layers
+from model.priors.window import clip_and_resample
 
 HD_MODES = (HDEX_PAPER, HDEX_OUTDATED)
 _HD_FIELD = {HDEX_PAPER: "hdp", HDEX_OUTDATED: "hdo"}
@@ -316,36 +306,7 @@ class LocalMap:
     age_days: float  # query time - the map's time (negative: predicted later, on another trip)
 
 
-def clip_and_resample(
-    points: np.ndarray, labels: NDArray[np.int64], scores: np.ndarray, window: Window = DEFAULT_WINDOW
-) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32]]:
-    """Elements (K, P, 2) carried into a frame: clipped to its window (rings stay closed), parts resampled."""
-    if not len(points):
-        return np.zeros((0, NUM_POINTS, 2), np.float32), np.zeros(0, np.int64), np.zeros(0, np.float32)
-    rings = [int(lab) == LABEL_IDS[PED_CROSSING] for lab in labels]
-    parts = clip_elements([np.asarray(p, dtype=np.float64) for p in points], rings, window)
-    owner = np.array([i for i, ps in enumerate(parts) for _ in ps], dtype=np.int64)
-    flat = [p for ps in parts for p in ps]
-    if not flat:
-        return np.zeros((0, NUM_POINTS, 2), np.float32), np.zeros(0, np.int64), np.zeros(0, np.float32)
-    res = resample_polylines(flat, NUM_POINTS).astype(np.float32)
-    return res, np.asarray(labels)[owner].astype(np.int64), np.asarray(scores, dtype=np.float32)[owner]
-
-
-@dataclass
-class PackedPriors:
-    """A frame's priors as one flat list of vectors (M of them), in layer order."""
-
-    points: NDArray[np.float32]  # (M, P, 2) ego frame metres
-    cls: NDArray[np.int64]  # CLASS_IDS
-    layer: NDArray[np.int64]  # LAYER_IDS
-    local_index: NDArray[np.int64]  # retrieval rank of its local map, -1 for sd / hd
-    score: NDArray[np.float32]  # predicted score (local), 1 for maps
-    age_days: NDArray[np.float32]  # local: query time - map time; 0 for sd / hd
-    age_valid: NDArray[np.bool_]
-
-
-def pack_priors(
+def frame_priors(
     reader: BenchReader,
     frame: Frame,
     layers: Sequence[str] = LAYERS,
@@ -353,43 +314,25 @@ def pack_priors(
     max_local_maps: int | None = None,
     window: Window | None = None,
     other_trips_only: bool = False,
-) -> PackedPriors:
-    pts: list[np.ndarray] = []
-    cls: list[np.ndarray] = []
-    lay: list[np.ndarray] = []
-    loc: list[np.ndarray] = []
-    score: list[np.ndarray] = []
-    age: list[np.ndarray] = []
-    valid: list[np.ndarray] = []
-
-    def add(p: np.ndarray, c: np.ndarray, layer: str, li: int, s: np.ndarray, a: float, ok: bool) -> None:
-        n = len(p)
-        pts.append(np.asarray(p, np.float32).reshape(n, NUM_POINTS, 2))
-        cls.append(np.asarray(c, np.int64).reshape(n))
-        lay.append(np.full(n, LAYER_IDS[layer], np.int64))
-        loc.append(np.full(n, li, np.int64))
-        score.append(np.asarray(s, np.float32).reshape(n))
-        age.append(np.full(n, a, np.float32))
-        valid.append(np.full(n, ok, bool))
-
-    for layer in layers:
+) -> FramePriors:
+    """A frame's priors of ``layers`` (taken in ``PRIOR_ORDER`` whatever order they are named in) as the one
+    packer's input (``model.priors.packing``)."""
+    try:
+        ordered = ordered_layers(layers)
+    except ValueError as e:
+        raise BenchDataError(str(e)) from None
+    parts: list[FramePriors] = []
+    for layer in ordered:
         if layer == LAYER_SD:
             n = len(frame.sd_points)
-            add(frame.sd_points, np.full(n, CLASS_IDS[CENTERLINE]), layer, -1, np.ones(n), 0.0, False)
+            parts.append(FramePriors.layer_of(layer, frame.sd_points, np.full(n, CLASS_IDS[CENTERLINE])))
         elif layer == LAYER_HD:
             p, lab = frame.hd[hd_mode]
-            add(p, lab, layer, -1, np.ones(len(p)), 0.0, False)
-        elif layer == LAYER_LOCAL:
-            for m in reader.local_maps(frame, max_local_maps, window, other_trips_only):
-                add(m.points, m.labels, layer, m.index, m.scores, m.age_days, True)
+            parts.append(FramePriors.layer_of(layer, p, lab))
         else:
-            raise BenchDataError(f"unknown prior layer {layer!r} (expected one of {', '.join(LAYERS)})")
-    if not pts:
-        z = np.zeros(0)
-        return PackedPriors(np.zeros((0, NUM_POINTS, 2), np.float32), z.astype(np.int64), z.astype(np.int64),
-                            z.astype(np.int64), z.astype(np.float32), z.astype(np.float32), z.astype(bool))  # fmt: skip
-    return PackedPriors(np.concatenate(pts), np.concatenate(cls), np.concatenate(lay), np.concatenate(loc),
-                        np.concatenate(score), np.concatenate(age), np.concatenate(valid))  # fmt: skip
+            for m in reader.local_maps(frame, max_local_maps, window, other_trips_only):
+                parts.append(FramePriors.layer_of(layer, m.points, m.labels, m.index, m.scores, m.age_days))
+    return FramePriors.concat(parts)
 
 
 # ------------------------------------------------------------------------------------------------ GT export

@@ -1,36 +1,81 @@
 """The PriorBench training loader: a torch Dataset over one split and a collate that pads with masks.
 
-An item (a dict) holds the sweep (N, 5: x, y, z, intensity, lag), the GT targets (points, labels and MapTR's permutation-equivalent
-target orders) and the packed priors of ``model.priorbench.loader.pack_priors``; :func:`collate` pads every
-variable-size field of a batch to its largest size and adds a boolean mask (True = real). Padding values:
-0 for coordinates, -1 for ids, ``PAD_VALUE`` (MapTR's -10000) for unused target orders.
+An :class:`Item` holds the sweep (N, C: x, y, z, intensity, lag in a format-2 build), the GT targets (points,
+labels and MapTR's permutation-equivalent target orders), the GT lines the evaluator scores (so validation
+need not read frames again) and the frame's priors (``model.priors.vectors.FramePriors``); :func:`collate` pads
+every variable-size field of a batch to its largest size with a boolean mask (True = real) and pads the priors
+with the one packer's ``model.priors.packing.pad``. Padding values: 0 for coordinates, -1 for ids, ``PAD_VALUE``
+(MapTR's -10000) for unused target orders.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
+from numpy.typing import NDArray
 from torch import Tensor
 from torch.utils.data import Dataset
 
 from model.conventions import LABEL_IDS as _LABEL_IDS
 from model.conventions import LAYERS, NUM_POINTS, PED_CROSSING, Window
 from model.priorbench.config import HDEX_PAPER
-from model.priorbench.loader import HD_MODES, BenchDataError, BenchReader, pack_priors
+from model.priorbench.loader import HD_MODES, BenchDataError, BenchReader, frame_priors
+from model.priors.packing import PaddedPriors, pad, pad_stack
+from model.priors.vectors import FramePriors
 from model.worlds.gt import PAD_VALUE, num_orders, target_orders
 
-Item = dict[str, Any]
+
+@dataclass
+class Item:
+    """One frame of a split, as the mapper trains on it."""
+
+    token: str
+    frame_id: int
+    trip_id: str
+    t_ns: int
+    pose: Tensor  # (3,) float64 lat, lon, yaw
+    sweep: Tensor  # (N, C) ego frame: x, y, z, intensity (and any further columns of the build)
+    gt_points: Tensor  # (G, P, 2) float32 metres
+    gt_labels: Tensor  # (G,) long, LABEL_IDS
+    gt_orders: Tensor  # (G, O, P, 2) float32 metres, MapTR's equivalent orders
+    gt_order_mask: Tensor  # (G, O) bool
+    gt_lines: list[NDArray[np.float32]]  # (n_i, 2) each: the clipped lines before resampling (the evaluator's GT)
+    priors: FramePriors
+
+
+@dataclass
+class Batch:
+    """Items padded to the largest of the batch (B frames)."""
+
+    token: list[str]
+    trip_id: list[str]
+    frame_id: Tensor  # (B,) long
+    t_ns: Tensor  # (B,) long
+    pose: Tensor  # (B, 3) float64
+    sweep: Tensor  # (B, N, C)
+    sweep_mask: Tensor  # (B, N) bool
+    gt_points: Tensor  # (B, G, P, 2)
+    gt_labels: Tensor  # (B, G) long, -1 = padding
+    gt_orders: Tensor  # (B, G, O, P, 2), PAD_VALUE = unused
+    gt_order_mask: Tensor  # (B, G, O) bool
+    gt_mask: Tensor  # (B, G) bool
+    gt_lines: list[list[NDArray[np.float32]]]  # per frame, per element (n_i, 2)
+    priors: PaddedPriors  # (B, M, ...)
+
+    def __len__(self) -> int:
+        return len(self.token)
 
 
 class PriorBenchDataset(Dataset[Item]):
-    """Frames of one split of a built dataset. ``layers`` picks the prior layers (in that order), ``hd_mode``
-    the HD-EX mode (``paper`` / ``outdated``), ``max_local_maps`` caps the retrieved local maps; ``local_predictions`` (files of
-    ``loader.save_predictions``) replace the stored stand-in maps as the local priors; ``search_radius_m``
-    retrieves them again with another radius; ``other_trips_only`` keeps only maps of other trips."""
+    """Frames of one split of a built dataset. ``layers`` picks the prior layers (packed in ``PRIOR_ORDER``),
+    ``hd_mode`` the HD-EX mode (``paper`` / ``outdated``), ``max_local_maps`` caps the retrieved local maps;
+    ``local_predictions`` (files of ``loader.save_predictions``) replace the stored stand-in maps as the local
+    priors; ``search_radius_m`` retrieves them again with another radius; ``other_trips_only`` keeps only maps
+    of other trips."""
 
     def __init__(
         self,
@@ -61,65 +106,48 @@ class PriorBenchDataset(Dataset[Item]):
 
     def __getitem__(self, i: int) -> Item:
         f = self.reader.frame(int(self.ids[i]))
-        pri = pack_priors(self.reader, f, self.layers, self.hd_mode, self.max_local_maps, self.window,
-                          self.other_trips_only)  # fmt: skip
+        pri = frame_priors(self.reader, f, self.layers, self.hd_mode, self.max_local_maps, self.window,
+                           self.other_trips_only)  # fmt: skip
         closed = f.gt_labels == _LABEL_IDS[PED_CROSSING]
         orders, order_mask = target_orders(f.gt_points.astype(np.float64), closed)
-        return {
-            "token": f.token,
-            "frame_id": f.frame_id,
-            "trip_id": f.trip_id,
-            "t_ns": f.t_ns,
-            "pose": torch.tensor([f.pose.lat, f.pose.lon, f.pose.yaw], dtype=torch.float64),
-            "sweep": torch.from_numpy(f.sweep),
-            "gt_points": torch.from_numpy(np.ascontiguousarray(f.gt_points, dtype=np.float32)),
-            "gt_labels": torch.from_numpy(f.gt_labels),
-            "gt_orders": torch.from_numpy(orders.astype(np.float32)),
-            "gt_order_mask": torch.from_numpy(order_mask),
-            "prior_points": torch.from_numpy(pri.points),
-            "prior_cls": torch.from_numpy(pri.cls),
-            "prior_layer": torch.from_numpy(pri.layer),
-            "prior_local_index": torch.from_numpy(pri.local_index),
-            "prior_score": torch.from_numpy(pri.score),
-            "prior_age_days": torch.from_numpy(pri.age_days),
-            "prior_age_valid": torch.from_numpy(pri.age_valid),
-        }
+        return Item(
+            token=f.token,
+            frame_id=f.frame_id,
+            trip_id=f.trip_id,
+            t_ns=f.t_ns,
+            pose=torch.tensor([f.pose.lat, f.pose.lon, f.pose.yaw], dtype=torch.float64),
+            sweep=torch.from_numpy(f.sweep),
+            gt_points=torch.from_numpy(np.ascontiguousarray(f.gt_points, dtype=np.float32)),
+            gt_labels=torch.from_numpy(f.gt_labels),
+            gt_orders=torch.from_numpy(orders.astype(np.float32)),
+            gt_order_mask=torch.from_numpy(order_mask),
+            gt_lines=f.gt_lines,
+            priors=pri,
+        )
 
 
-def _pad(tensors: list[Tensor], value: float) -> tuple[Tensor, Tensor]:
-    """Stack along a new batch axis, padding axis 0 of each to the longest; mask (B, L) True = real."""
-    n = max((len(t) for t in tensors), default=0)
-    shape = (len(tensors), n, *tensors[0].shape[1:])
-    out = torch.full(shape, value, dtype=tensors[0].dtype)
-    mask = torch.zeros((len(tensors), n), dtype=torch.bool)
-    for b, t in enumerate(tensors):
-        out[b, : len(t)] = t
-        mask[b, : len(t)] = True
-    return out, mask
-
-
-_PADS = {
-    "gt_labels": -1, "gt_orders": PAD_VALUE, "gt_order_mask": False, "prior_cls": -1, "prior_layer": -1,
-    "prior_local_index": -1, "prior_age_valid": False,
-}  # fmt: skip
-_GROUPS = {"sweep": "sweep_mask", "gt_points": "gt_mask", "prior_points": "prior_mask"}
-
-
-def collate(batch: list[Item]) -> Item:
-    """Pad a list of items to a batch: tensors (B, L, ...) plus ``sweep_mask``, ``gt_mask``, ``prior_mask``."""
+def collate(batch: list[Item]) -> Batch:
+    """Pad a list of items to a :class:`Batch`."""
     if not batch:
         raise ValueError("collate: empty batch")
-    out: Item = {k: [it[k] for it in batch] for k in ("token", "trip_id")}
-    out["frame_id"] = torch.tensor([it["frame_id"] for it in batch], dtype=torch.int64)
-    out["t_ns"] = torch.tensor([it["t_ns"] for it in batch], dtype=torch.int64)
-    out["pose"] = torch.stack([it["pose"] for it in batch])
-    for key in batch[0]:
-        if key in out:
-            continue
-        padded, mask = _pad([it[key] for it in batch], _PADS.get(key, 0))
-        out[key] = padded
-        if key in _GROUPS:
-            out[_GROUPS[key]] = mask
-    if out["gt_orders"].shape[1] == 0:  # keep the order axis even for a batch without GT
-        out["gt_orders"] = out["gt_orders"].reshape(len(batch), 0, num_orders(NUM_POINTS), NUM_POINTS, 2)
-    return out
+    sweep, sweep_mask = pad_stack([it.sweep for it in batch], 0)
+    gt_points, gt_mask = pad_stack([it.gt_points for it in batch], 0)
+    gt_orders, _ = pad_stack([it.gt_orders for it in batch], PAD_VALUE)
+    if gt_orders.shape[1] == 0:  # keep the order axis even for a batch without GT
+        gt_orders = gt_orders.reshape(len(batch), 0, num_orders(NUM_POINTS), NUM_POINTS, 2)
+    return Batch(
+        token=[it.token for it in batch],
+        trip_id=[it.trip_id for it in batch],
+        frame_id=torch.tensor([it.frame_id for it in batch], dtype=torch.int64),
+        t_ns=torch.tensor([it.t_ns for it in batch], dtype=torch.int64),
+        pose=torch.stack([it.pose for it in batch]),
+        sweep=sweep,
+        sweep_mask=sweep_mask,
+        gt_points=gt_points,
+        gt_labels=pad_stack([it.gt_labels for it in batch], -1)[0],
+        gt_orders=gt_orders,
+        gt_order_mask=pad_stack([it.gt_order_mask for it in batch], False)[0],
+        gt_mask=gt_mask,
+        gt_lines=[it.gt_lines for it in batch],
+        priors=pad([it.priors for it in batch]),
+    )

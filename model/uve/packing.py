@@ -1,4 +1,7 @@
-"""Packing variable-size prior maps into padded UVE tensors.
+"""Packing free-form prior maps into padded UVE tensors (pre-training patches, tests, benchmarks).
+
+The mapper's priors take the one path of ``model.priors.packing`` (``FramePriors`` in ``PRIOR_ORDER`` ->
+``PriorBatch``); this module holds the :class:`PriorBatch` itself and the route for vectors of any point count.
 
 A prior map is a sequence of :class:`PriorVector` (ego-frame metres, any number of points, a class, a source
 layer and optionally a score and an age). :func:`pack_map` resamples every vector to P points by arc length,
@@ -170,6 +173,6 @@ def collate(maps: Sequence[PackedMap], pad_to: int | None = None) -> PriorBatch:
     return out
 
 
-def pack_priors(maps: Sequence[PriorMap], cfg: UVEConfig, pad_to: int | None = None) -> PriorBatch:
+def pack_maps(maps: Sequence[PriorMap], cfg: UVEConfig, pad_to: int | None = None) -> PriorBatch:
     """Lists of vectors -> padded batch: ``collate([pack_map(m) for m in maps])``."""
     return collate([pack_map(m, cfg) for m in maps], pad_to=pad_to)

@@ -57,6 +57,12 @@ def build_query(
     )  # fmt: skip
 
 
+def viewer_of(request: Request, principal: Principal) -> Viewer:
+    """Vehicles see other vehicles' ids only as opaque per-key ids; researchers and ops see the real ones."""
+    vehicle = principal.vehicle_id if principal.role == Role.VEHICLE else None
+    return Viewer(vehicle, principal.key_id, state(request).settings.opaque_id_key.encode())
+
+
 @router.get("/priors", response_model=PriorsOut, summary="Fused SD / HD / local priors in the ego frame of a pose")
 def get_priors(
     request: Request,
@@ -88,9 +94,6 @@ def get_priors(
     limits = st.settings.limits
     q = build_query(limits, lat, lon, yaw, layers, range_x, range_y, search_radius, max_local, points,
                     max_age_s, trip_id)  # fmt: skip
-    # Vehicles see other vehicles' ids only as opaque per-key ids; researchers and ops see the real ones.
-    viewer = Viewer(principal.vehicle_id if principal.role == Role.VEHICLE else None, principal.key_id,
-                    st.settings.opaque_id_key.encode())  # fmt: skip
-    q = replace(q, viewer=viewer)
+    q = replace(q, viewer=viewer_of(request, principal))
     body = answer_bytes(fused_priors(conn, st.store, q, limits), limits.max_answer_bytes)
     return Response(body, media_type="application/json")

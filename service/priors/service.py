@@ -13,14 +13,15 @@ import numpy as np
 import orjson
 from sqlalchemy import Connection
 
-from model.conventions import LAYER_HD, LAYER_LOCAL, LAYER_SD, RING_CLASSES, Window
+from model.conventions import CLASS_IDS, LAYER_HD, LAYER_LOCAL, LAYER_SD, RING_CLASSES, SECONDS_PER_DAY, Window
 from model.geometry import Pose, clip_elements, lonlat_bbox_of_window, wgs84_to_ego
 from model.geometry.frames import metres_to_degrees_lat, metres_to_degrees_lon
 from model.geometry.resample import resample_polylines
-from model.priorbench import retrieval
+from model.priors import retrieval
+from model.priors.vectors import FramePriors, ordered_layers
 from service.repositories import Store
 from service.settings import Limits
-from service.store import BBox, UploadRow
+from service.store import BBox, ElementRow, UploadRow
 from service.store.geometry import decode_lines
 
 # Coordinates are served to the millimetre.
@@ -78,7 +79,7 @@ def rank_local(
     max_per_vehicle: int | None = None,
     own_same: bool = False,
 ) -> list[tuple[UploadRow, float]]:
-    """The paper's retrieval (``model.priorbench.retrieval.rank_local``, the one implementation): other trips
+    """The paper's retrieval (``model.priors.retrieval.rank_local``, the one implementation): other trips
     nearest first, then the same trip latest first, within the radius; ties by primary key. With
     ``max_per_vehicle``, a vehicle's maps past that many are passed over (one vehicle with many trip ids at
     the query point cannot fill every slot); PriorBench ranks without it. ``own_same``: the same-trip maps
@@ -204,11 +205,31 @@ def answer_bytes(answer: dict[str, Any], max_bytes: int) -> bytes:
     return orjson.dumps(answer, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
-def fused_priors(conn: Connection, store: Store, q: PriorQuery, limits: Limits | None = None) -> dict[str, Any]:
+@dataclass
+class Gathered:
+    """A pose's priors as fetched and bounded, before they become a wire document or the model's input."""
+
+    now: datetime
+    picked: list[tuple[UploadRow, float]]  # local maps, in retrieval order, with their distances
+    owners: list[ElementRow]  # the stored element of each part
+    parts: np.ndarray  # (M, P, 2) float64 ego frame metres, clipped to the window and resampled
+    truncated: bool  # a bound of the answer cut something
+
+
+def gather(
+    conn: Connection,
+    store: Store,
+    q: PriorQuery,
+    limits: Limits | None = None,
+    now: datetime | None = None,
+    causal_own_trip: bool = False,
+) -> Gathered:
+    """Map layers and the ranked local maps around ``q.pose``, in its ego frame, bounded, clipped and resampled.
+    ``causal_own_trip``: maps of the caller's own trip only from strictly before ``now`` (a frame at time
+    ``now`` being mapped: not its own answer, as PriorBench's retrieval)."""
     limits = limits or Limits()
-    now = datetime.now(UTC)
+    now = now or datetime.now(UTC)
     pose, window = q.pose, q.window
-    layers: dict[str, list[Any]] = {name: [] for name in (LAYER_SD, LAYER_HD, LAYER_LOCAL) if name in q.layers}
 
     map_layers = [name for name in (LAYER_SD, LAYER_HD) if name in q.layers]
     map_rows = (
@@ -229,6 +250,8 @@ def fused_priors(conn: Connection, store: Store, q: PriorQuery, limits: Limits |
             conn, box, pose.lon, pose.lat, lon_scale, q.trip_id, min_ts, limit=2 * q.max_local + 4,
             per_vehicle=per_vehicle, vehicle_id=q.viewer.vehicle_id,
         )  # fmt: skip
+        if causal_own_trip:
+            same = [u for u in same if u.ts < now]
         picked = rank_local(pose, others, same, q.search_radius_m, q.max_local, per_vehicle,
                             own_same=q.viewer.vehicle_id is not None)  # fmt: skip
         local_rows = store.uploads.upload_elements(conn, [u.pk for u, _ in picked])
@@ -240,8 +263,18 @@ def fused_priors(conn: Connection, store: Store, q: PriorQuery, limits: Limits |
     truncated = _cap_parts(rows, clipped, limits, q.points) or truncated
 
     owners = [row for row, parts in zip(rows, clipped, strict=True) for _ in parts]
+    flat = [p for parts in clipped for p in parts]
+    resampled = resample_polylines(flat, q.points).reshape(len(flat), q.points, 2)
+    return Gathered(now, picked, owners, resampled, truncated)
+
+
+def fused_priors(conn: Connection, store: Store, q: PriorQuery, limits: Limits | None = None) -> dict[str, Any]:
+    """The GET /v1/priors document of a pose."""
+    g = gather(conn, store, q, limits)
+    now, pose, window, picked, owners, truncated = g.now, q.pose, q.window, g.picked, g.owners, g.truncated
+    layers: dict[str, list[Any]] = {name: [] for name in (LAYER_SD, LAYER_HD, LAYER_LOCAL) if name in q.layers}
     # Kept as numpy: orjson serializes (contiguous) arrays natively, far faster than lists of floats.
-    resampled = np.round(resample_polylines([p for parts in clipped for p in parts], q.points), _DECIMALS)
+    resampled = np.round(g.parts, _DECIMALS)
     by_upload: dict[int, list[dict[str, Any]]] = {u.pk: [] for u, _ in picked}
     for row, pts in zip(owners, resampled, strict=True):
         if row.upload_pk is not None:
@@ -273,3 +306,33 @@ def fused_priors(conn: Connection, store: Store, q: PriorQuery, limits: Limits |
         "layers": layers,
         "truncated": truncated,
     }
+
+
+def model_priors(g: Gathered, layers: frozenset[str]) -> FramePriors:
+    """The gathered priors as the model's input (``model.priors.packing``'s one path): ``PRIOR_ORDER``, local
+    maps by retrieval rank with their scores and ages (days before ``g.now``); coordinates unrounded."""
+    rank = {u.pk: k for k, (u, _) in enumerate(g.picked)}
+    ts = {u.pk: u.ts for u, _ in g.picked}
+    parts: list[FramePriors] = []
+    for layer in ordered_layers(sorted(layers)):
+        if layer == LAYER_LOCAL:
+            for u, _ in g.picked:
+                idx = [i for i, r in enumerate(g.owners) if r.upload_pk == u.pk]
+                scores = [1.0 if (sc := g.owners[i].score) is None else float(sc) for i in idx]
+                age = (g.now - ts[u.pk]).total_seconds() / SECONDS_PER_DAY
+                parts.append(FramePriors.layer_of(layer, g.parts[idx], np.array([CLASS_IDS[g.owners[i].cls] for i in idx]),
+                                                  rank[u.pk], np.asarray(scores), age))  # fmt: skip
+        else:
+            idx = [i for i, r in enumerate(g.owners) if r.upload_pk is None and r.layer == layer]
+            parts.append(FramePriors.layer_of(layer, g.parts[idx], np.array([CLASS_IDS[g.owners[i].cls] for i in idx],
+                                                                            dtype=np.int64)))  # fmt: skip
+    return FramePriors.concat(parts, int(g.parts.shape[1]))
+
+
+def prior_counts(g: Gathered, layers: frozenset[str], viewer: Viewer) -> dict[str, Any]:
+    """What a prediction used: element counts per layer and the local maps' upload ids (retrieval order) as
+    ``viewer`` may see them."""
+    out: dict[str, Any] = {name: 0 for name in ordered_layers(sorted(layers))}
+    for r in g.owners:
+        out[LAYER_LOCAL if r.upload_pk is not None else r.layer] += 1
+    return {"counts": out, "local_uploads": [viewer.ids(u)[0] for u, _ in g.picked]}

@@ -126,6 +126,20 @@ uploads = Table(
     Index("ix_uploads_geoms", "geoms", postgresql_using="gist"),
 )
 
+# A LiDAR sweep attached to an upload (migration 0003): one compressed blob per upload.
+upload_sweeps = Table(
+    "upload_sweeps",
+    metadata,
+    Column("upload_pk", Id, ForeignKey("uploads.id", ondelete="CASCADE"), primary_key=True),
+    Column("points", Integer, nullable=False),
+    Column("columns", Integer, nullable=False),
+    Column("codec", String(32), nullable=False),
+    Column("data", LargeBinary, nullable=False),
+    Column("bytes", Integer, nullable=False),
+    Column("sha256", String(64), nullable=False),
+    Column("received_at", DateTime(timezone=True), nullable=False),
+)
+
 elements = Table(
     "elements",
     metadata,

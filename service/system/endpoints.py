@@ -3,10 +3,11 @@ from __future__ import annotations
 import asyncio
 
 from anyio import to_thread
-from fastapi import APIRouter, Request, Response
+from fastapi import APIRouter, Depends, Request, Response
+from sqlalchemy.exc import SQLAlchemyError
 
 from model.conventions import ALL_CLASSES, HD_CLASSES, LAYERS, NUM_POINTS
-from service.deps import state
+from service.deps import Transactions, state, transactions
 from service.problems import FastJSON, unavailable
 from service.store.engine import ping
 from service.system.schemas import CapabilitiesOut, HealthOut
@@ -40,8 +41,15 @@ async def health(request: Request) -> Response:
 
 
 @router.get("/capabilities", response_model=CapabilitiesOut, summary="Every limit the API enforces, in numbers")
-def capabilities(request: Request) -> Response:
-    limits = state(request).settings.limits.model_dump()
+def capabilities(request: Request, tx: Transactions = Depends(transactions)) -> Response:
+    st = state(request)
+    limits = st.settings.limits.model_dump()
+    try:  # the limits answer without a database; the stored-sweep counts need one (null while it is down)
+        with tx(write=False) as conn:
+            count, size = st.store.uploads.sweep_stats(conn)
+        sweeps: dict[str, int] | None = {"stored": count, "bytes": size}
+    except SQLAlchemyError:
+        sweeps = None
     return FastJSON(
         {
             "api": "v1",
@@ -50,5 +58,6 @@ def capabilities(request: Request) -> Response:
             "layers": list(LAYERS),
             "points_per_element": NUM_POINTS,
             "frame": {"x": "forward", "y": "left", "units": "m", "pose_yaw": "radians ENU, 0 = east, CCW"},
+            "sweeps": sweeps,
         }
     )

@@ -38,6 +38,11 @@ class ClassInfo(BaseModel):
     all: list[str]
 
 
+class SweepsInfo(BaseModel):
+    stored: int
+    bytes: int
+
+
 class CapabilitiesOut(BaseModel):
     api: str
     limits: dict[str, float]
@@ -45,3 +50,4 @@ class CapabilitiesOut(BaseModel):
     layers: list[str]
     points_per_element: int
     frame: FrameInfo
+    sweeps: SweepsInfo | None  # null while the database is unreachable

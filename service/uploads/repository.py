@@ -84,6 +84,13 @@ class UploadRepository:
         ).first()
         return None if r is None else upload_row(r)
 
+    def uploads_with_id(self, conn: Connection, upload_id: str) -> list[UploadRow]:
+        """Every vehicle's upload of this id (ids are unique per vehicle only), oldest first."""
+        rows = conn.execute(
+            text(f"SELECT {UPLOAD_COLS} FROM uploads WHERE upload_id = :u ORDER BY id"), {"u": upload_id}
+        ).all()
+        return [upload_row(r) for r in rows]
+
     def nearby_uploads(
         self,
         conn: Connection,
@@ -150,3 +157,31 @@ class UploadRepository:
         )
         rows = {int(r.id): r for r in conn.execute(stmt, {"pks": self.dialect.list_param(upload_pks)}).all()}
         return [el for pk in upload_pks if pk in rows for el in upload_row_elements(rows[pk])[0]]
+
+    # ------------------------------------------------------------------------------------------- sweeps
+    def put_sweep(self, conn: Connection, upload_pk: int, points: int, columns: int, codec: str, data: bytes,
+                  sha256: str) -> bool:  # fmt: skip
+        """Keep an upload's sweep once: True when stored now, False when the same sweep was there; another sweep
+        for the upload is a conflict."""
+        old = conn.execute(text("SELECT sha256 FROM upload_sweeps WHERE upload_pk = :pk"), {"pk": upload_pk}).first()
+        if old is not None:
+            if old.sha256 != sha256:
+                raise StoreConflict("this upload has another sweep already")
+            return False
+        conn.execute(
+            text("INSERT INTO upload_sweeps (upload_pk, points, columns, codec, data, bytes, sha256, received_at) "
+                 "VALUES (:pk, :n, :c, :codec, :data, :b, :h, :t)"),
+            {"pk": upload_pk, "n": points, "c": columns, "codec": codec, "data": data, "b": len(data), "h": sha256,
+             "t": self.dialect.ts(now())},
+        )  # fmt: skip
+        return True
+
+    def get_sweep(self, conn: Connection, upload_pk: int) -> tuple[int, int, str, bytes] | None:
+        r = conn.execute(text("SELECT points, columns, codec, data FROM upload_sweeps WHERE upload_pk = :pk"),
+                         {"pk": upload_pk}).first()  # fmt: skip
+        return None if r is None else (int(r.points), int(r.columns), str(r.codec), bytes(r.data))
+
+    def sweep_stats(self, conn: Connection) -> tuple[int, int]:
+        """Stored sweeps and their compressed bytes."""
+        r = conn.execute(text("SELECT COUNT(*) AS n, COALESCE(SUM(bytes), 0) AS b FROM upload_sweeps")).one()
+        return int(r.n), int(r.b)

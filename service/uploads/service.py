@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import zlib
 from datetime import UTC, datetime, timedelta
 from itertools import chain
 
@@ -10,8 +11,9 @@ import numpy as np
 import orjson
 from sqlalchemy import Connection
 
+from model.conventions import NUM_POINTS
 from model.geometry import Pose, ego_to_wgs84
-from service.errors import Conflict, InvalidInput
+from service.errors import Conflict, InvalidInput, NotFound, StoreFull
 from service.repositories import Store
 from service.settings import Limits
 from service.store import NewElement, NewUpload, StoreConflict
@@ -66,7 +68,8 @@ def check_limits(body: UploadIn, limits: Limits, flat: np.ndarray, counts: np.nd
 
 
 def _check_density(limits: Limits, flat: np.ndarray, counts: np.ndarray) -> None:
-    """At most ``max_vertices_per_m`` points per metre of an element's length beyond its first two: a line that
+    """Past ``NUM_POINTS`` (a mapper's element), at most ``max_vertices_per_m`` points per metre of an element's
+    length beyond its first two: a line that
     zigzags in place, or piles its points up, is refused (each of its pieces in a window costs a whole element)."""
     if not len(flat):
         return
@@ -75,7 +78,8 @@ def _check_density(limits: Limits, flat: np.ndarray, counts: np.ndarray) -> None
     starts = ends - counts
     csum = np.concatenate([[0.0], np.cumsum(seg)])
     length = csum[ends - 1] - csum[starts]  # (E,) metres along each element
-    bad = np.flatnonzero(counts - 2 > limits.max_vertices_per_m * length)
+    # A mapper's element has NUM_POINTS points however short it is: the density bound starts above that.
+    bad = np.flatnonzero((counts > NUM_POINTS) & (counts - 2 > limits.max_vertices_per_m * length))
     if len(bad):
         i = int(bad[0])
         raise InvalidInput(f"{int(counts[i])} points along {float(length[i]):.3g} m: more than "
@@ -121,3 +125,45 @@ def store_upload(conn: Connection, store: Store, body: UploadIn, limits: Limits)
         return store.uploads.put_upload(conn, to_new_upload(body, flat, counts))
     except StoreConflict as exc:
         raise Conflict(str(exc), field="/upload_id") from exc
+
+
+SWEEP_CODEC = "zlib-f32le"  # the (N, C) float32 array, little endian, row-major, zlib-compressed
+
+
+def put_sweep(conn: Connection, store: Store, upload_id: str, vehicle_id: str, sweep: np.ndarray,
+              limits: Limits) -> bool:  # fmt: skip
+    """Attach a checked sweep to this vehicle's upload, compressed; True when stored now (False: the same one was)."""
+    # Upload ids are the vehicle's own (another vehicle's upload of the same id is not observable): not found.
+    row = store.uploads.get_upload(conn, vehicle_id, upload_id)
+    if row is None:
+        raise NotFound(f"no upload {upload_id!r} of vehicle {vehicle_id!r}", field="upload_id")
+    raw = np.ascontiguousarray(sweep, dtype="<f4").tobytes()
+    data = zlib.compress(raw, 6)
+    count, total = store.uploads.sweep_stats(conn)
+    if count >= limits.max_stored_sweeps or total + len(data) > limits.max_stored_sweep_bytes:
+        raise StoreFull(f"the sweep store is full ({count} sweeps, {total} bytes; limits max_stored_sweeps, "
+                        f"max_stored_sweep_bytes)", field="/")  # fmt: skip
+    try:
+        return store.uploads.put_sweep(conn, row.pk, int(sweep.shape[0]), int(sweep.shape[1]), SWEEP_CODEC, data,
+                                       hashlib.sha256(raw).hexdigest())  # fmt: skip
+    except StoreConflict as exc:
+        raise Conflict(str(exc), field="upload_id") from exc
+
+
+def get_sweep(conn: Connection, store: Store, upload_id: str, vehicle_id: str | None = None) -> np.ndarray:
+    """An upload's sweep (ops); ``vehicle_id`` picks one when several vehicles used the id (else 409)."""
+    if vehicle_id is not None:
+        found = store.uploads.get_upload(conn, vehicle_id, upload_id)
+        rows = [] if found is None else [found]
+    else:
+        rows = store.uploads.uploads_with_id(conn, upload_id)
+        if len(rows) > 1:
+            raise Conflict(f"{len(rows)} vehicles have an upload {upload_id!r}: give vehicle_id", field="vehicle_id")
+    row = rows[0] if rows else None
+    got = None if row is None else store.uploads.get_sweep(conn, row.pk)
+    if got is None:
+        raise NotFound(f"no sweep for upload {upload_id!r}", field="upload_id")
+    n, c, codec, data = got
+    if codec != SWEEP_CODEC:  # written by a newer server
+        raise InvalidInput(f"sweep codec {codec!r} is unknown here", field="upload_id")
+    return np.frombuffer(zlib.decompress(data), dtype="<f4").reshape(n, c).astype(np.float32)

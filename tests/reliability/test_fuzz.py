@@ -25,6 +25,7 @@ from schemathesis.specs.openapi.checks import (
     status_code_conformance,
 )
 
+from service.inference.sweeps import ARROW_STREAM
 from tests.conftest import Live
 
 # Cases per (operation, role, mode): more where the role may act (its success paths), a few where it gets 401/403.
@@ -65,6 +66,15 @@ def _fuzz(op: Any, role: str | None, mode: GenerationMode, live: Live, session: 
         run()
     except Unsatisfiable:
         assert mode == GenerationMode.NEGATIVE  # nothing of it can be made invalid (no parameters, no body)
+
+
+@schemathesis.serializer(ARROW_STREAM)
+def _arrow_bytes(ctx: schemathesis.SerializationContext, value: Any) -> bytes:
+    """Generated bodies of the Arrow IPC sweep media type go out as raw bytes (any bytes: the server must
+    answer a body that is no Arrow stream with a 4xx, never a 5xx)."""
+    if isinstance(value, bytes):
+        return value
+    return value.encode() if isinstance(value, str) else repr(value).encode()
 
 
 def test_schemathesis_finds_no_server_error_and_no_schema_violation(live: Live) -> None:
