@@ -189,6 +189,7 @@ BAD: dict[str, tuple[dict[str, Any], int, str]] = {
     "nan": ({"content": sweep_to_arrow(NAN, {"pose": POSE}), "headers": ARROW}, 422, "/sweep/3"),
     "shape": ({"json": {"pose": POSE, "sweep": [[1.0, 2.0, 3.0]]}}, 422, "/sweep"),
     "ragged": ({"json": {"pose": POSE, "sweep": [[1.0, 2.0, 3.0, 0.1], [1.0, 2.0, 3.0]]}}, 422, "/sweep/1"),
+    "past float32": ({"json": {"pose": POSE, "sweep": [[1.0, 2.0, 3.0, 0.1], [1e39, 2.0, 3.0, 0.1]]}}, 422, "/sweep/1"),
     "six columns": ({"json": {"pose": POSE, "sweep": [[1.0, 2.0, 3.0, 0.1, 0.0, 9.0]]}}, 422, "/sweep"),
     "dtype": ({"content": _arrow_float64(), "headers": ARROW}, 422, "/sweep/x"),
     "too many": (

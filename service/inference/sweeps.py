@@ -42,6 +42,13 @@ def sweep_from_rows(rows: list[list[float]], limits: Limits) -> NDArray[np.float
     if len(rows) > limits.max_sweep_points:
         raise InvalidInput(f"{len(rows)} points: more than {limits.max_sweep_points} per sweep", field="/sweep")
     arr = np.asarray(rows, dtype=np.float64).reshape(len(rows), widths.pop() if widths else len(SWEEP_COLUMNS))
+    # JSON numbers are float64: one past float32's range would otherwise become inf in the cast below
+    with np.errstate(invalid="ignore"):
+        over = np.flatnonzero((np.abs(arr) > np.finfo(np.float32).max).any(axis=1))
+    if len(over):
+        raise InvalidInput(
+            f"point {int(over[0])} holds a value outside float32's range", field=f"/sweep/{int(over[0])}"
+        )
     return check_sweep(arr.astype(np.float32), limits)
 
 
