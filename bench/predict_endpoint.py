@@ -89,7 +89,7 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="predict-bench-"))
     data = args.data
     if data is None:
-        from model.priorbench.build import build as build_bench
+        from model.priorbench.build import build_bench
         from model.priorbench.config import preset
 
         data = tmp / "small"

@@ -78,7 +78,7 @@ def main() -> None:
     tmp = None
     data = args.data
     if data is None:
-        from model.priorbench.build import build as build_bench
+        from model.priorbench.build import build_bench
         from model.priorbench.config import preset
 
         tmp = tempfile.TemporaryDirectory()

@@ -231,9 +231,9 @@ def live_committed(live_server: LiveServer) -> Iterator[Live]:
 def small_bench(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The ``small`` PriorBench build (real maps of the data folder), built once per test session."""
     require_data()
-    from model.priorbench.build import build
+    from model.priorbench.build import build_bench
     from model.priorbench.config import preset
 
     out = tmp_path_factory.mktemp("bench") / "small"
-    build(preset("small", 0), out)
+    build_bench(preset("small", 0), out)
     return out

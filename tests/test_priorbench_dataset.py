@@ -17,7 +17,7 @@ from model.conventions import CLASS_IDS, DEFAULT_WINDOW, LAYER_IDS, NUM_POINTS, 
 from model.data_paths import data_dir
 from model.evaluation.io import load_samples
 from model.geometry.frames import wgs84_to_ecef
-from model.priorbench.build import build
+from model.priorbench.build import build_bench
 from model.priorbench.config import MANIFEST, BuildConfig, WorldSpec
 from model.priorbench.loader import BenchDataError, BenchReader, frame_priors
 from model.priorbench.shards import SWEEP_XYZ_SCALE_M, decode_sweep, encode_lag, encode_sweep
@@ -224,7 +224,7 @@ def test_bad_input_is_a_clear_error(small: Path, tmp_path: Path, args: list[str]
 def _tiny(seed: int, out: Path, window: Window = DEFAULT_WINDOW) -> dict:
     spec = WorldSpec("av2/adcf7d18-0510-35b0-a2fa-b4cea13a6d76", "av2", WorldSplit("test"), 1, 2, 60.0)
     cfg = BuildConfig("tiny", seed, (spec,), shard_frames=16, window=window).seeded()
-    return build(cfg, out).manifest
+    return build_bench(cfg, out).manifest
 
 
 def test_large_window_build(tmp_path: Path) -> None:
@@ -316,7 +316,7 @@ def test_opendrive_source_builds(tmp_path: Path) -> None:
     with pytest.raises(BenchBuildError, match="is a opendrive map, not lanelet2"):
         parse_source(f"lanelet2:{town}", "carla")
     spec = WorldSpec(str(town), "opendrive", WorldSplit("fixed", fixed="carla"), 1, 1, 60.0)
-    m = build(BuildConfig("tiny", 0, (spec,), shard_frames=16).seeded(), tmp_path / "b").manifest
+    m = build_bench(BuildConfig("tiny", 0, (spec,), shard_frames=16).seeded(), tmp_path / "b").manifest
     assert m["data_card"]["sources"][0]["source"] == "opendrive" and m["splits"]["carla"]["frames"] > 0
     assert any("designed HD" in r for r in m["data_card"]["real"])
     r = BenchReader(tmp_path / "b")

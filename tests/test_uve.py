@@ -9,7 +9,7 @@ import torch
 from model.conventions import CLASS_IDS, LAYER_HD, LAYER_LOCAL, LAYER_SD
 from model.uve.config import UVEConfig, source_id
 from model.uve.model import UVE, build
-from model.uve.packing import PriorBatch, PriorVector, collate, pack_map, pack_maps
+from model.uve.packing import PriorBatch, PriorVector, collate_maps, pack_map, pack_maps
 from model.uve.reference import dense_forward, matmul_flops
 
 TINY = UVEConfig(dim=32, heads=4, intra_layers=1, inter_layers=1, max_vectors=16, num_points=8, pos_bands=8,
@@ -198,7 +198,7 @@ def test_no_nan_for_empty_or_degenerate_maps(vectors: list[PriorVector]) -> None
 
 
 def test_zero_vector_slots() -> None:
-    batch = collate([pack_map([], TINY)])
+    batch = collate_maps([pack_map([], TINY)])
     empty = batch.replace(**{k: getattr(batch, k)[:, :0] for k in ("xy", "dirs", "cls", "source", "score",
                                                                  "score_valid", "age", "age_valid", "vec_mask",
                                                                  "point_flag")})  # fmt: skip

@@ -22,11 +22,11 @@ from model.uve.pretrain import (
     UVEPretrainer,
     corrupt,
     epoch_batches,
-    evaluate,
+    evaluate_rmse,
     load_encoder,
+    pretrain_uve,
     rmse_loss,
     split_holdout,
-    train,
 )
 from service.cli import app
 from tests.cli_checks import assert_clear_error
@@ -37,7 +37,7 @@ FAST = PretrainConfig(batch_size=2, lr=3e-3, warmup_steps=5, val_fraction=0.0)
 
 
 def run(src: PatchSource, out: Path, pcfg: PretrainConfig, resume: bool = False) -> dict[str, Any]:
-    return train(src, out, TINY, pcfg, resume=resume, progress=False, log=lambda s: None)
+    return pretrain_uve(src, out, TINY, pcfg, resume=resume, progress=False, log=lambda s: None)
 
 
 def synthetic_batch(n: int, cfg: UVEConfig = TINY, seed: int = 0) -> PriorBatch:
@@ -88,7 +88,7 @@ def test_rmse_loss_is_metric_and_masks_padding() -> None:
 def test_identity_baseline_and_holdout() -> None:
     model = UVEPretrainer(TINY)
     maps = [pack_map(SyntheticPatches(6, 2)[i], TINY) for i in range(6)]
-    m = evaluate(model, maps, PretrainConfig(mode="noise"))
+    m = evaluate_rmse(model, maps, PretrainConfig(mode="noise"))
     assert m["rmse_identity_noised"] == pytest.approx(2**0.5, rel=0.35)  # N(0, 1) on x and y
     assert m["rmse_identity_all"] < m["rmse_identity_corrupted"] and m["num_corrupted"] > 0
     assert split_holdout(10, 0.1) == (range(0, 9), range(9, 10)) and split_holdout(1, 0.5)[1] == range(1, 1)

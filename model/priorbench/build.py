@@ -183,7 +183,7 @@ class BuildResult:
     manifest: dict[str, Any]
 
 
-def build(
+def build_bench(
     cfg: BuildConfig,
     out: Path | str,
     predictor: Predictor | None = None,

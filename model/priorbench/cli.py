@@ -55,7 +55,7 @@ def build_command(
     """Build a dataset: the standard --size preset, or every frame of the --source maps in one --split."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from model.priorbench.build import build
+    from model.priorbench.build import build_bench
     from model.priorbench.config import BenchBuildError, parse_window, preset, sources_config
     from model.worlds.errors import WorldSourceError
 
@@ -81,7 +81,7 @@ def build_command(
             bar.update(task, completed=done, total=total)
 
         try:
-            result = build(cfg, out, progress=progress)
+            result = build_bench(cfg, out, progress=progress)
         except (BenchBuildError, WorldSourceError) as exc:
             raise _fail(str(exc)) from None
         except OSError as exc:
@@ -106,12 +106,12 @@ def export_gt_command(
 ) -> None:
     """Write the evaluator's GT format for a split (tokens = frame tokens, f0000042)."""
     from model.evaluation.io import write_json
-    from model.priorbench.loader import BenchDataError, BenchReader, gt_document, prediction_document
+    from model.priorbench.loader import BenchDataError, BenchReader, gt_document, standin_prediction_document
 
     try:
         reader = BenchReader(root)
         doc = gt_document(reader, split)
-        pred = prediction_document(reader, split) if pred_out is not None else None
+        pred = standin_prediction_document(reader, split) if pred_out is not None else None
     except BenchDataError as exc:
         raise _fail(str(exc)) from None
     try:

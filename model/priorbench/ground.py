@@ -24,7 +24,7 @@ from model.priorbench.lidar_config import LidarConfig
 from model.worlds.world import MapWorld
 
 F64 = NDArray[np.float64]
-Frame = tuple[float, float, float]  # a pose in the world frame: x, y (metres), yaw (ENU radians)
+WorldPose = tuple[float, float, float]  # a pose in the world frame: x, y (metres), yaw (ENU radians)
 
 # Loaders whose boundaries are contours oriented with the drivable area on the right (docs/worlds.md).
 CONTOUR_SOURCES = frozenset({"av2", "osm", "nuscenes"})
@@ -219,7 +219,7 @@ def world_ground(world: MapWorld) -> WorldGround:
     return got
 
 
-def _to_ego(p: F64, frame: Frame) -> F64:
+def _to_ego(p: F64, frame: WorldPose) -> F64:
     x0, y0, yaw = frame
     c, s = math.cos(yaw), math.sin(yaw)
     return (p - (x0, y0)) @ np.array([[c, -s], [s, c]])
@@ -228,7 +228,7 @@ def _to_ego(p: F64, frame: Frame) -> F64:
 class FrameGround:
     """The ground around one pose, in its ego frame, for point look-ups."""
 
-    def __init__(self, world: MapWorld, frame: Frame, cfg: LidarConfig, extra_m: float = 0.0) -> None:
+    def __init__(self, world: MapWorld, frame: WorldPose, cfg: LidarConfig, extra_m: float = 0.0) -> None:
         """``extra_m``: the rasters reach this much farther (sensors of earlier sweeps stood that far off)."""
         wg = world_ground(world)
         x0, y0, _ = frame
@@ -245,7 +245,7 @@ class FrameGround:
             shapely.prepare(poly)
 
     # ------------------------------------------------------------------------------------------- paint
-    def _paint(self, seg: _Segments, idx: NDArray[np.int64], frame: Frame, cfg: LidarConfig) -> None:
+    def _paint(self, seg: _Segments, idx: NDArray[np.int64], frame: WorldPose, cfg: LidarConfig) -> None:
         cell = cfg.paint_raster_m
         self.paint_cell = cell
         self.paint_n = int(math.ceil(2 * self.half / cell))
@@ -298,7 +298,9 @@ class FrameGround:
         return out
 
     # ------------------------------------------------------------------------------------------- curbs
-    def _curbs(self, seg: _Segments, vtx: _Vertices, idx: NDArray[np.int64], frame: Frame, cfg: LidarConfig) -> None:
+    def _curbs(
+        self, seg: _Segments, vtx: _Vertices, idx: NDArray[np.int64], frame: WorldPose, cfg: LidarConfig
+    ) -> None:
         cell = cfg.curb_raster_m
         self.curb_cell = cell
         self.curb_n = int(math.ceil(2 * self.half / cell))

@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from model.geometry.frames import Pose
-from model.priorbench.ground import Frame, FrameGround
+from model.priorbench.ground import FrameGround, WorldPose
 from model.priorbench.lidar_config import LidarConfig
 from model.priorbench.occluders import KINDS, Occluders
 from model.worlds.world import MapWorld
@@ -77,7 +77,7 @@ class SweepAt:
     """One sweep of an accumulated frame: the sensor's world-frame pose then, its lag behind the frame (s) and
     the world-frame occluders then."""
 
-    frame: Frame
+    frame: WorldPose
     lag_s: float
     occluders: Occluders | None = None
 
@@ -245,7 +245,7 @@ def _reflectivity(cfg: LidarConfig) -> F64:
     return np.array([getattr(cfg, f"reflectivity_{name}") for name in SURFACES])
 
 
-def _frame(world: MapWorld, pose: Pose | Frame) -> Frame:
+def _frame(world: MapWorld, pose: Pose | WorldPose) -> WorldPose:
     if isinstance(pose, Pose):
         return world.pose_to_world(pose)
     x, y, yaw = pose
@@ -254,7 +254,7 @@ def _frame(world: MapWorld, pose: Pose | Frame) -> Frame:
 
 def simulate(
     world: MapWorld,
-    pose: Pose | Frame,
+    pose: Pose | WorldPose,
     occluders: Occluders | None = None,
     cfg: LidarConfig | None = None,
     rng: np.random.Generator | int | None = None,
@@ -369,7 +369,9 @@ def _newest_per_voxel(pts: NDArray[np.float32], voxel_m: float, reach_m: float) 
     return np.sort(idx)
 
 
-def accumulation_poses(times_s: F64, x: F64, y: F64, yaw: F64, i: int, cfg: LidarConfig) -> list[tuple[Frame, float]]:
+def accumulation_poses(
+    times_s: F64, x: F64, y: F64, yaw: F64, i: int, cfg: LidarConfig
+) -> list[tuple[WorldPose, float]]:
     """(world-frame sensor pose, lag) of every sweep of frame ``i`` of a trip (pose arrays at ``times_s``):
     lags 0, 1 / rate_hz, ...; the poses of earlier times interpolated along the trip's own poses (yaw
     unwrapped). Before the trip's first pose there is no sweep: a frame near the start accumulates fewer."""
@@ -385,7 +387,7 @@ def accumulation_poses(times_s: F64, x: F64, y: F64, yaw: F64, i: int, cfg: Lida
 
 def simulate_sweep(
     world: MapWorld,
-    pose: Pose | Frame,
+    pose: Pose | WorldPose,
     occluders: Occluders | None = None,
     cfg: LidarConfig | None = None,
     rng: np.random.Generator | int | None = None,

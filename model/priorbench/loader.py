@@ -57,7 +57,7 @@ def frame_token(frame_id: int) -> str:
 
 
 @dataclass
-class Frame:
+class BenchFrame:
     """One frame as stored (ego frame arrays)."""
 
     frame_id: int
@@ -185,7 +185,7 @@ class BenchReader:
         s, row = self.locate(frame_id)
         return self._shard(s)[frame_key(row, "gt_lab")].astype(np.int64)
 
-    def frame(self, frame_id: int) -> Frame:
+    def frame(self, frame_id: int) -> BenchFrame:
         s, row = self.locate(frame_id)
         z = self._shard(s)
         m = self._meta[s]
@@ -198,7 +198,7 @@ class BenchReader:
         lines = np.split(get("gt_line"), np.cumsum(lens)[:-1]) if len(lens) else []
         lat, lon, yaw = (float(v) for v in m["pose"][row])
         keys = m["local_keys"][row]
-        return Frame(
+        return BenchFrame(
             frame_id=int(frame_id),
             token=frame_token(int(frame_id)),
             split=self.manifest["shards"][s]["split"],
@@ -228,8 +228,12 @@ class BenchReader:
 
     # ---------------------------------------------------------------------------------------- priors
     def local_maps(
-        self, frame: Frame, max_maps: int | None = None, window: Window | None = None, other_trips_only: bool = False
-    ) -> list[LocalMap]:
+        self,
+        frame: BenchFrame,
+        max_maps: int | None = None,
+        window: Window | None = None,
+        other_trips_only: bool = False,
+    ) -> list[RetrievedMap]:
         """The frame's online local priors: each retrieved map in this frame's ego frame, clipped (to the
         build's window unless ``window`` is given), resampled. ``other_trips_only`` drops the maps of the
         frame's own trip before the cap (the realistic setting: a vehicle has no map of this trip from later)."""
@@ -245,7 +249,7 @@ class BenchReader:
             src, t_ns, _ = self.meta(int(fid))
             moved = to_query_frame_wgs84(pts.astype(np.float64), src, frame.pose) if len(pts) else pts
             p, lab, sc = clip_and_resample(moved, labels, scores, window)
-            out.append(LocalMap(k, int(fid), p, lab, sc, (frame.t_ns - t_ns) / 1e9 / SECONDS_PER_DAY))
+            out.append(RetrievedMap(k, int(fid), p, lab, sc, (frame.t_ns - t_ns) / 1e9 / SECONDS_PER_DAY))
         return out
 
 
@@ -297,7 +301,7 @@ def _read_predictions(path: str, mtime_ns: int, size: int) -> dict[int, Predicte
 
 
 @dataclass
-class LocalMap:
+class RetrievedMap:
     index: int  # retrieval rank (0 = first retrieved)
     frame_id: int
     points: NDArray[np.float32]
@@ -308,7 +312,7 @@ class LocalMap:
 
 def frame_priors(
     reader: BenchReader,
-    frame: Frame,
+    frame: BenchFrame,
     layers: Sequence[str] = LAYERS,
     hd_mode: str = HDEX_PAPER,
     max_local_maps: int | None = None,
@@ -347,7 +351,7 @@ def gt_document(reader: BenchReader, split: str) -> dict[str, Any]:
     return {"samples": samples}
 
 
-def prediction_document(reader: BenchReader, split: str) -> dict[str, Any]:
+def standin_prediction_document(reader: BenchReader, split: str) -> dict[str, Any]:
     """The frames' own stand-in predictions in the evaluator's prediction format (a baseline / smoke test)."""
     samples = []
     for fid in reader.frame_ids(split):
@@ -358,7 +362,7 @@ def prediction_document(reader: BenchReader, split: str) -> dict[str, Any]:
     return {"samples": samples}
 
 
-def priors_document(reader: BenchReader, frame: Frame, hd_mode: str = HDEX_PAPER) -> dict[str, Any]:
+def priors_document(reader: BenchReader, frame: BenchFrame, hd_mode: str = HDEX_PAPER) -> dict[str, Any]:
     """A frame's priors in the prior service's response shape (what ``priordrive plot --priors`` reads)."""
 
     def items(p: np.ndarray, lab: Sequence[int]) -> list[dict[str, Any]]:

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from model.conventions import CENTERLINE, LAYER_HD, LAYER_SD
 from model.geometry.frames import Pose
-from model.priorbench.ground import Frame, is_road_lane
+from model.priorbench.ground import WorldPose, is_road_lane
 from model.worlds.world import MapWorld
 
 F64 = NDArray[np.float64]
@@ -189,7 +189,7 @@ class OccluderConfig:
 
 
 def sample_occluders(
-    world: MapWorld, pose: Pose | Frame, rng: np.random.Generator, cfg: OccluderConfig | None = None
+    world: MapWorld, pose: Pose | WorldPose, rng: np.random.Generator, cfg: OccluderConfig | None = None
 ) -> Occluders:
     """Vehicles and buses on lane centerlines (SD centerlines where there are none), pedestrians beside them,
     within ``cfg.radius_m`` of the pose, not overlapping each other or the ego; world frame."""
@@ -252,7 +252,7 @@ def sample_occluders(
 
 def frame_occluders(
     world: MapWorld,
-    pose: Pose | Frame,
+    pose: Pose | WorldPose,
     rng: np.random.Generator,
     tracks: OccluderTracks | None = None,
     timestamp_ns: int | None = None,

@@ -20,7 +20,7 @@ from model.conventions import DIVIDER, LABEL_IDS
 from model.evaluation.evaluator import EvalResult, evaluate_checked
 from model.evaluation.samples import Checked
 from model.priorbench.config import HDEX_OUTDATED, HDEX_PAPER
-from model.priorbench.loader import BenchDataError, BenchReader, Frame
+from model.priorbench.loader import BenchDataError, BenchFrame, BenchReader
 from model.priorbench.subsets import gt_checked
 
 PASSTHROUGH_ROWS: tuple[str, ...] = ("hd-paper", "hd-outdated", "local", "sd")
@@ -32,7 +32,7 @@ def _checked(token: str, points: np.ndarray, labels: np.ndarray, scores: np.ndar
                    np.asarray(scores, np.float64))  # fmt: skip
 
 
-def passthrough_prediction(reader: BenchReader, frame: Frame, row: str, other_trips_only: bool = False) -> Checked:
+def passthrough_prediction(reader: BenchReader, frame: BenchFrame, row: str, other_trips_only: bool = False) -> Checked:
     """The prediction of one passthrough row for one frame."""
     if row in _HD_ROWS:
         pts, lab = frame.hd[_HD_ROWS[row]]

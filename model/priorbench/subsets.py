@@ -26,7 +26,7 @@ from model.evaluation.samples import Checked
 from model.geometry.clip import clip_elements
 from model.geometry.resample import resample_polyline
 from model.priorbench.lidar_config import LidarConfig
-from model.priorbench.loader import BenchReader, Frame
+from model.priorbench.loader import BenchFrame, BenchReader
 
 F64 = NDArray[np.float64]
 SUBSETS: tuple[str, ...] = ("all", "occluded", "rain", "fog", "far")  # then one ``world:NAME`` per world
@@ -130,7 +130,7 @@ def clip_far(sample: Checked, cfg: SubsetConfig = SubsetConfig(), window: Window
     return Checked(sample.token, np.asarray(labels, dtype=np.int64), pts, np.asarray(scores, dtype=np.float64))
 
 
-def gt_checked(frame: Frame) -> Checked:
+def gt_checked(frame: BenchFrame) -> Checked:
     return Checked(frame.token, frame.gt_labels.astype(np.int64), [ln.astype(np.float64) for ln in frame.gt_lines],
                    np.zeros(0))  # fmt: skip
 

@@ -37,7 +37,7 @@ def pretrain(
     import torch
 
     from model.uve.data import open_source
-    from model.uve.pretrain import evaluate_checkpoint, train
+    from model.uve.pretrain import evaluate_checkpoint, pretrain_uve
 
     if mode not in CORRUPTION_MODES:
         raise typer.BadParameter(f"--mode must be one of {CORRUPTION_MODES}")
@@ -62,7 +62,7 @@ def pretrain(
         else:
             msg = f"pre-training UVE on {len(source)} patches from {data!r}, mode {mode}, {epochs} epochs"
             console.print(msg, soft_wrap=True)
-            meta = train(source, out, ucfg, pcfg, resume=resume, progress=progress, log=_soft(console))
+            meta = pretrain_uve(source, out, ucfg, pcfg, resume=resume, progress=progress, log=_soft(console))
             last = meta["history"][-1] if meta["history"] else {}
             title = f"held-out reconstruction RMSE (m), {meta['num_val']} patches, epoch {last.get('epoch')}"
     except (ValueError, FileNotFoundError) as e:

@@ -140,7 +140,7 @@ def pack_map(vectors: PriorMap, cfg: UVEConfig) -> PackedMap:
     )
 
 
-def collate(maps: Sequence[PackedMap], pad_to: int | None = None) -> PriorBatch:
+def collate_maps(maps: Sequence[PackedMap], pad_to: int | None = None) -> PriorBatch:
     """Pad to the largest map of the batch (at least one slot, so shapes stay valid for empty maps)."""
     if not maps:
         raise ValueError("collate needs at least one map")
@@ -174,5 +174,5 @@ def collate(maps: Sequence[PackedMap], pad_to: int | None = None) -> PriorBatch:
 
 
 def pack_maps(maps: Sequence[PriorMap], cfg: UVEConfig, pad_to: int | None = None) -> PriorBatch:
-    """Lists of vectors -> padded batch: ``collate([pack_map(m) for m in maps])``."""
-    return collate([pack_map(m, cfg) for m in maps], pad_to=pad_to)
+    """Lists of vectors -> padded batch: ``collate_maps([pack_map(m) for m in maps])``."""
+    return collate_maps([pack_map(m, cfg) for m in maps], pad_to=pad_to)

@@ -41,7 +41,7 @@ from model.training import (
 from model.uve.config import PretrainConfig, UVEConfig
 from model.uve.data import PatchSource
 from model.uve.model import UVE, build
-from model.uve.packing import PackedMap, PriorBatch, collate, pack_map
+from model.uve.packing import PackedMap, PriorBatch, collate_maps, pack_map
 
 RMSE_EPS = 1e-8  # keeps the sqrt differentiable at a perfect fit
 
@@ -117,7 +117,7 @@ def rmse_loss(pred: Tensor, target: Tensor, vec_mask: Tensor, cfg: UVEConfig) ->
 
 
 @torch.no_grad()
-def evaluate(
+def evaluate_rmse(
     model: UVEPretrainer, maps: Sequence[PackedMap], pcfg: PretrainConfig, batch_size: int | None = None
 ) -> dict[str, float]:
     """Reconstruction RMSE (metres) on ``maps`` under a fixed corruption (``pcfg.eval_seed``), for the model and
@@ -131,7 +131,7 @@ def evaluate(
     counts: dict[str, float] = {}
     bs = batch_size or pcfg.batch_size
     for i in range(0, len(maps), bs):
-        batch = collate(maps[i : i + bs])
+        batch = collate_maps(maps[i : i + bs])
         c = corrupt(batch, cfg, pcfg, g)
         real = batch.vec_mask[:, :, None].expand(c.noised.shape)
         subsets = {
@@ -221,7 +221,7 @@ def evaluate_checkpoint(out: str | Path, source: PatchSource, mode: str | None =
     _, val_idx = split_holdout(len(source), pcfg.val_fraction)
     if not len(val_idx):
         raise ValueError("no held-out patches (val_fraction is 0 or the source has one patch)")
-    metrics = evaluate(model, [pack_map(source[i], model.cfg) for i in val_idx], pcfg)
+    metrics = evaluate_rmse(model, [pack_map(source[i], model.cfg) for i in val_idx], pcfg)
     return {"epoch": meta["epoch"], "mode": pcfg.mode, "num_val": len(val_idx), **metrics}
 
 
@@ -230,7 +230,7 @@ def _progress(enabled: bool) -> Progress:
                         enabled=enabled)  # fmt: skip
 
 
-def train(
+def pretrain_uve(
     source: PatchSource,
     out: str | Path,
     ucfg: UVEConfig,
@@ -285,7 +285,7 @@ def train(
             task = bar.add_task("train", total=steps_per_epoch, epoch=epoch + 1, loss=float("nan"))
             run_loss = 0.0
             for k, idx in enumerate(batches):
-                batch = collate([train_maps[i] for i in idx])
+                batch = collate_maps([train_maps[i] for i in idx])
                 c = corrupt(batch, ucfg, pcfg, g)
                 loss = rmse_loss(model(c.batch), batch.xy, batch.vec_mask, ucfg)
                 for group in opt.param_groups:
@@ -297,7 +297,7 @@ def train(
                 step += 1
                 run_loss += float(loss.detach())
                 bar.update(task, advance=1, loss=run_loss / (k + 1))
-            metrics = evaluate(model, val_maps, pcfg) if val_maps else {}
+            metrics = evaluate_rmse(model, val_maps, pcfg) if val_maps else {}
             metrics = {"epoch": epoch + 1, "train_rmse": run_loss / steps_per_epoch, **metrics}
             meta.update(epoch=epoch + 1, step=step)
             meta["history"].append(metrics)
