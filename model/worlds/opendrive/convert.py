@@ -1,33 +1,5 @@
-"""ASAM OpenDRIVE road networks (.xodr, 1.4 and later), read with ``xml.etree`` (docs/worlds.md).
-
-No PyPI reader was good enough: ``pyopendrive`` needs Python >= 3.12, ``pyxodr`` (last release 2023) reads
-no road marks and no objects and offsets lanes geometrically instead of by ``t``. So this module parses the
-file itself:
-
-- reference lines: ``line``, ``arc``, ``spiral`` (curvature linear in s), ``poly3`` and ``paramPoly3``
-  (``pRange`` ``arcLength`` or ``normalized``), sampled every ``SAMPLE_STEP_M`` of the road's s (plus every
-  geometry, lane section, width and road mark start), s mapped to arc length exactly (Gauss-Legendre
-  quadrature, Newton steps for the polynomial curves); elevation and superelevation are ignored (elements
-  lie in the plane, like those of the other loaders);
-- lanes: ``laneOffset``, lane sections, ``width`` records (cubic in ds, several per lane), left and right
-  lanes; a lane's borders are the widths accumulated outward from the offset reference line;
-- dividers: painted road marks on lane borders (``type`` not ``none``/``curb``/``grass``), attributes
-  ``mark_type`` (Argoverse 2 style, e.g. ``DASHED_WHITE``, so the rest of the project reads them),
-  ``odr_type`` and ``colour``; pieces that continue each other with the same mark are joined;
-- boundaries: contours of the union of the carriageway lanes (``CARRIAGEWAY_TYPES``) of all roads,
-  junction connecting roads included, so a kerb is drawn once, road ends inside junctions leave no seam,
-  and where a sidewalk, border or curb lane is next to the carriageway its kerb edge is the boundary;
-- ped crossings: ``<object type="crosswalk">`` outlines (``cornerLocal`` / ``cornerRoad``), else their
-  ``length`` x ``width`` box around the object's position;
-- lane centerlines: the midline of every lane of a ``DRIVING_TYPES`` type, in its direction of travel
-  (right-hand traffic: right lanes along s, left lanes against it), with successors through lane links,
-  road links and junction connections.
-
-Geo-reference: the header's ``<geoReference>`` proj string through pyproj (vertical parts such as
-``+geoidgrids`` dropped, as heights are), else ``DEFAULT_GEOREFERENCE``. The CARLA towns' own string is a
-transverse Mercator at (0 deg, 0 deg): virtual places near the equator off Africa. What the file holds but
-is not turned into elements is counted per reason in ``meta.skipped`` (``world stats`` prints it).
-"""
+"""OpenDRIVE records -> map elements: lane borders and polygons, road marks as dividers, carriageway contours
+as boundaries, crosswalk objects, lane centerlines; the geo-reference; ``load_opendrive``."""
 
 from __future__ import annotations
 
@@ -35,8 +7,7 @@ import hashlib
 import math
 import xml.etree.ElementTree as ET
 from collections import Counter
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -50,16 +21,11 @@ from scipy.spatial import cKDTree
 from model.conventions import BOUNDARY, CENTERLINE, DIVIDER, LAYER_HD, PED_CROSSING
 from model.worlds.errors import WorldSourceError
 from model.worlds.geom import merge_lines, orient_ring, polygon_contours
+from model.worlds.opendrive.parse import Lane, Network, Road, float_attr, read_opendrive
+from model.worlds.opendrive.reference import F64, S_EPS, SAMPLE_STEP_M, cubic_at
 from model.worlds.records import MapElementRecord
 from model.worlds.world import DESIGNED, MapWorld, WorldMeta
 
-F64 = NDArray[np.float64]
-
-SAMPLE_STEP_M = 0.5  # reference line sampling along s
-QUAD_STEP_M = 0.25  # arc-length quadrature cell of spirals and polynomial curves
-_GL_X, _GL_W = np.polynomial.legendre.leggauss(5)  # 5-point Gauss-Legendre on [-1, 1]
-NEWTON_STEPS = 3
-S_EPS = 1e-6  # samples closer than this along s are one sample
 # Lane types that make up the paved carriageway (their union's contour is the boundary); sidewalk, border,
 # curb, median, none, rail and tram lanes are not. Shoulders and parking lanes are paved road surface.
 CARRIAGEWAY_TYPES = frozenset(
@@ -90,337 +56,6 @@ _VERTICAL = ("+geoidgrids", "+vunits", "+geoid_crs")
 LICENCE_UNKNOWN = "see the licence file beside the map"
 
 
-# ------------------------------------------------------------------------------------------- geometry
-Cubic = tuple[float, float, float, float, float]  # (start, a, b, c, d)
-
-
-def cubic_at(records: list[Cubic], s: F64) -> F64:
-    """Piecewise cubic ``a + b ds + c ds^2 + d ds^3`` with ds = s - start of the record in force at s
-    (the last record whose start is <= s; the first one before it). No records: 0."""
-    s = np.asarray(s, dtype=np.float64)
-    if not records:
-        return np.zeros_like(s)
-    starts = np.array([r[0] for r in records])
-    k = np.clip(np.searchsorted(starts, s + S_EPS, side="right") - 1, 0, len(records) - 1)
-    coef = np.array([r[1:] for r in records])[k]  # (N, 4)
-    ds = s - starts[k]
-    return coef[:, 0] + ds * (coef[:, 1] + ds * (coef[:, 2] + ds * coef[:, 3]))
-
-
-def _quad(f: Callable[[F64], F64], a: F64, b: F64) -> F64:
-    """Gauss-Legendre integral of ``f`` over each [a, b] (vectorized; f maps (N, 5) -> (N, 5) or (N, 5, k))."""
-    half = (b - a) / 2.0
-    t = ((a + b) / 2.0)[:, None] + half[:, None] * _GL_X[None, :]
-    v = f(t)
-    if v.ndim == 3:
-        return np.einsum("nqk,q->nk", v, _GL_W) * half[:, None]
-    return (v @ _GL_W) * half
-
-
-class _Cumulative:
-    """Integral of ``f`` from 0 to any p in [0, p_max]: exact per quadrature cell plus the cell's remainder."""
-
-    def __init__(self, f: Callable[[F64], F64], p_max: float, cells: int) -> None:
-        self.f = f
-        self.grid = np.linspace(0.0, p_max, cells + 1)
-        parts = _quad(f, self.grid[:-1], self.grid[1:])
-        self.cum = np.concatenate([np.zeros((1, *parts.shape[1:])), np.cumsum(parts, axis=0)])
-
-    def __call__(self, p: F64) -> F64:
-        j = np.clip(np.searchsorted(self.grid, p, side="right") - 1, 0, len(self.grid) - 2)
-        return self.cum[j] + _quad(self.f, self.grid[j], p)
-
-
-@dataclass(frozen=True)
-class Geometry:
-    """One ``<geometry>`` of a plan view: start (s, x, y, hdg), length, and its kind's parameters.
-
-    ``kind``: ``line``; ``arc`` (curvature,); ``spiral`` (curvStart, curvEnd); ``poly3`` (a, b, c, d);
-    ``paramPoly3`` (aU, bU, cU, dU, aV, bV, cV, dV) with ``p_range`` ``arcLength`` or ``normalized``.
-    """
-
-    s: float
-    x: float
-    y: float
-    hdg: float
-    length: float
-    kind: str
-    params: tuple[float, ...] = ()
-    p_range: str = "arcLength"
-
-    def local(self, ds: F64) -> tuple[F64, F64, F64]:
-        """(u, v, heading change) at arc length ``ds`` from the start, in the start's frame (u along hdg)."""
-        ds = np.clip(np.asarray(ds, dtype=np.float64), 0.0, self.length)
-        if self.kind == "line" or (self.kind == "arc" and self.params[0] == 0.0):
-            return ds, np.zeros_like(ds), np.zeros_like(ds)
-        if self.kind == "arc":
-            k = self.params[0]
-            return np.sin(k * ds) / k, (1.0 - np.cos(k * ds)) / k, k * ds
-        cells = max(1, math.ceil(self.length / QUAD_STEP_M))
-        if self.kind == "spiral":
-            k0, k1 = self.params
-            dk = (k1 - k0) / self.length if self.length > 0 else 0.0
-
-            def heading(t: F64) -> F64:
-                return k0 * t + 0.5 * dk * t * t
-
-            def unit(t: F64) -> F64:
-                h = heading(t)
-                return np.stack([np.cos(h), np.sin(h)], axis=-1)
-
-            uv = _Cumulative(unit, self.length, cells)(ds)
-            return uv[:, 0], uv[:, 1], heading(ds)
-        if self.kind == "poly3":
-            a, b, c, d = self.params
-            u = _arc_to_param(lambda t: np.sqrt(1.0 + (b + 2 * c * t + 3 * d * t * t) ** 2), self.length, ds, cells)
-            return u, a + u * (b + u * (c + u * d)), np.arctan(b + 2 * c * u + 3 * d * u * u)
-        if self.kind == "paramPoly3":
-            au, bu, cu, du, av, bv, cv, dv = self.params
-            p_max = 1.0 if self.p_range == "normalized" else self.length
-
-            def du_dv(t: F64) -> tuple[F64, F64]:
-                return bu + 2 * cu * t + 3 * du * t * t, bv + 2 * cv * t + 3 * dv * t * t
-
-            def speed(t: F64) -> F64:
-                du_, dv_ = du_dv(t)
-                return np.hypot(du_, dv_)
-
-            total = float(_Cumulative(speed, p_max, cells)(np.array([p_max]))[0])
-            # s runs along the curve's true arc length, scaled so that the curve ends at the geometry's length
-            p = _arc_to_param(speed, p_max, ds * (total / self.length if self.length > 0 else 0.0), cells)
-            du_, dv_ = du_dv(p)
-            return au + p * (bu + p * (cu + p * du)), av + p * (bv + p * (cv + p * dv)), np.arctan2(dv_, du_)
-        raise AssertionError(self.kind)  # kinds are checked when parsed
-
-    def at(self, ds: F64) -> tuple[F64, F64, F64]:
-        """World (x, y, heading) at arc length ``ds`` from the geometry's start."""
-        u, v, dh = self.local(ds)
-        c, s = math.cos(self.hdg), math.sin(self.hdg)
-        return self.x + c * u - s * v, self.y + s * u + c * v, self.hdg + dh
-
-
-def _arc_to_param(speed: Callable[[F64], F64], p_max: float, arc: F64, cells: int) -> F64:
-    """Parameter p in [0, p_max] at which the curve with |dC/dp| = ``speed`` has run ``arc`` (Newton)."""
-    cum = _Cumulative(speed, p_max, cells)
-    table = cum.cum
-    p = np.interp(arc, table, cum.grid)
-    for _ in range(NEWTON_STEPS):
-        p = np.clip(p - (cum(p) - arc) / np.maximum(speed(p), 1e-12), 0.0, p_max)
-    return p
-
-
-@dataclass
-class RefLine:
-    geometries: list[Geometry]
-
-    def at(self, s: F64) -> tuple[F64, F64, F64]:
-        """(x, y, heading) of the reference line at road coordinates ``s``."""
-        s = np.asarray(s, dtype=np.float64)
-        starts = np.array([g.s for g in self.geometries])
-        k = np.clip(np.searchsorted(starts, s + S_EPS, side="right") - 1, 0, len(starts) - 1)
-        x, y, h = np.empty_like(s), np.empty_like(s), np.empty_like(s)
-        for i in np.unique(k):
-            m = k == i
-            g = self.geometries[i]
-            x[m], y[m], h[m] = g.at(s[m] - g.s)
-        return x, y, h
-
-
-# -------------------------------------------------------------------------------------------- parsing
-@dataclass
-class Lane:
-    id: int
-    type: str  # lower case
-    widths: list[Cubic]  # starts relative to the lane section's s
-    marks: list[dict[str, Any]]  # sOffset (relative), type, color, ...
-    predecessor: int | None = None
-    successor: int | None = None
-    uses_border: bool = False
-
-
-@dataclass
-class LaneSection:
-    s: float
-    left: list[Lane]  # ids 1, 2, ... (inner to outer)
-    right: list[Lane]  # ids -1, -2, ...
-    center: Lane | None
-
-
-@dataclass
-class RoadLink:
-    element_type: str  # road | junction
-    element_id: str
-    contact: str | None  # start | end (roads)
-
-
-@dataclass
-class Road:
-    id: str
-    junction: str  # "-1" outside junctions
-    length: float
-    ref: RefLine
-    lane_offset: list[Cubic]
-    sections: list[LaneSection]
-    objects: list[ET.Element]
-    predecessor: RoadLink | None = None
-    successor: RoadLink | None = None
-
-
-@dataclass
-class Connection:
-    incoming: str
-    connecting: str
-    contact: str
-    lane_links: list[tuple[int, int]]
-
-
-@dataclass
-class Network:
-    roads: dict[str, Road]
-    junctions: dict[str, list[Connection]]
-    georeference: str | None
-    skipped: Counter[str] = field(default_factory=Counter)
-
-
-def _f(el: ET.Element, name: str, default: float | None = None) -> float:
-    v = el.get(name)
-    if v is None:
-        if default is None:
-            raise ValueError(f"<{el.tag}> lacks {name!r}")
-        return default
-    return float(v)
-
-
-def _geometry(g: ET.Element, skipped: Counter[str]) -> Geometry | None:
-    s, x, y, hdg, length = (_f(g, k) for k in ("s", "x", "y", "hdg", "length"))
-    kids = [c for c in g if c.tag in ("line", "arc", "spiral", "poly3", "paramPoly3")]
-    if not kids:
-        skipped["planView geometry of unknown kind (road cut there)"] += 1
-        return None
-    c = kids[0]
-    if c.tag == "line":
-        return Geometry(s, x, y, hdg, length, "line")
-    if c.tag == "arc":
-        return Geometry(s, x, y, hdg, length, "arc", (_f(c, "curvature"),))
-    if c.tag == "spiral":
-        return Geometry(s, x, y, hdg, length, "spiral", (_f(c, "curvStart"), _f(c, "curvEnd")))
-    if c.tag == "poly3":
-        return Geometry(s, x, y, hdg, length, "poly3", tuple(_f(c, k) for k in "abcd"))
-    names = ("aU", "bU", "cU", "dU", "aV", "bV", "cV", "dV")
-    p_range = c.get("pRange", "normalized")
-    if p_range not in ("arcLength", "normalized"):
-        raise ValueError(f"paramPoly3 pRange {p_range!r} (expected arcLength or normalized)")
-    return Geometry(s, x, y, hdg, length, "paramPoly3", tuple(_f(c, k) for k in names), p_range)
-
-
-def _cubics(els: list[ET.Element], start: str) -> list[Cubic]:
-    recs = [(_f(e, start), _f(e, "a"), _f(e, "b"), _f(e, "c"), _f(e, "d")) for e in els]
-    return sorted(recs, key=lambda r: r[0])
-
-
-def _lane(el: ET.Element) -> Lane:
-    link = el.find("link")
-    pred = succ = None
-    if link is not None:
-        p, q = link.find("predecessor"), link.find("successor")
-        pred = int(p.get("id", "0")) if p is not None else None
-        succ = int(q.get("id", "0")) if q is not None else None
-    marks: list[dict[str, Any]] = []
-    for m in el.findall("roadMark"):
-        marks.append({"sOffset": _f(m, "sOffset", 0.0), **{k: v for k, v in m.attrib.items() if k != "sOffset"}})
-    marks.sort(key=lambda m: float(m["sOffset"]))
-    widths = el.findall("width")
-    return Lane(
-        id=int(el.get("id", "0")),
-        type=el.get("type", "none").lower(),
-        widths=_cubics(widths, "sOffset"),
-        marks=marks,
-        predecessor=pred,
-        successor=succ,
-        uses_border=not widths and el.find("border") is not None,
-    )
-
-
-def _link(el: ET.Element | None) -> RoadLink | None:
-    if el is None:
-        return None
-    return RoadLink(el.get("elementType", "road"), el.get("elementId", ""), el.get("contactPoint"))
-
-
-def _road(r: ET.Element, skipped: Counter[str]) -> Road | None:
-    rid = r.get("id", "")
-    length = _f(r, "length")
-    geoms: list[Geometry] = []
-    for g in r.findall("planView/geometry"):
-        geo = _geometry(g, skipped)
-        if geo is None:
-            break
-        geoms.append(geo)
-    if not geoms:
-        skipped["road without a readable reference line"] += 1
-        return None
-    geoms.sort(key=lambda g: g.s)
-    if geoms[-1].s + geoms[-1].length < length - 1e-3:  # a cut plan view: the lanes end where it ends
-        length = geoms[-1].s + geoms[-1].length
-    sections: list[LaneSection] = []
-    for sec in r.findall("lanes/laneSection"):
-        if sec.get("singleSide", "false") == "true":
-            skipped["laneSection singleSide=true (read as both sides)"] += 1
-        left = sorted((_lane(e) for e in sec.findall("left/lane")), key=lambda ln: ln.id)
-        right = sorted((_lane(e) for e in sec.findall("right/lane")), key=lambda ln: -ln.id)
-        centre = sec.find("center/lane")
-        sections.append(LaneSection(_f(sec, "s"), left, right, _lane(centre) if centre is not None else None))
-    sections.sort(key=lambda sc: sc.s)
-    link = r.find("link")
-    return Road(
-        id=rid,
-        junction=r.get("junction", "-1"),
-        length=length,
-        ref=RefLine(geoms),
-        lane_offset=_cubics(r.findall("lanes/laneOffset"), "s"),
-        sections=sections,
-        objects=r.findall("objects/object"),
-        predecessor=_link(link.find("predecessor") if link is not None else None),
-        successor=_link(link.find("successor") if link is not None else None),
-    )
-
-
-def read_opendrive(path: Path) -> Network:
-    """Parse an .xodr file; a non-OpenDRIVE, truncated or malformed file raises WorldSourceError."""
-    try:
-        root = ET.parse(path).getroot()
-    except ET.ParseError as exc:
-        raise WorldSourceError(f"{path}: not readable XML ({exc})") from exc
-    if root.tag != "OpenDRIVE":
-        raise WorldSourceError(f"{path}: not an OpenDRIVE file (root element <{root.tag}>, expected <OpenDRIVE>)")
-    skipped: Counter[str] = Counter()
-    try:
-        roads: dict[str, Road] = {}
-        for r in root.findall("road"):
-            road = _road(r, skipped)
-            if road is not None:
-                roads[road.id] = road
-        junctions: dict[str, list[Connection]] = {}
-        for j in root.findall("junction"):
-            conns = []
-            for c in j.findall("connection"):
-                links = [(int(ll.get("from", "0")), int(ll.get("to", "0"))) for ll in c.findall("laneLink")]
-                conns.append(Connection(c.get("incomingRoad", ""), c.get("connectingRoad", ""),
-                                        c.get("contactPoint", "start"), links))  # fmt: skip
-            junctions[j.get("id", "")] = conns
-    except ValueError as exc:
-        raise WorldSourceError(f"{path}: malformed OpenDRIVE ({exc})") from exc
-    if not roads:
-        raise WorldSourceError(f"{path}: an OpenDRIVE file without readable roads")
-    geo = root.find("header/geoReference")
-    text = (geo.text or "").strip() if geo is not None else ""
-    header_offset = root.find("header/offset")
-    if header_offset is not None and any(float(header_offset.get(k, "0")) for k in ("x", "y", "hdg")):
-        skipped["header offset (not applied)"] += 1
-    return Network(roads, junctions, text or None, skipped)
-
-
-# ----------------------------------------------------------------------------------------- lane geometry
 @dataclass
 class _SectionGeom:
     s: F64  # (N,) road s of the samples
@@ -480,7 +115,6 @@ def lane_polygon(g: _SectionGeom, lane_id: int) -> shapely.Geometry:
     return shapely.make_valid(shapely.Polygon(np.concatenate([inner, outer[::-1]])))
 
 
-# ----------------------------------------------------------------------------------------- conversion
 def _mark_type(mark: dict[str, Any]) -> str | None:
     kind = str(mark.get("type", "none")).lower()
     pattern = MARK_PATTERN.get(kind)
@@ -629,24 +263,27 @@ def _crosswalks(net: Network) -> list[tuple[F64, dict[str, Any]]]:
 
 
 def _crosswalk_ring(road: Road, obj: ET.Element) -> F64 | None:
-    s, t = _f(obj, "s"), _f(obj, "t", 0.0)
+    s, t = float_attr(obj, "s"), float_attr(obj, "t", 0.0)
     x, y, h = (float(v[0]) for v in road.ref.at(np.array([s])))
     ox, oy = x - math.sin(h) * t, y + math.cos(h) * t
-    heading = h + _f(obj, "hdg", 0.0)
+    heading = h + float_attr(obj, "hdg", 0.0)
     outline = obj.find("outline")
     if outline is None:
         outline = obj.find("outlines/outline")
     pts: F64 | None = None
     if outline is not None and outline.findall("cornerLocal"):
-        uv = np.array([[_f(c, "u"), _f(c, "v")] for c in outline.findall("cornerLocal")])
+        uv = np.array([[float_attr(c, "u"), float_attr(c, "v")] for c in outline.findall("cornerLocal")])
         c, sn = math.cos(heading), math.sin(heading)
         pts = np.stack([ox + c * uv[:, 0] - sn * uv[:, 1], oy + sn * uv[:, 0] + c * uv[:, 1]], axis=1)
     elif outline is not None and outline.findall("cornerRoad"):
-        st = np.array([[_f(c, "s"), _f(c, "t")] for c in outline.findall("cornerRoad")])
+        st = np.array([[float_attr(c, "s"), float_attr(c, "t")] for c in outline.findall("cornerRoad")])
         cx, cy, ch = road.ref.at(st[:, 0])
         pts = np.stack([cx - np.sin(ch) * st[:, 1], cy + np.cos(ch) * st[:, 1]], axis=1)
     elif obj.get("length") is not None and obj.get("width") is not None:
-        hl, hw = _f(obj, "length") / 2.0, _f(obj, "width") / 2.0  # the box is centred on the object's position
+        hl, hw = (
+            float_attr(obj, "length") / 2.0,
+            float_attr(obj, "width") / 2.0,
+        )  # the box is centred on the object's position
         uv = np.array([[-hl, -hw], [hl, -hw], [hl, hw], [-hl, hw]])
         c, sn = math.cos(heading), math.sin(heading)
         pts = np.stack([ox + c * uv[:, 0] - sn * uv[:, 1], oy + sn * uv[:, 0] + c * uv[:, 1]], axis=1)
