@@ -155,6 +155,10 @@ def test_eval_as_a_real_process(tmp_path):
     assert ok.returncode == 0 and json.loads(ok.stdout)["mAP"] == 1.0
 
 
+def _plot(gt: Path, pred: Path, out: Path, *extra: str):
+    return run("plot", "--gt", str(gt), "--pred", str(pred), "--token", "s00001", "--out", str(out), *extra)
+
+
 def test_plot_writes_a_png(files, tmp_path):
     gt, pred = files
     priors = write(
@@ -170,21 +174,7 @@ def test_plot_writes_a_png(files, tmp_path):
     sweep = tmp_path / "sweep.npy"
     np.save(sweep, np.random.default_rng(0).uniform(-30, 30, (2000, 4)))
     out = tmp_path / "frame.png"
-    res = run(
-        "plot",
-        "--gt",
-        str(gt),
-        "--pred",
-        str(pred),
-        "--token",
-        "s00001",
-        "--out",
-        str(out),
-        "--priors",
-        str(priors),
-        "--points",
-        str(sweep),
-    )
+    res = _plot(gt, pred, out, "--priors", str(priors), "--points", str(sweep))
     assert res.exit_code == 0, res.stderr
     data = out.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
@@ -209,17 +199,5 @@ def test_plot_bad_input_exits_2(files, tmp_path):
     assert_clear_error(res, "sample token 'zzz' not found")
     assert not out.exists()
     priors = write(tmp_path / "priors.json", {"layers": {"osm": []}})
-    res = run(
-        "plot",
-        "--gt",
-        str(gt),
-        "--pred",
-        str(pred),
-        "--token",
-        "s00001",
-        "--out",
-        str(out),
-        "--priors",
-        str(priors),
-    )
+    res = _plot(gt, pred, out, "--priors", str(priors))
     assert_clear_error(res, "layers.osm: unknown layer")

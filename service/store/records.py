@@ -21,7 +21,9 @@ class NewElement:
 
 
 @dataclass(frozen=True)
-class NewUpload:
+class UploadFields:
+    """What an upload says of itself: the vehicle's idempotency key, trip, time, pose, producer, content hash."""
+
     upload_id: str
     vehicle_id: str
     trip_id: str
@@ -31,22 +33,19 @@ class NewUpload:
     yaw: float
     model: str
     body_hash: str
+
+
+@dataclass(frozen=True)
+class NewUpload(UploadFields):
     elements: list[NewElement]
 
 
 @dataclass(frozen=True)
-class UploadRow:
+class UploadRow(UploadFields):
+    """A stored upload: its row id, when it arrived, how many elements it holds."""
+
     pk: int
-    upload_id: str
-    vehicle_id: str
-    trip_id: str
-    ts: datetime
-    lat: float
-    lon: float
-    yaw: float
-    model: str
     received_at: datetime
-    body_hash: str
     element_count: int
 
 

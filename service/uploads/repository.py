@@ -70,10 +70,8 @@ class UploadRepository:
             return UploadOutcome(existing, created=False)
         pk = int(row.id)
         self.dialect.after_put_upload(conn, pk, up.lon, up.lat, extent)
-        stored = UploadRow(
-            pk, up.upload_id, up.vehicle_id, up.trip_id, up.ts, up.lat, up.lon, up.yaw, up.model,
-            received, up.body_hash, len(up.elements),
-        )  # fmt: skip
+        stored = UploadRow(up.upload_id, up.vehicle_id, up.trip_id, up.ts, up.lat, up.lon, up.yaw, up.model,
+                           up.body_hash, pk=pk, received_at=received, element_count=len(up.elements))  # fmt: skip
         return UploadOutcome(stored, created=True)
 
     def get_upload(self, conn: Connection, vehicle_id: str, upload_id: str) -> UploadRow | None:
