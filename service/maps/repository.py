@@ -119,7 +119,10 @@ class MapRepository:
             lambda: (
                 f"SELECT e.id, e.layer, e.cls, {self.dialect.geom_out('e')} AS wkb, e.score, e.attributes, "
                 f"s.name AS source, v.version FROM {frm} JOIN map_versions v ON v.id = e.version_id "
-                f"JOIN map_sources s ON s.latest_version_id = v.id WHERE {where} AND {self.dialect.in_list('e.layer', 'layers')}"
+                f"JOIN map_sources s ON s.latest_version_id = v.id WHERE {where} AND {self.dialect.in_list('e.layer', 'layers')} "
+                # import order: the same elements in the same order on every database and plan, so the same
+                # vectors survive the model's prior cap (PriorBench feeds them in the world's order)
+                "ORDER BY e.id"
             ),
         )
         rows = conn.execute(stmt, {**box_params(box), "layers": self.dialect.list_param(layers)}).all()
