@@ -5,6 +5,7 @@ COPY pyproject.toml README.md ./
 COPY model model
 COPY service service
 COPY clients clients
+COPY cli cli
 COPY migrations migrations
 RUN pip install --no-cache-dir .
 EXPOSE 8000

@@ -133,7 +133,7 @@ def main() -> None:
         port = _port()
         env = {**os.environ, "PRIORDRIVE_TORCH_THREADS": "1", "PRIORDRIVE_INFERENCE_WORKERS": "1",
                "PRIORDRIVE_INFERENCE_QUEUE": "8", "PRIORDRIVE_LOG_FORMAT": "text"}  # fmt: skip
-        server = subprocess.Popen([sys.executable, "-m", "service.cli", "serve", "--db", url, "--port", str(port),
+        server = subprocess.Popen([sys.executable, "-m", "cli", "serve", "--db", url, "--port", str(port),
                                    "--model", MODEL], cwd=REPO, env=env, stderr=subprocess.DEVNULL)  # fmt: skip
         base = f"http://127.0.0.1:{port}"
         headers = {"Authorization": f"Bearer {key}"}

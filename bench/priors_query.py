@@ -257,7 +257,7 @@ def run_wrk(base: str, script: str, env: dict[str, str], conns: int, seconds: fl
 def start_server(db: str, port: int, workers: int, extra_env: dict[str, str]) -> subprocess.Popen[bytes]:
     env = {**os.environ, "PYTHONUNBUFFERED": "1", **extra_env}
     server = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve", "--db", db, "--port", str(port), "--workers", str(workers)],
+        [sys.executable, "-m", "cli", "serve", "--db", db, "--port", str(port), "--workers", str(workers)],
         env=env, cwd=Path(__file__).resolve().parent.parent,
     )  # fmt: skip
     base = f"http://127.0.0.1:{port}"

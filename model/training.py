@@ -1,5 +1,5 @@
 """What every training loop of the model wing shares (the mapper's and the UVE pre-training's): the learning-rate
-schedule, optimizer state in safetensors, per-epoch seeds and the progress bar."""
+schedule, optimizer state in safetensors and per-epoch seeds (their progress bar: ``model.cli_common.progress_bar``)."""
 
 from __future__ import annotations
 
@@ -9,15 +9,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch
-from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    ProgressColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 from safetensors.torch import load_file, save_file
 from torch import Tensor
 
@@ -66,9 +57,3 @@ def load_optimizer(opt: torch.optim.Optimizer, path: Path) -> None:
         state.setdefault(int(i), {})[name] = v
     sd["state"] = state
     opt.load_state_dict(sd)
-
-
-def progress_bar(*columns: str | ProgressColumn, console: Console | None = None, enabled: bool = True) -> Progress:
-    """A rich bar: the given leading columns, then bar, done / total, elapsed and remaining time."""
-    return Progress(*columns, BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
-                    console=console, disable=not enabled)  # fmt: skip

@@ -8,12 +8,12 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import NoReturn
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import TextColumn
 
+from model.cli_common import fail, progress_bar
 from service.settings import DEFAULT_DB_URL
 
 err = Console(stderr=True, soft_wrap=True)
@@ -22,11 +22,6 @@ DbOpt = typer.Option(None, "--db", help=f"SQLAlchemy URL (default: $PRIORDRIVE_D
 
 def _db(url: str | None) -> str:
     return url or os.environ.get("PRIORDRIVE_DB") or DEFAULT_DB_URL
-
-
-def fail(msg: str) -> NoReturn:
-    err.print(f"[bold red]error:[/] {msg}")
-    raise typer.Exit(2)
 
 
 def serve(
@@ -182,8 +177,9 @@ def _import(
     t0 = time.perf_counter()
     try:
         records = load()
-        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                      TimeElapsedColumn(), console=err, transient=not sys.stderr.isatty()) as bar:  # fmt: skip
+        with progress_bar(
+            TextColumn("[bold]{task.description}"), console=err, transient=not sys.stderr.isatty()
+        ) as bar:
             task = bar.add_task(f"importing {source}@{version}", total=len(records))
             with unit_of_work(engine, write=True) as conn:
                 result = run_import(conn, store, source, layer, version, records, licence,
@@ -215,8 +211,9 @@ def _import_world(path: Path, db: str | None, source: str | None, synthesize_hd:
     try:
         imports = world_imports(load_world(path, synthesize_hd=synthesize_hd), source)
         total = sum(len(i.records) for i in imports)
-        with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                      TimeElapsedColumn(), console=err, transient=not sys.stderr.isatty()) as bar:  # fmt: skip
+        with progress_bar(
+            TextColumn("[bold]{task.description}"), console=err, transient=not sys.stderr.isatty()
+        ) as bar:
             task = bar.add_task(f"importing {path.name}", total=total)
             with unit_of_work(engine, write=True) as conn:
                 results = run_world_import(conn, store, imports, progress=lambda n: bar.advance(task, n))

@@ -60,7 +60,36 @@ def test_domain_modules_speak_neither_http_nor_cli(web: str) -> None:
 
 def test_service_never_imports_priorbench() -> None:
     """Shared prior algorithms live in ``model/priors/``; the service takes nothing from the benchmark package
-    (only the root CLI, ``service/cli.py``, registers the ``priordrive bench`` commands)."""
-    cli = REPO / "service" / "cli.py"
-    bad = [(p, m) for p, m in _imports("service") if p != cli and m.startswith("model.priorbench")]
+    (only the root CLI, ``cli/app.py``, registers the ``priordrive bench`` commands)."""
+    bad = [(p, m) for p, m in _imports("service") if m.startswith("model.priorbench")]
     assert not bad, bad
+
+
+@pytest.mark.parametrize("wing", ["model", "service", "clients"])
+def test_no_wing_imports_the_cli(wing: str) -> None:
+    """``cli/`` is the neutral home that registers every wing's commands; none of them imports it back (their
+    shared CLI helpers are ``model/cli_common.py``)."""
+    bad = [(p, m) for p, m in _imports(wing) if m == "cli" or m.startswith("cli.")]
+    assert not bad, bad
+
+
+def test_cli_helpers_written_once() -> None:
+    """One ``fail``, one exit code for bad input, one progress-bar builder (``model/cli_common.py``)."""
+    defs = []
+    for folder in ("model", "service", "clients", "cli"):
+        for path in (REPO / folder).rglob("*.py"):
+            tree = ast.parse(path.read_text(), str(path))
+            for node in ast.walk(tree):
+                if isinstance(node, ast.FunctionDef) and node.name.lstrip("_") in ("fail", "progress_bar"):
+                    defs.append((path.relative_to(REPO).as_posix(), node.name))
+                if (
+                    isinstance(node, ast.Call)
+                    and getattr(node.func, "id", getattr(node.func, "attr", "")) == "Progress"
+                ):
+                    defs.append((path.relative_to(REPO).as_posix(), "Progress("))
+                if isinstance(node, ast.Assign) and any(
+                    isinstance(t, ast.Name) and t.id.startswith("EXIT_") for t in node.targets
+                ):
+                    defs.append((path.relative_to(REPO).as_posix(), "EXIT_"))
+    assert sorted(defs) == [("model/cli_common.py", "EXIT_"), ("model/cli_common.py", "Progress("),
+                            ("model/cli_common.py", "fail"), ("model/cli_common.py", "progress_bar")], defs  # fmt: skip

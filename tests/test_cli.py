@@ -22,7 +22,7 @@ LIECHTENSTEIN = DATA_DIR / "osm" / "liechtenstein.osm.pbf"
 
 def cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "service.cli", *args], capture_output=True, text=True, timeout=300,
+        [sys.executable, "-m", "cli", *args], capture_output=True, text=True, timeout=300,
         env={**os.environ, **(env or {})},
     )  # fmt: skip
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from service.cli import app
+from cli.app import app
 from tests.cli_checks import assert_clear_error
 
 REPO = Path(__file__).resolve().parents[1]
@@ -145,7 +145,7 @@ def test_eval_as_a_real_process(tmp_path):
     """Exit status and stderr of the installed entry point's module, without the test runner in between."""
     gt, pred, _ = _bad_case(tmp_path, "token_only_in_gt")
     env = {**os.environ, "PYTHONPATH": str(REPO)}
-    cmd = [sys.executable, "-m", "service.cli", "eval", "--gt", str(gt), "--pred", str(pred)]
+    cmd = [sys.executable, "-m", "cli", "eval", "--gt", str(gt), "--pred", str(pred)]
     bad = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=REPO)
     assert bad.returncode == 2 and "'s00003'" in bad.stderr and "Traceback" not in bad.stderr
     good_gt = write(tmp_path / "gt2.json.gz", GT_DOC)

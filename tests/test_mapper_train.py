@@ -12,6 +12,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+from cli.app import app
 from model.evaluation.evaluator import evaluate_checked
 from model.evaluation.io import load_samples
 from model.mapper.checkpoint import load_mapper, save_mapper
@@ -23,7 +24,6 @@ from model.mapper.train import dataset_for, epoch_order, pick_threads, predict, 
 from model.priorbench.torch_data import collate
 from model.uve.config import UVEConfig
 from model.weights import weights_dir
-from service.cli import app
 from tests.cli_checks import assert_clear_error
 
 TINY = MapperConfig(

@@ -133,7 +133,7 @@ def _serve(tmp: Path, *args: str, env: dict[str, str] | None = None) -> Iterator
     port = free_port()
     err = tmp / f"serve-{port}.err"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve", "--port", str(port), *args],
+        [sys.executable, "-m", "cli", "serve", "--port", str(port), *args],
         stdout=subprocess.DEVNULL, stderr=err.open("w"), text=True, env={**os.environ, **(env or {})},
     )  # fmt: skip
     base = f"http://127.0.0.1:{port}"
@@ -243,7 +243,7 @@ def test_metrics_port_and_text_logs(live_committed: Live, tmp_path: Path) -> Non
 
 
 def test_serve_rejects_a_bad_log_format(tmp_path: Path) -> None:
-    r = subprocess.run([sys.executable, "-m", "service.cli", "serve", "--db", f"sqlite:///{tmp_path / 'x.db'}",
+    r = subprocess.run([sys.executable, "-m", "cli", "serve", "--db", f"sqlite:///{tmp_path / 'x.db'}",
                         "--log-format", "xml"], capture_output=True, text=True, timeout=60)  # fmt: skip
     assert r.returncode == 2 and "--log-format" in r.stderr and "Traceback" not in r.stderr
 

@@ -268,7 +268,7 @@ def test_pool_refuses_when_full() -> None:
 
 
 def _serve(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "service.cli", "serve", "--db", "sqlite:///:memory:", *args],
+    return subprocess.run([sys.executable, "-m", "cli", "serve", "--db", "sqlite:///:memory:", *args],
                           cwd=REPO, capture_output=True, text=True, timeout=120)  # fmt: skip
 
 

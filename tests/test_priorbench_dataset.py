@@ -13,6 +13,7 @@ from pyproj import Geod
 from scipy.spatial import cKDTree
 from typer.testing import CliRunner
 
+from cli.app import app
 from model.conventions import CLASS_IDS, DEFAULT_WINDOW, LAYER_IDS, NUM_POINTS, Window
 from model.data_paths import data_dir
 from model.evaluation.io import load_samples
@@ -26,7 +27,6 @@ from model.priorbench.torch_data import PriorBenchDataset
 from model.priors.retrieval import to_query_frame_wgs84
 from model.priors.window import clip_and_resample
 from model.worlds.gt import PAD_VALUE
-from service.cli import app
 from tests.data_required import require_data
 from tests.priorbench_helpers import AV2_A, real_world
 

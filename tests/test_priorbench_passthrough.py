@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from cli.app import app
 from model.conventions import HD_CLASSES
 from model.priorbench.loader import BenchReader
-from service.cli import app
 
 runner = CliRunner()
 

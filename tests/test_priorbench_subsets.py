@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from cli.app import app
 from model.conventions import LABEL_IDS
 from model.evaluation.io import load_samples
 from model.evaluation.samples import Checked
 from model.priorbench.loader import BenchReader
 from model.priorbench.subsets import WORLD_PREFIX, SubsetConfig, clip_far, shadow_fraction
-from service.cli import app
 from tests.cli_checks import assert_clear_error
 
 runner = CliRunner()

@@ -50,7 +50,7 @@ class Deployed:
 def deployed_server(backend: Backend) -> Iterator[tuple[Backend, str]]:
     port = free_port()
     env = {**os.environ, "PRIORDRIVE_KEY_CACHE_TTL_S": str(TTL_S)}
-    cmd = [sys.executable, "-m", "service.cli", "serve", "--db", backend.url, "--port", str(port),
+    cmd = [sys.executable, "-m", "cli", "serve", "--db", backend.url, "--port", str(port),
            "--workers", str(WORKERS)]  # fmt: skip
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     url = f"http://127.0.0.1:{port}"

@@ -28,6 +28,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+from cli.app import app
 from model.evaluation.evaluator import evaluate_checked
 from model.evaluation.io import load_samples
 from model.evaluation.samples import check_sample
@@ -35,7 +36,6 @@ from model.mapper.checkpoint import load_mapper
 from model.mapper.train import predict
 from model.priorbench.torch_data import PriorBenchDataset
 from model.priors.vectors import PRIOR_ORDER
-from service.cli import app
 
 STRIDE = 5  # every fifth test frame
 # mAP as a fraction; measured on that subset: 0.0078 and 0.4179 (docstring)

@@ -12,6 +12,7 @@ import torch
 from safetensors.torch import load_file
 from typer.testing import CliRunner
 
+from cli.app import app
 from model.conventions import DEFAULT_WINDOW
 from model.uve.config import PretrainConfig, UVEConfig
 from model.uve.data import ListSource, PatchSource, SyntheticPatches, load_patches, open_source, save_patches
@@ -28,7 +29,6 @@ from model.uve.pretrain import (
     rmse_loss,
     split_holdout,
 )
-from service.cli import app
 from tests.cli_checks import assert_clear_error
 
 TINY = UVEConfig(dim=16, heads=2, intra_layers=1, inter_layers=1, max_vectors=32, num_points=8, pos_bands=8,

@@ -1,4 +1,4 @@
-"""``priordrive eval`` and ``priordrive plot`` (registered by service/cli.py).
+"""``priordrive eval`` and ``priordrive plot`` (registered by cli/app.py).
 
 Bad input of any kind prints one ``error: ...`` line naming the file, token and field, and exits with 2.
 """
@@ -10,26 +10,17 @@ import sys
 from pathlib import Path
 
 import typer
-from rich.console import Console
-from rich.markup import escape
 from rich.table import Table
 
+from model.cli_common import fail
+from model.cli_common import stderr as _stderr
 from model.conventions import HD_CLASSES
 from model.evaluation.constants import DEFAULT_THRESHOLDS
 from model.evaluation.evaluator import EvalResult, check_thresholds, evaluate_checked, threshold_key
 from model.evaluation.io import load_samples, read_json, write_json
 from model.evaluation.samples import EvalInputError
 
-EXIT_BAD_INPUT = 2
 DEFAULT_THRESHOLDS_TEXT = ",".join(threshold_key(t) for t in DEFAULT_THRESHOLDS)
-
-_stderr = Console(stderr=True)
-
-
-def _fail(message: str) -> typer.Exit:
-    # escape(): messages quote user data (tokens, labels) that must not be read as rich markup.
-    _stderr.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
-    return typer.Exit(EXIT_BAD_INPUT)
 
 
 def parse_thresholds(text: str) -> tuple[float, ...]:
@@ -82,7 +73,7 @@ def eval_command(
         preds = load_samples(pred, is_pred=True)
         result = evaluate_checked(gts, preds, thr, workers=workers or None, sources=(str(gt), str(pred)))
     except EvalInputError as exc:
-        raise _fail(str(exc)) from None
+        fail(str(exc))
     _stderr.print(result_table(result))
     doc = result.to_dict()
     if out is None:
@@ -91,7 +82,7 @@ def eval_command(
     try:
         write_json(out, doc)
     except OSError as exc:
-        raise _fail(f"{out}: cannot write result ({exc})") from None
+        fail(f"{out}: cannot write result ({exc})")
     _stderr.print(f"wrote {out}", highlight=False)
 
 
@@ -109,7 +100,7 @@ def plot_command(
     from model.evaluation import plot  # matplotlib only when plotting
 
     if label and len(label) != len(pred):
-        raise _fail(f"--label: give one per --pred ({len(pred)}), got {len(label)}")
+        fail(f"--label: give one per --pred ({len(pred)}), got {len(label)}")
     try:
         found = []
         for path, is_pred in ((gt, False), *((p, True) for p in pred)):
@@ -124,7 +115,7 @@ def plot_command(
         preds = found[1] if len(pred) == 1 and not label else list(zip(names, found[1:], strict=True))
         plot.plot_frame(found[0], preds, out, prior_layers, lidar, score)
     except EvalInputError as exc:
-        raise _fail(str(exc)) from None
+        fail(str(exc))
     except OSError as exc:
-        raise _fail(f"{out}: cannot write plot ({exc})") from None
+        fail(f"{out}: cannot write plot ({exc})")
     _stderr.print(f"wrote {out}", highlight=False)

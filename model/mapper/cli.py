@@ -1,4 +1,4 @@
-"""``priordrive train`` and ``priordrive predict`` (registered by service/cli.py; torch loads only when they run).
+"""``priordrive train`` and ``priordrive predict`` (registered by cli/app.py; torch loads only when they run).
 
 Bad input (unknown experiment, a folder that is no dataset, an unknown split, priors a model cannot take)
 prints one ``error: ...`` line and exits with 2.
@@ -12,15 +12,9 @@ from pathlib import Path
 import numpy as np
 import typer
 from rich.console import Console
-from rich.markup import escape
 
-EXIT_BAD_INPUT = 2
-_stderr = Console(stderr=True)
-
-
-def _fail(message: str) -> typer.Exit:
-    _stderr.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
-    return typer.Exit(EXIT_BAD_INPUT)
+from model.cli_common import fail
+from model.cli_common import stderr as _stderr
 
 
 def train_command(
@@ -48,13 +42,13 @@ def train_command(
     try:
         exp = get(config)
     except KeyError as e:
-        raise _fail(f"--config: {e.args[0]}") from None
+        fail(f"--config: {e.args[0]}")
     torch.set_num_threads(max(1, threads))
     try:
         state = train(exp, data, out, seed=seed, resume=resume, progress=progress, console=Console(stderr=True),
                       stop_after=stop_after, local_predictions=local_priors, auto_threads=threads == 0)  # fmt: skip
     except (BenchDataError, ValueError, FileNotFoundError) as e:
-        raise _fail(str(e)) from None
+        fail(str(e))
     last = state["history"][-1] if state["history"] else {}
     print(json.dumps({"experiment": exp.name, "seed": seed, "out": str(out), **last}))
 
@@ -97,10 +91,10 @@ def predict_command(
     try:
         predictor = Predictor.load(weights)  # loaded once; the same object the service serves
     except WeightsError as e:
-        raise _fail(f"--weights: {e}") from None
+        fail(f"--weights: {e}")
     cfg, meta = predictor.cfg, predictor.meta
     if priors is not None and no_priors:
-        raise _fail("--priors and --no-priors exclude each other")
+        fail("--priors and --no-priors exclude each other")
     layers = list(cfg.priors)
     if no_priors:
         layers = []
@@ -108,17 +102,15 @@ def predict_command(
         layers = [p.strip() for p in priors.split(",") if p.strip()]
         bad = [p for p in layers if p not in cfg.priors]
         if bad:
-            raise _fail(
-                f"--priors: {', '.join(bad)} not among this model's prior layers ({', '.join(cfg.priors) or 'none'})"
-            )
+            fail(f"--priors: {', '.join(bad)} not among this model's prior layers ({', '.join(cfg.priors) or 'none'})")
     layers = list(ordered_layers(layers))
     if out is None and npz is None:
-        raise _fail("give --out and/or --npz")
+        fail("give --out and/or --npz")
     if LAYER_LOCAL in layers and not local_priors and not standin_local:
-        raise _fail("--local-priors: this model takes local priors; give prediction files (predict --npz) of a "
+        fail("--local-priors: this model takes local priors; give prediction files (predict --npz) of a "
                     "mapper, --priors without local, or --standin-local for the build's stand-in maps")  # fmt: skip
     if hd_mode is not None and hd_mode not in HD_MODES:
-        raise _fail(f"--hd-mode: expected one of {', '.join(HD_MODES)}, got {hd_mode!r}")
+        fail(f"--hd-mode: expected one of {', '.join(HD_MODES)}, got {hd_mode!r}")
     try:
         reader = BenchReader(data)
         check_window(reader, cfg)
@@ -132,7 +124,7 @@ def predict_command(
                     for s in splits]  # fmt: skip
         samples = [s for ds in datasets for s in predict(predictor.model, ds, batch_size)]
     except (BenchDataError, ValueError) as e:
-        raise _fail(f"--data: {e}") from None
+        fail(f"--data: {e}")
     if out is not None:
         write_json(out, prediction_document(samples))
     if npz is not None:

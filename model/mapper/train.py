@@ -23,6 +23,7 @@ from rich.console import Console
 from rich.progress import Progress, TextColumn
 from torch.utils.data import DataLoader, Subset
 
+from model.cli_common import progress_bar
 from model.conventions import HD_CLASSES
 from model.evaluation.evaluator import EvalResult, evaluate
 from model.evaluation.samples import Sample
@@ -36,7 +37,7 @@ from model.mapper.predictor import Predictor
 from model.priorbench.loader import BenchReader
 from model.priorbench.torch_data import Batch, PriorBenchDataset, collate
 from model.priors.vectors import ordered_layers
-from model.training import atomic_write, epoch_seed, load_optimizer, progress_bar, save_optimizer, warmup_cosine_lr
+from model.training import atomic_write, epoch_seed, load_optimizer, save_optimizer, warmup_cosine_lr
 
 OPTIM_FILE = "optimizer.safetensors"
 STATE_FILE = "state.json"

@@ -1,4 +1,4 @@
-"""``priordrive bench ...``: build a PriorBench dataset, export its GT, draw a frame (registered by service/cli.py).
+"""``priordrive bench ...``: build a PriorBench dataset, export its GT, draw a frame (registered by cli/app.py).
 
 Bad input prints one ``error: ...`` line naming the option and exits with 2 (no traceback).
 """
@@ -12,13 +12,11 @@ from dataclasses import replace
 from pathlib import Path
 
 import typer
-from rich.console import Console
-from rich.markup import escape
 
-EXIT_BAD_INPUT = 2
+from model.cli_common import fail, progress_bar
+from model.cli_common import stderr as _err
 
 app = typer.Typer(help="PriorBench: datasets of trips through real maps with priors and LiDAR.", no_args_is_help=True)
-_err = Console(stderr=True)
 
 
 def _emit(table: object, doc: Mapping[str, object], out: Path | None) -> None:
@@ -30,13 +28,8 @@ def _emit(table: object, doc: Mapping[str, object], out: Path | None) -> None:
         try:
             write_json(out, doc)
         except OSError as exc:
-            raise _fail(f"--out: cannot write {out} ({exc})") from None
+            fail(f"--out: cannot write {out} ({exc})")
     print(json.dumps(doc))
-
-
-def _fail(message: str) -> typer.Exit:
-    _err.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
-    return typer.Exit(EXIT_BAD_INPUT)
 
 
 @app.command("build")
@@ -53,7 +46,7 @@ def build_command(
     window: str = typer.Option("", "--window", help="X,Y half-ranges of the ego window in metres (default 30,15)."),
 ) -> None:
     """Build a dataset: the standard --size preset, or every frame of the --source maps in one --split."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import TextColumn
 
     from model.priorbench.build import build_bench
     from model.priorbench.config import BenchBuildError, parse_window, preset, sources_config
@@ -71,10 +64,9 @@ def build_command(
         if out.exists() and not out.is_dir():
             raise BenchBuildError(f"--out: {out} exists and is not a folder")
     except BenchBuildError as exc:
-        raise _fail(str(exc)) from None
+        fail(str(exc))
     t0 = time.perf_counter()
-    columns = (TextColumn("frames"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
-    with Progress(*columns, console=_err, transient=False) as bar:
+    with progress_bar(TextColumn("frames"), console=_err) as bar:
         task = bar.add_task("frames", total=None)
 
         def progress(done: int, total: int) -> None:
@@ -83,9 +75,9 @@ def build_command(
         try:
             result = build_bench(cfg, out, progress=progress)
         except (BenchBuildError, WorldSourceError) as exc:
-            raise _fail(str(exc)) from None
+            fail(str(exc))
         except OSError as exc:
-            raise _fail(f"--out: cannot write {out} ({exc})") from None
+            fail(f"--out: cannot write {out} ({exc})")
     c = result.manifest["counts"]
     per_split = ", ".join(f"{k} {v['frames']}" for k, v in result.manifest["splits"].items())
     _err.print(
@@ -113,13 +105,13 @@ def export_gt_command(
         doc = gt_document(reader, split)
         pred = standin_prediction_document(reader, split) if pred_out is not None else None
     except BenchDataError as exc:
-        raise _fail(str(exc)) from None
+        fail(str(exc))
     try:
         write_json(out, doc)
         if pred_out is not None:
             write_json(pred_out, pred)
     except OSError as exc:
-        raise _fail(f"--out: cannot write ({exc})") from None
+        fail(f"--out: cannot write ({exc})")
     _err.print(f"wrote {out}: {len(doc['samples'])} samples", highlight=False)
 
 
@@ -138,7 +130,7 @@ def frame_command(
     from model.priorbench.loader import HD_MODES, BenchDataError, BenchReader, frame_token, priors_document
 
     if hd_mode not in HD_MODES:
-        raise _fail(f"--hd-mode: expected one of {', '.join(HD_MODES)}, got {hd_mode!r}")
+        fail(f"--hd-mode: expected one of {', '.join(HD_MODES)}, got {hd_mode!r}")
     try:
         reader = BenchReader(root)
         f = reader.frame(reader.token_id(token))
@@ -150,7 +142,7 @@ def frame_command(
             for p, c, s in zip(f.pred_points, f.pred_labels, f.pred_scores, strict=True)]}]}  # fmt: skip
         priors = priors_document(reader, f, hd_mode)
     except BenchDataError as exc:
-        raise _fail(str(exc)) from None
+        fail(str(exc))
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         write_json(out_dir / "gt.json", gt)
@@ -158,7 +150,7 @@ def frame_command(
         (out_dir / "priors.json").write_text(json.dumps(priors))
         np.save(out_dir / "sweep.npy", f.sweep)
     except OSError as exc:
-        raise _fail(f"--out-dir: cannot write {out_dir} ({exc})") from None
+        fail(f"--out-dir: cannot write {out_dir} ({exc})")
     _err.print(f"wrote {out_dir}: gt.json, pred.json, priors.json, sweep.npy ({f.trip_id} #{f.seq})", highlight=False)
     if plot is not None:
         from model.evaluation.io import parse_samples
@@ -168,7 +160,7 @@ def frame_command(
         try:
             plot_frame(gs, ps, plot, parse_priors(priors), f.sweep[:, :2].astype(float), PLOT_MIN_SCORE)
         except OSError as exc:
-            raise _fail(f"--plot: cannot write {plot} ({exc})") from None
+            fail(f"--plot: cannot write {plot} ({exc})")
         _err.print(f"wrote {plot}", highlight=False)
 
 
@@ -199,7 +191,7 @@ def subsets_command(
     try:
         results = evaluate_subsets(BenchReader(root), split, load_samples(pred, is_pred=True))
     except (BenchDataError, EvalInputError) as exc:
-        raise _fail(str(exc)) from None
+        fail(str(exc))
     table = Table("subset", "frames", "mAP", *HD_CLASSES, title=f"{pred} on {split}")
     doc: dict[str, dict[str, object]] = {}
     for name, (frames, res) in results.items():
@@ -244,7 +236,7 @@ def passthrough_command(
         reader.frame_ids(split)
         results = evaluate_passthrough(reader, split, names, other_trips_only)
     except BenchDataError as exc:
-        raise _fail(str(exc)) from None
+        fail(str(exc))
     local = "stand-in (degraded GT)" if not local_priors else ", ".join(str(p) for p in local_priors)
     table = Table("row", "mAP", *HD_CLASSES, title=f"priors copied as the prediction, {split}; local maps: {local}")
     doc: dict[str, object] = {"split": split, "local_maps": local}

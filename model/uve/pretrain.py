@@ -29,12 +29,12 @@ from rich.progress import (
 from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
+from model.cli_common import progress_bar
 from model.training import (
     UVE_EPOCH_STRIDE,
     atomic_write,
     epoch_seed,
     load_optimizer,
-    progress_bar,
     save_optimizer,
     warmup_cosine_lr,
 )

@@ -1,4 +1,4 @@
-"""``priordrive world ...``: map-world tools (registered by service/cli.py)."""
+"""``priordrive world ...``: map-world tools (registered by cli/app.py)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from model.cli_common import fail
 from model.worlds.errors import WorldSourceError
 
 app = typer.Typer(help="Map worlds from real HD and SD maps.", no_args_is_help=True)
@@ -26,12 +27,10 @@ def stats(
     from model.worlds.loader import load_world
     from model.worlds.stats import world_stats
 
-    err = Console(stderr=True)
     try:
         world = load_world(source, synthesize_hd=synthesize_hd)
     except (WorldSourceError, OSError, RuntimeError) as exc:  # malformed input, not a bug of ours
-        err.print(f"[red]error:[/red] {exc}", highlight=False)
-        raise typer.Exit(2) from None
+        fail(str(exc))
     s = world_stats(world)
     if as_json:
         typer.echo(json.dumps(s))

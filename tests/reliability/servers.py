@@ -44,7 +44,7 @@ class Serve:
     def start(self) -> None:
         err = (self.tmp / f"serve-{self.port}-{time.monotonic_ns()}.err").open("w")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "service.cli", "serve", "--db", self.db, "--port", str(self.port), "--workers", "1"],
+            [sys.executable, "-m", "cli", "serve", "--db", self.db, "--port", str(self.port), "--workers", "1"],
             stdout=subprocess.DEVNULL, stderr=err,
         )  # fmt: skip
         deadline = time.monotonic() + 60

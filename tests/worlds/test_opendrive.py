@@ -15,6 +15,7 @@ from scipy.integrate import quad
 from scipy.special import fresnel
 from typer.testing import CliRunner
 
+from cli.app import app
 from model.conventions import BOUNDARY, CENTERLINE, DIVIDER, LAYER_HD, PED_CROSSING
 from model.worlds.errors import WorldSourceError
 from model.worlds.loader import detect_format, load_world
@@ -28,7 +29,6 @@ from model.worlds.opendrive import (
     read_opendrive,
 )
 from model.worlds.stats import world_stats
-from service.cli import app
 
 CARLA = "opendrive/carla"
 

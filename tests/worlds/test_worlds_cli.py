@@ -7,7 +7,7 @@ from pathlib import Path
 
 from typer.testing import CliRunner
 
-from service.cli import app
+from cli.app import app
 from tests.cli_checks import assert_clear_error
 
 runner = CliRunner()

@@ -16,6 +16,7 @@ import pytest
 import shapely
 from typer.testing import CliRunner
 
+from cli.app import app
 from model.conventions import BOUNDARY, CENTERLINE, DIVIDER, LAYER_HD, PED_CROSSING
 from model.worlds.av2 import CITY_ORIGINS, FORECASTING, FORECASTING_CITIES, CityFrame, av2_layout
 from model.worlds.errors import WorldSourceError
@@ -24,7 +25,6 @@ from model.worlds.lanelet2_osm import lanelet2_available, lanelet2_world_parts
 from model.worlds.loader import detect_format, load_world
 from model.worlds.stats import world_stats
 from model.worlds.world import MapWorld
-from service.cli import app
 
 FORECAST = {
     "0a0a2bb7-c4f4-44cd-958a-9ee15cb34aca": ("PIT", 40.4418),

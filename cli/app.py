@@ -1,4 +1,4 @@
-"""The ``priordrive`` command line (typer + rich). Domain commands live beside their domain and register here."""
+"""The root ``priordrive`` app (typer + rich): every wing's commands registered in one place."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import typer
 
 app = typer.Typer(
     name="priordrive",
-    help="PriorDrive: map-prior service, store, imports, evaluation and model tools.",
+    help="PriorDrive: map-prior service, store, imports, evaluation, model tools and HTTP clients.",
     no_args_is_help=True,
     pretty_exceptions_enable=False,
     add_completion=False,
@@ -14,7 +14,7 @@ app = typer.Typer(
 
 
 def _register() -> None:
-    """Attach every domain's commands (kept in their own modules)."""
+    """Attach every wing's commands (kept in their own modules)."""
     from model.evaluation.cli import eval_command, plot_command
     from model.mapper.cli import predict_command, train_command
     from model.priorbench.cli import app as bench_app
@@ -40,7 +40,3 @@ _register()
 
 def main() -> None:
     app()
-
-
-if __name__ == "__main__":
-    main()
