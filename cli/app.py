@@ -15,8 +15,9 @@ app = typer.Typer(
 
 def _register() -> None:
     """Attach every wing's commands (kept in their own modules)."""
+    from cli.predict import predict
     from model.evaluation.cli import eval_command, plot_command
-    from model.mapper.cli import predict_command, train_command
+    from model.mapper.cli import train_command
     from model.priorbench.cli import app as bench_app
     from model.uve.cli import pretrain
     from model.worlds.cli import app as world_app
@@ -31,7 +32,7 @@ def _register() -> None:
     app.command("plot")(plot_command)
     app.command("pretrain")(pretrain)
     app.command("train")(train_command)
-    app.command("predict")(predict_command)
+    app.command("predict")(predict)
     app.add_typer(bench_app, name="bench")
 
 

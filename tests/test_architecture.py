@@ -41,6 +41,19 @@ def test_clients_share_only_wire_schemas() -> None:
     assert not bad, bad
 
 
+# What the clients read of the model wing: the dataset a simulated vehicle drives (PriorBench's reader), the class
+# names and the evaluator that scores what came back; never the mapper, the UVE or the priors' algorithms.
+CLIENT_MODEL_IMPORTS = ("model.conventions", "model.priorbench.loader", "model.evaluation")
+
+
+def test_clients_read_only_the_dataset_and_the_evaluator_of_the_model() -> None:
+    bad = [
+        (p, m) for p, m in _imports("clients")
+        if m.startswith("model") and not any(m == a or m.startswith(a + ".") for a in CLIENT_MODEL_IMPORTS)
+    ]  # fmt: skip
+    assert not bad, bad
+
+
 def _domain_modules() -> list[Path]:
     service = REPO / "service"
     return sorted(

@@ -22,6 +22,7 @@ import pytest
 import torch
 from sqlalchemy import Connection
 
+from clients.bench import frame_time
 from model.conventions import HD_CLASSES, NUM_POINTS
 from model.mapper.predictor import FrameInput, Predictor, WeightsError
 from model.priorbench.loader import BenchReader, frame_priors
@@ -40,7 +41,7 @@ ARROW = {"content-type": "application/vnd.apache.arrow.stream"}
 
 
 def _ts(t_ns: int) -> datetime:
-    return datetime.fromtimestamp(t_ns // 1000 / 1e6, UTC)  # microseconds: what the store keeps
+    return frame_time(t_ns)  # whole microseconds: what the store keeps (and what clients/bench.py sends)
 
 
 def _trip(trip_id: str) -> str:
@@ -339,3 +340,78 @@ def test_client_predict_encode_models_put_sweep(live: Live) -> None:
         with pytest.raises(PriorServiceError) as e:
             c.predict(POSE, SWEEP[:, :3])
         assert e.value.status == 422 and e.value.field == "/sweep"
+
+
+def _cli(*args: str) -> Any:
+    from typer.testing import CliRunner
+
+    from cli.app import app
+
+    return CliRunner().invoke(app, list(args))
+
+
+def test_predict_through_the_server_scores_what_in_process_scores(
+    live: Live, small_bench: Path, tmp_path: Path
+) -> None:
+    """``priordrive predict --server``: the val split through POST /v1/predict, the store holding the build's
+    stand-in maps as uploads (the local priors PriorBench retrieves for those frames) -> the same prediction
+    file as the in-process ``priordrive predict --standin-local --batch-size 1``, and so the same score."""
+    from model.evaluation.evaluator import evaluate_checked
+    from model.evaluation.io import load_samples
+    from model.priorbench.loader import gt_document
+
+    r = BenchReader(small_bench)
+    ids = [int(i) for i in r.frame_ids("val")]
+    keys = sorted({int(k) for i in ids for k in r.frame(i).local_keys})
+    assert keys and len(ids) > 2
+    with live.tx() as conn:
+        _upload_key_maps(conn, live.backend, r, np.array(keys))
+    common = ["predict", "--weights", "priordrive", "--data", str(small_bench), "--split", "val", "--priors", "local"]
+    # One frame per forward pass, as the server runs it (a batch of 8 can move a point by a rounding step).
+    a = _cli(*common, "--standin-local", "--batch-size", "1", "--out", str(tmp_path / "inprocess.json"))
+    assert a.exit_code == 0, a.output
+    b = _cli(*common, "--server", live.base_url, "--key", live.keys["researcher"], "--out", str(tmp_path / "http.json"))
+    assert b.exit_code == 0, b.output
+    doc_a = json.loads((tmp_path / "inprocess.json").read_text())
+    doc_b = json.loads((tmp_path / "http.json").read_text())
+    assert [s["token"] for s in doc_b["samples"]] == [r.frame(i).token for i in ids]
+    assert doc_a == doc_b  # the same vectors, frame by frame
+    (tmp_path / "gt.json").write_text(json.dumps(gt_document(r, "val")))
+    gt = load_samples(tmp_path / "gt.json", is_pred=False)
+    res = [evaluate_checked(gt, load_samples(tmp_path / n, is_pred=True)) for n in ("inprocess.json", "http.json")]
+    assert res[0].to_dict() == res[1].to_dict() and res[0].map > 0
+    # the local priors did reach the model: without them the server's answers differ
+    c = _cli(*common[:-2], "--no-priors", "--server", live.base_url, "--key", live.keys["researcher"],
+             "--out", str(tmp_path / "none.json"))  # fmt: skip
+    assert c.exit_code == 0, c.output
+    assert json.loads((tmp_path / "none.json").read_text()) != doc_b
+
+
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [(["--local-priors", "x.npz"], "--local-priors: not with --server"),
+     (["--hd-mode", "outdated"], "--hd-mode: not with --server"),
+     (["--weights", "nope"], "--weights: 'nope' is not served"),
+     (["--priors", "lidar"], "--priors: lidar not among"),
+     (["--split", "nope"], "--data:")],
+)  # fmt: skip
+def test_predict_through_the_server_bad_input(live: Live, small_bench: Path, extra: list[str], needle: str) -> None:
+    from tests.cli_checks import assert_clear_error
+
+    base = {"--weights": "priordrive", "--split": "val"}
+    for k, v in zip(extra[::2], extra[1::2], strict=True):
+        base[k] = v
+    args = ["predict", "--data", str(small_bench), "--out", "/dev/null", "--server", live.base_url,
+            "--key", live.keys["researcher"], *[x for kv in base.items() for x in kv]]  # fmt: skip
+    assert_clear_error(_cli(*args), needle)
+
+
+def test_predict_through_an_unreachable_server(small_bench: Path, tmp_path: Path) -> None:
+    from tests.cli_checks import assert_clear_error
+    from tests.conftest import free_port
+
+    r = _cli("predict", "--weights", "priordrive", "--data", str(small_bench), "--split", "val", "--out",
+             str(tmp_path / "p.json"), "--server", f"http://127.0.0.1:{free_port()}", "--key", "k")  # fmt: skip
+    assert_clear_error(r, "--server: cannot reach")
+    assert_clear_error(_cli("predict", "--weights", "priordrive", "--data", str(small_bench), "--split", "val",
+                            "--out", str(tmp_path / "p.json"), "--key", "k"), "--key: only with --server")  # fmt: skip

@@ -7,7 +7,9 @@ prints one ``error: ...`` line and exits with 2.
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import typer
@@ -15,6 +17,10 @@ from rich.console import Console
 
 from model.cli_common import fail
 from model.cli_common import stderr as _stderr
+
+if TYPE_CHECKING:
+    from model.evaluation.samples import Sample
+    from model.priorbench.loader import BenchReader
 
 
 def train_command(
@@ -79,11 +85,10 @@ def predict_command(
     import torch
 
     from model.conventions import LAYER_LOCAL
-    from model.evaluation.io import write_json
     from model.mapper.predictor import Predictor, WeightsError
-    from model.mapper.train import check_window, predict, prediction_document
+    from model.mapper.train import check_window, predict
     from model.priorbench.config import HDEX_PAPER
-    from model.priorbench.loader import HD_MODES, BenchDataError, BenchReader, save_predictions
+    from model.priorbench.loader import HD_MODES, BenchDataError, BenchReader
     from model.priorbench.torch_data import PriorBenchDataset
     from model.priors.vectors import ordered_layers
 
@@ -125,11 +130,25 @@ def predict_command(
         samples = [s for ds in datasets for s in predict(predictor.model, ds, batch_size)]
     except (BenchDataError, ValueError) as e:
         fail(f"--data: {e}")
+    write_predictions(samples, reader, out, npz, producer=str(weights))
+    _stderr.print(f"{len(samples)} frames of {', '.join(splits)} -> {', '.join(str(p) for p in (out, npz) if p)}",
+                  soft_wrap=True)  # fmt: skip
+
+
+def write_predictions(
+    samples: Sequence[Sample], reader: BenchReader, out: Path | None, npz: Path | None, producer: str
+) -> None:
+    """A split's predictions as the evaluator's PRED file (``out``) and / or a local-prior file (``npz``): what
+    ``priordrive predict`` writes, in process or through a server."""
+    from model.conventions import NUM_POINTS
+    from model.evaluation.io import write_json
+    from model.mapper.train import prediction_document
+    from model.priorbench.loader import save_predictions
+
     if out is not None:
         write_json(out, prediction_document(samples))
     if npz is not None:
-        maps = {reader.token_id(s.token): (np.asarray(np.stack(s.points) if len(s.points) else np.zeros((0, cfg.num_points, 2)), np.float32),
-                                          np.asarray(s.labels, np.int64), np.asarray(s.scores, np.float32)) for s in samples}  # fmt: skip
-        save_predictions(npz, maps, producer=str(weights))
-    _stderr.print(f"{len(samples)} frames of {', '.join(splits)} -> {', '.join(str(p) for p in (out, npz) if p)}",
-                  soft_wrap=True)  # fmt: skip
+        maps = {reader.token_id(s.token): (np.asarray(np.stack(s.points) if len(s.points) else np.zeros((0, NUM_POINTS, 2)), np.float32),
+                                          np.asarray(s.labels, np.int64),
+                                          np.asarray(s.scores, np.float32)) for s in samples}  # fmt: skip
+        save_predictions(npz, maps, producer=producer)
