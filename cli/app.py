@@ -15,6 +15,7 @@ app = typer.Typer(
 
 def _register() -> None:
     """Attach every wing's commands (kept in their own modules)."""
+    from cli.fleet import fleet_app
     from cli.predict import predict
     from model.evaluation.cli import eval_command, plot_command
     from model.mapper.cli import train_command
@@ -34,6 +35,7 @@ def _register() -> None:
     app.command("train")(train_command)
     app.command("predict")(predict)
     app.add_typer(bench_app, name="bench")
+    app.add_typer(fleet_app, name="fleet")
 
 
 _register()

@@ -105,3 +105,11 @@ class PriorClient:
         body = sweep_to_arrow(np.asarray(sweep, np.float32), {})
         r = self._http.put(f"/v1/uploads/{upload_id}/sweep", content=body, headers={"content-type": ARROW_STREAM})
         return self._check(r).json()  # type: ignore[no-any-return]
+
+    def submit_job(self, body: dict[str, Any]) -> dict[str, Any]:
+        """POST /v1/jobs (ops): a batch job (``{"kind": "reencode" | "consolidate", "bbox": [...], ...}``)."""
+        return self._check(self._http.post("/v1/jobs", json=body)).json()  # type: ignore[no-any-return]
+
+    def job(self, job_id: str | int) -> dict[str, Any]:
+        """GET /v1/jobs/{id} (ops): the job's state and progress."""
+        return self._check(self._http.get(f"/v1/jobs/{job_id}")).json()  # type: ignore[no-any-return]

@@ -35,13 +35,13 @@ from model.priorbench.config import (
     BuildConfig,
     WorldSpec,
 )
-from model.priorbench.hdex import hdex_world
+from model.priorbench.hdex import HdExConfig, hdex_world
 from model.priorbench.lidar import SweepAt, accumulation_poses, simulate_frame
 from model.priorbench.lidar_config import WEATHER_MODES, LidarConfig
 from model.priorbench.occluders import Occluders, OccluderTracks, load_av2_tracks, sample_occluders
 from model.priorbench.predictor import FrameInput, Predictor
 from model.priorbench.retrieval import retrieval_keys_wgs84
-from model.priorbench.sd import sd_prior
+from model.priorbench.sd import SdConfig, SdPrior, sd_prior
 from model.priorbench.shards import (
     COMPRESS_LEVEL,
     SWEEP_COMPRESS_LEVEL,
@@ -93,6 +93,44 @@ def _load(spec: WorldSpec, cfg: BuildConfig, taken: set[str]) -> _World:
                    route_length_m=spec.route_length_m)  # fmt: skip
     tracks = load_av2_tracks(path, world) if spec.kind == "av2" else None
     return _World(spec, world, name, make_trips(world, tcfg), tracks)
+
+
+def world_priors(world: MapWorld, sd: SdConfig, hdex: dict[str, HdExConfig]) -> tuple[SdPrior, dict[str, MapWorld]]:
+    """A world's SD prior and its HD-EX map per mode: what every frame of the world clips its priors from."""
+    return sd_prior(world, sd), {mode: hdex_world(world, c) for mode, c in hdex.items()}
+
+
+@dataclass(frozen=True)
+class PriorWorlds:
+    """A built world's SD prior and HD-EX map, rebuilt whole (the frames hold only their clipped windows)."""
+
+    name: str
+    sd: MapWorld
+    hd: MapWorld
+    hd_mode: str
+
+
+def rebuild_prior_worlds(manifest: dict[str, Any], split: str, hd_mode: str = HDEX_OUTDATED) -> list[PriorWorlds]:
+    """The SD and HD-EX ``hd_mode`` maps of every world with frames in ``split``, rebuilt from the build's manifest
+    (its sources, names and prior configs; every draw is keyed by seed and names, so they are the build's own):
+    what a map store holds to serve a split's priors itself (``priordrive fleet run``)."""
+    config = manifest["config"]
+    sd_cfg = SdConfig(**config["sd"])
+    hd_fields: dict[str, Any] = {
+        k: tuple(v) if isinstance(v, list) else v for k, v in config[f"hdex_{hd_mode}"].items()
+    }
+    hd_cfg = HdExConfig(**hd_fields)  # JSON lists back to the config's tuples
+    out = []
+    for w in manifest["worlds"]:
+        if not w["frames"].get(split):
+            continue
+        path = _resolve(w["path"])
+        if not path.exists():
+            raise BenchBuildError(f"map source not found: {path} (set PRIORDRIVE_DATA_DIR)")
+        world = replace_name(load_world(path, synthesize_hd=w["kind"] == "osm"), w["name"])
+        prior, hd = world_priors(world, sd_cfg, {hd_mode: hd_cfg})
+        out.append(PriorWorlds(w["name"], prior.world, hd[hd_mode], hd_mode))
+    return out
 
 
 def replace_name(world: MapWorld, name: str) -> MapWorld:
@@ -234,12 +272,8 @@ def build_bench(
         shard_of[ids] = si
     # World-level priors once per world, in world order (deterministic, each seeded by its names).
     for w in worlds:
-        prior = sd_prior(w.world, cfg.sd)
+        prior, w.hdex = world_priors(w.world, cfg.sd, {HDEX_PAPER: cfg.hdex_paper, HDEX_OUTDATED: cfg.hdex_outdated})
         w.sd, w.sd_derived = prior.world, prior.derived
-        w.hdex = {
-            HDEX_PAPER: hdex_world(w.world, cfg.hdex_paper),
-            HDEX_OUTDATED: hdex_world(w.world, cfg.hdex_outdated),
-        }
     done = 0
     for si, (split, ids) in enumerate(plan):
         arrays = _shard_meta(ids, refs, trips, keys, dists, cfg)

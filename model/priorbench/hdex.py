@@ -178,7 +178,7 @@ def hdex_world(world: MapWorld, config: HdExConfig | None = None) -> MapWorld:
                 lo, hi = cfg.shift_lanes
                 d = (lo + (hi - lo) * u_size) * cfg.lane_width_m * (1.0 if u_side < 0.5 else -1.0)
                 xy, state = _offset_line(e.xy, d), SHIFTED
-                attrs["hdex_shift_m"] = round(d, 3)
+                attrs["hdex_shift_m"] = round(float(d), 3)  # a plain float: stores serialize attributes as JSON
             elif e.cls == DIVIDER and u_restripe < cfg.restripe_fraction:
                 attrs, state = swap_dash(attrs), RESTRIPED
         attrs["hdex"] = state
