@@ -38,6 +38,7 @@ fleet_app = typer.Typer(help="The fleet simulator: vehicles drive PriorBench tri
 
 _REPO = Path(__file__).resolve().parent.parent  # `python -m cli` of this very checkout
 _SERVER_START_S = 180.0  # loading torch and the weights on a busy machine
+_TABLE_WIDTH = 150
 _SERVER_ENV = {"PRIORDRIVE_LOG_FORMAT": "text", "PRIORDRIVE_TIMEOUT_REQUEST_S": "120"}
 
 
@@ -207,6 +208,7 @@ def run_command(
     """Drive a split's trips through the server lap after lap (POST /v1/predict with store); between laps the
     reencode and consolidate jobs where the server has them; score every lap's uploaded maps against GT."""
     import httpx
+    from rich.console import Console
     from rich.progress import TextColumn
 
     from clients.fleet import Fleet, FleetConfig, FleetError
@@ -250,7 +252,8 @@ def run_command(
         fail(f"--server: answered {e}")
     except httpx.HTTPError as e:
         fail(f"--server: cannot reach {server or 'the started server'} ({e.__class__.__name__}: {e})")
-    _stderr.print(_table(results, title))
+    # The table is wide: off a terminal (a log, a pipe) it gets the room it needs instead of rich's 80 columns.
+    Console(stderr=True, width=None if _stderr.is_terminal else _TABLE_WIDTH).print(_table(results, title))
     doc = {"laps": [r.to_dict() for r in results]}
     try:
         out.mkdir(parents=True, exist_ok=True)
