@@ -18,7 +18,7 @@ import numpy as np
 from clients.prior_client import PriorClient
 from model.conventions import LABEL_IDS
 from model.evaluation.samples import Sample
-from model.priorbench.loader import BenchReader, Frame
+from model.priorbench.loader import BenchFrame, BenchReader
 
 _EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
 
@@ -33,7 +33,7 @@ def frame_time(t_ns: int, shift: timedelta = timedelta(0)) -> datetime:
     return _EPOCH + timedelta(microseconds=t_ns // 1000) + shift
 
 
-def pose_of(frame: Frame) -> dict[str, float]:
+def pose_of(frame: BenchFrame) -> dict[str, float]:
     return {"lat": frame.pose.lat, "lon": frame.pose.lon, "yaw": frame.pose.yaw}
 
 
@@ -52,7 +52,7 @@ class RemoteOptions:
     layers: Sequence[str] | None = None  # [] = no priors
 
 
-def predict_frame(client: PriorClient, frame: Frame, opts: RemoteOptions, **extra: Any) -> dict[str, Any]:
+def predict_frame(client: PriorClient, frame: BenchFrame, opts: RemoteOptions, **extra: Any) -> dict[str, Any]:
     """POST /v1/predict for one frame at its own pose, trip and time; ``extra``: more predict options (store,
     upload_id, trip_id, timestamp override)."""
     body: dict[str, Any] = {"trip_id": wire_trip_id(frame.trip_id), "timestamp": frame_time(frame.t_ns).isoformat()}
