@@ -50,7 +50,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                           settings.db_read_check_interval_s, settings.db_pool_size)  # fmt: skip
     torch.set_num_threads(settings.torch_threads)
     models = ModelRegistry.load(settings.models)  # once per worker; WeightsError: the worker does not start
-    pool = InferencePool(settings.inference_workers, settings.inference_queue)
+    pool = InferencePool(settings.inference_workers, settings.inference_queue, settings.torch_threads)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:

@@ -367,8 +367,12 @@ def test_predict_through_the_server_scores_what_in_process_scores(
     with live.tx() as conn:
         _upload_key_maps(conn, live.backend, r, np.array(keys))
     common = ["predict", "--weights", "priordrive", "--data", str(small_bench), "--split", "val", "--priors", "local"]
-    # One frame per forward pass, as the server runs it (a batch of 8 can move a point by a rounding step).
-    a = _cli(*common, "--standin-local", "--batch-size", "1", "--out", str(tmp_path / "inprocess.json"))
+    # One frame per forward pass and one torch thread, as the server runs it (a batch of 8, or another thread
+    # count, can move a point by a rounding step).
+    threads = str(live.settings.torch_threads)
+    a = _cli(
+        *common, "--standin-local", "--batch-size", "1", "--threads", threads, "--out", str(tmp_path / "inprocess.json")
+    )
     assert a.exit_code == 0, a.output
     b = _cli(*common, "--server", live.base_url, "--key", live.keys["researcher"], "--out", str(tmp_path / "http.json"))
     assert b.exit_code == 0, b.output

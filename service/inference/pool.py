@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from functools import partial
 from typing import TypeVar
 
 from service.errors import Busy
@@ -13,11 +14,21 @@ from service.errors import Busy
 T = TypeVar("T")
 
 
+def _set_torch_threads(n: int) -> None:
+    import torch
+
+    torch.set_num_threads(n)
+
+
 class InferencePool:
-    def __init__(self, workers: int, queue: int) -> None:
+    def __init__(self, workers: int, queue: int, torch_threads: int | None = None) -> None:
+        """``torch_threads``: set in each inference thread as it starts. Torch's intra-op thread count is per
+        thread (OpenMP), so without it an inference thread runs with whatever count the thread that started it
+        had -- and a model's float sums (so its millimetre-rounded answers) can differ with that count."""
         self.workers = workers
         self.capacity = workers + queue
-        self._executor = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="inference")
+        init = partial(_set_torch_threads, torch_threads) if torch_threads is not None else None
+        self._executor = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="inference", initializer=init)
         self._pending = 0  # touched on the event loop only
 
     @property
