@@ -8,14 +8,16 @@ of each trip (trip id ``<trip>.L<lap>``), so the maps of earlier laps are other 
 Between laps ops run the batch jobs: ``reencode`` (the stored uploads re-run with the priors the store holds now)
 and ``consolidate`` (the crowd layer), POST /v1/jobs, polled at GET /v1/jobs/{id}. A server without the jobs
 endpoints (404) is noted and the step skipped. Per lap the uploaded maps (the answers, as stored) are scored
-against the frames' ground truth with the evaluator (``model.evaluation``); when the server serves a ``crowd``
-layer, that layer copied as the prediction is scored too.
+against the frames' ground truth with the evaluator (``model.evaluation``); after a lap's ``consolidate`` the
+``crowd`` layer it built (GET /v1/priors ``layers=crowd``), copied as the prediction, is scored too. Each job has
+its own idempotency key (run, lap, kind): the server answers a repeated key with the first job.
 """
 
 from __future__ import annotations
 
 import threading
 import time
+import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import partial
@@ -65,7 +67,7 @@ class LapResult:
     priors_per_layer: dict[str, float]  # mean prior vectors fetched per frame, per layer
     local_maps: float  # mean local maps per frame
     predictions: list[Sample] = field(default_factory=list)  # the uploaded maps, one per frame
-    crowd: EvalResult | None = None  # the crowd layer copied as the prediction (when served)
+    crowd: EvalResult | None = None  # the crowd layer after this lap's consolidate, copied as the prediction
     jobs: dict[str, str] = field(default_factory=dict)  # kind -> what happened after this lap
 
     def to_dict(self) -> dict[str, Any]:
@@ -163,6 +165,7 @@ class Fleet:
         self.poses = {fid: reader.meta(fid)[0] for fid in self.frame_ids}
         self.bbox = split_bbox(reader, self.frame_ids)
         self._jobs_missing: set[str] = set()
+        self.run_id = uuid.uuid4().hex[:12]  # names this run's jobs
 
     # ------------------------------------------------------------------------------------------- one lap
     def _drive(self, v: int, lap: int, answers: dict[str, Any], errors: list[str], tick: Callable[[], None]) -> None:
@@ -233,20 +236,25 @@ class Fleet:
             time.sleep(self.cfg.job_poll_s)
             job = ops.job(job_id)
 
-    def run_jobs(self) -> dict[str, str]:
-        """reencode, then consolidate, over the driven region; what happened to each."""
+    def run_jobs(self, lap: int) -> dict[str, str]:
+        """reencode, then consolidate, over the driven region after ``lap``; what happened to each. Each job has
+        its own idempotency key (this run, this lap): the same body again would be the first job again."""
         if self.ops_key is None:
             return {k: "skipped (no ops key)" for k in JOB_KINDS}
         done: dict[str, str] = {}
         with PriorClient(self.base_url, self.ops_key, timeout=self.timeout_s) as ops:
-            reencode: dict[str, Any] = {"kind": "reencode", "bbox": self.bbox}
+            reencode: dict[str, Any] = {"kind": "reencode", "bbox": self.bbox, "key": self._job_key(lap, "reencode")}
             if self.cfg.model is not None:
                 reencode["model"] = self.cfg.model
             else:
                 reencode["model"] = next((m["name"] for m in ops.models() if m.get("default")), None)
             done["reencode"] = self._job(ops, reencode)
-            done["consolidate"] = self._job(ops, {"kind": "consolidate", "bbox": self.bbox})
+            consolidate = {"kind": "consolidate", "bbox": self.bbox, "key": self._job_key(lap, "consolidate")}
+            done["consolidate"] = self._job(ops, consolidate)
         return done
+
+    def _job_key(self, lap: int, kind: str) -> str:
+        return f"fleet-{self.run_id}-lap{lap}-{kind}"
 
     def crowd_passthrough(self) -> EvalResult | None:
         """The crowd layer at every frame's pose copied as the prediction (None: the server serves no crowd
@@ -265,7 +273,7 @@ class Fleet:
                 els = _elements(doc.get("layers", {}).get("crowd", []))
                 preds.append(Sample(s.token, [LABEL_IDS[e["class"]] for e in els],
                                     [np.asarray(e["points"], np.float64) for e in els],
-                                    [float(e.get("score", 1.0)) for e in els]))  # fmt: skip
+                                    [_score(e) for e in els]))  # fmt: skip
         return evaluate(self.gt, preds)
 
     # ------------------------------------------------------------------------------------------- the run
@@ -282,9 +290,9 @@ class Fleet:
         for lap in range(1, self.cfg.laps + 1):
             res = self.lap(lap, tick)
             if lap < self.cfg.laps:  # between laps: the batch jobs, then the crowd layer they built
-                res.jobs = self.run_jobs()
-            if "reencode" not in self._jobs_missing or "consolidate" not in self._jobs_missing:
-                res.crowd = self.crowd_passthrough()
+                res.jobs = self.run_jobs(lap)
+                if "consolidate" not in self._jobs_missing and self.ops_key is not None:
+                    res.crowd = self.crowd_passthrough()
             laps.append(res)
             self.log(f"lap {lap}: mAP {100 * res.result.map:.2f} over {res.frames} frames in {res.seconds:.1f} s")
         return laps
@@ -306,3 +314,11 @@ def _elements(layer: Any) -> list[dict[str, Any]]:
         elif isinstance(item, dict) and item.get("class") in LABEL_IDS and "points" in item:
             out.append(item)
     return out
+
+
+def _score(element: dict[str, Any]) -> float:
+    """A served element's confidence: its score, a consensus element's mean observed score, else 1 (a map)."""
+    if element.get("score") is not None:
+        return float(element["score"])
+    provenance = element.get("attributes") or {}
+    return float(provenance.get("mean_score", 1.0)) if isinstance(provenance, dict) else 1.0
