@@ -15,8 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
-import subprocess
 import sys
 import tempfile
 import threading
@@ -33,6 +31,7 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from clients.local_server import LocalServer, start_serve  # noqa: E402
 from model.conventions import LAYERS, NUM_POINTS  # noqa: E402
 from model.mapper.predictor import FrameInput, Predictor  # noqa: E402
 from model.priorbench.loader import BenchReader  # noqa: E402
@@ -47,12 +46,6 @@ from service.store import make_engine, unit_of_work, upgrade_schema  # noqa: E40
 
 REPO = Path(__file__).resolve().parent.parent
 MODEL = "priordrive"
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _pct(xs: list[float], q: float) -> float:
@@ -95,7 +88,7 @@ def main() -> None:
         data = tmp / "small"
         build_bench(preset("small", 0), data)
     url, drop = _database(args.db or os.environ.get("PRIORDRIVE_TEST_PG_URL"), tmp)
-    server: subprocess.Popen[bytes] | None = None
+    server: LocalServer | None = None
     try:
         upgrade_schema(url)
         engine = make_engine(url)
@@ -130,23 +123,11 @@ def main() -> None:
                 inproc.append(time.perf_counter() - t)
                 vectors.append(len(fp))
 
-        port = _port()
         env = {**os.environ, "PRIORDRIVE_TORCH_THREADS": "1", "PRIORDRIVE_INFERENCE_WORKERS": "1",
                "PRIORDRIVE_INFERENCE_QUEUE": "8", "PRIORDRIVE_LOG_FORMAT": "text"}  # fmt: skip
-        server = subprocess.Popen([sys.executable, "-m", "cli", "serve", "--db", url, "--port", str(port),
-                                   "--model", MODEL], cwd=REPO, env=env, stderr=subprocess.DEVNULL)  # fmt: skip
-        base = f"http://127.0.0.1:{port}"
+        server = start_serve(["--db", url, "--model", MODEL], env=env, cwd=REPO)
+        base = server.base
         headers = {"Authorization": f"Bearer {key}"}
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if httpx.get(f"{base}/v1/health", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline or server.poll() is not None:
-                raise RuntimeError("priordrive serve did not start")
-            time.sleep(0.2)
         bodies = [sweep_to_arrow(f.sweep, {"pose": {"lat": f.pose.lat, "lon": f.pose.lon, "yaw": f.pose.yaw},
                                            "timestamp": now.isoformat()}) for f in frames]  # fmt: skip
 
@@ -210,8 +191,7 @@ def main() -> None:
             assert r.json()["vectors"] == 128
     finally:
         if server is not None:
-            server.terminate()
-            server.wait(20)
+            server.stop()
         drop()
 
     ms = lambda xs, q: round(1e3 * _pct(xs, q), 1)  # noqa: E731

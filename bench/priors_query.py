@@ -24,7 +24,6 @@ import math
 import os
 import re
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -38,6 +37,7 @@ import orjson
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from clients.local_server import LocalServer, free_port, start_serve  # noqa: E402
 from model.conventions import DEFAULT_WINDOW, HD_CLASSES, NUM_POINTS  # noqa: E402
 from model.geometry import Pose, ego_to_wgs84  # noqa: E402
 from service.auth.keys import Role, create_key  # noqa: E402
@@ -75,12 +75,6 @@ def synthetic_elements(n: int, rng: np.random.Generator) -> tuple[list[NewElemen
     lonlat[ped] = np.stack([plon, plat], axis=1).reshape(len(ped), NUM_POINTS, 2)
     lonlat[ped, -1] = lonlat[ped, 0]
     return [NewElement(HD_CLASSES[c], lonlat[i]) for i, c in enumerate(classes)], side
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def percentile(values: list[float], q: float) -> float:
@@ -254,29 +248,14 @@ def run_wrk(base: str, script: str, env: dict[str, str], conns: int, seconds: fl
     return {"p50_ms": _ms(pct["50"]), "p99_ms": _ms(pct["99"]), "rps": rps}
 
 
-def start_server(db: str, port: int, workers: int, extra_env: dict[str, str]) -> subprocess.Popen[bytes]:
+def start_server(db: str, port: int, workers: int, extra_env: dict[str, str]) -> LocalServer:
     env = {**os.environ, "PYTHONUNBUFFERED": "1", **extra_env}
-    server = subprocess.Popen(
-        [sys.executable, "-m", "cli", "serve", "--db", db, "--port", str(port), "--workers", str(workers)],
-        env=env, cwd=Path(__file__).resolve().parent.parent,
-    )  # fmt: skip
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.time() + 60
-    while True:
-        try:
-            if httpx.get(base + "/v1/health").status_code == 200:
-                return server
-        except httpx.HTTPError:
-            pass
-        if server.poll() is not None or time.time() > deadline:
-            stop_server(server)
-            raise RuntimeError("server did not start")
-        time.sleep(0.2)
+    return start_serve(["--db", db, "--workers", str(workers)], env=env, cwd=Path(__file__).resolve().parent.parent,
+                       port=port, timeout_s=60)  # fmt: skip
 
 
-def stop_server(server: subprocess.Popen[bytes]) -> None:
-    server.terminate()
-    server.wait(20)
+def stop_server(server: LocalServer) -> None:
+    server.stop(20)
 
 
 def wait_replayed(primary: str, standby: str, timeout: float = 300.0) -> float:
@@ -383,9 +362,9 @@ def main() -> None:
             (Path(tmp) / "u.lua").write_text(_WRK_UPLOAD)
             w1 = run_wrk(base, str(Path(tmp) / "q.lua"), {"PD_QUERIES": str(qfile), "PD_KEY": key}, 1, args.seconds)
             w8 = run_wrk(base, str(Path(tmp) / "q.lua"), {"PD_QUERIES": str(qfile), "PD_KEY": key}, 8, args.seconds)
-            cpu0 = (tree_cpu_s(server.pid), postgres_cpu_s())
+            cpu0 = (tree_cpu_s(server.proc.pid), postgres_cpu_s())
             wu = run_wrk(base, str(Path(tmp) / "u.lua"), {"PD_BODIES": str(bfile), "PD_KEY": vkey}, 8, args.seconds)
-            cpu1 = (tree_cpu_s(server.pid), postgres_cpu_s())
+            cpu1 = (tree_cpu_s(server.proc.pid), postgres_cpu_s())
             p50_1, p99_1, rps1 = w1["p50_ms"], w1["p99_ms"], w1["rps"]
             lat8_p50, lat8_p99, rps8 = w8["p50_ms"], w8["p99_ms"], w8["rps"]
             if args.read_replica:
@@ -409,9 +388,9 @@ def main() -> None:
 
                 with_replica(httpx_8)
             bodies = upload_bodies(args.uploads, args.per_upload, side, rng, tag)
-            cpu0 = (tree_cpu_s(server.pid), postgres_cpu_s())
+            cpu0 = (tree_cpu_s(server.proc.pid), postgres_cpu_s())
             uploads_per_s = args.uploads / asyncio.run(ingest(base, vkey, bodies, 8))
-            cpu1 = (tree_cpu_s(server.pid), postgres_cpu_s())
+            cpu1 = (tree_cpu_s(server.proc.pid), postgres_cpu_s())
     finally:
         stop_server(server)
     load_avg.append(os.getloadavg())

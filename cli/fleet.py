@@ -14,9 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
-import subprocess
-import sys
 import tempfile
 import time
 from collections.abc import Iterator
@@ -26,6 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import typer
 
+from clients.local_server import ServerStartError, start_serve
 from model.cli_common import fail
 from model.cli_common import stderr as _stderr
 
@@ -37,15 +35,8 @@ fleet_app = typer.Typer(help="The fleet simulator: vehicles drive PriorBench tri
                         no_args_is_help=True)  # fmt: skip
 
 _REPO = Path(__file__).resolve().parent.parent  # `python -m cli` of this very checkout
-_SERVER_START_S = 180.0  # loading torch and the weights on a busy machine
 _TABLE_WIDTH = 150
 _SERVER_ENV = {"PRIORDRIVE_LOG_FORMAT": "text", "PRIORDRIVE_TIMEOUT_REQUEST_S": "120"}
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _source_name(world: str) -> str:
@@ -102,8 +93,6 @@ def local_server(
 ) -> Iterator[tuple[str, list[str], str]]:
     """A ``priordrive serve`` on a throwaway SQLite store holding the split's SD and HD-EX outdated maps:
     (base URL, vehicle keys, ops key); stopped and deleted afterwards."""
-    import httpx
-
     with tempfile.TemporaryDirectory(prefix="priordrive-fleet-") as tmp:
         db = f"sqlite:///{Path(tmp) / 'store.db'}"
         t0 = time.perf_counter()
@@ -111,37 +100,16 @@ def local_server(
             _stderr.print(line, highlight=False, soft_wrap=True)
         keys, ops = make_keys(db, vehicles)
         _stderr.print(f"store {db} ready in {time.perf_counter() - t0:.1f} s", highlight=False, soft_wrap=True)
-        port = _free_port()
-        cmd = [sys.executable, "-m", "cli", "serve", "--db", db, "--port", str(port)]
-        if model is not None:
-            cmd += ["--model", model]
-        log_path = Path(tmp) / "server.log"
-        with log_path.open("wb") as log:
-            proc = subprocess.Popen(cmd, cwd=_REPO, env={**os.environ, **_SERVER_ENV}, stdout=log, stderr=log)
-            base = f"http://127.0.0.1:{port}"
-            try:
-                deadline = time.monotonic() + _SERVER_START_S
-                while True:
-                    if proc.poll() is not None:
-                        tail = log_path.read_text(errors="replace")[-2000:]
-                        fail(f"priordrive serve exited with {proc.returncode}:\n{tail}")
-                    try:
-                        if httpx.get(f"{base}/v1/health", timeout=2).status_code == 200:
-                            break
-                    except httpx.HTTPError:
-                        pass
-                    if time.monotonic() > deadline:
-                        fail(f"priordrive serve did not answer on {base} within {_SERVER_START_S:.0f} s")
-                    time.sleep(0.3)
-                _stderr.print(f"serving on {base} (pid {proc.pid})", highlight=False)
-                yield base, keys, ops
-            finally:
-                proc.terminate()
-                try:
-                    proc.wait(30)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+        args = ["--db", db, *(["--model", model] if model is not None else [])]
+        try:
+            server = start_serve(args, env={**os.environ, **_SERVER_ENV}, cwd=_REPO, log=Path(tmp) / "server.log")
+        except ServerStartError as e:
+            fail(str(e))
+        try:
+            _stderr.print(f"serving on {server.base} (pid {server.proc.pid})", highlight=False)
+            yield server.base, keys, ops
+        finally:
+            server.stop()
 
 
 def _table(laps: list[LapResult], title: str) -> Any:

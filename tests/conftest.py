@@ -7,7 +7,6 @@ CI the PostGIS half skips when it is unset; in CI (``CI=true``) a missing server
 from __future__ import annotations
 
 import os
-import socket
 import threading
 import time
 import uuid
@@ -24,6 +23,7 @@ from fastapi import FastAPI
 from sqlalchemy import Connection, Engine, create_engine, text
 from sqlalchemy.engine import make_url
 
+from clients.local_server import free_port
 from model.data_paths import data_dir
 from service.app import create_app
 from service.auth.keys import Role, create_key
@@ -124,12 +124,6 @@ def conn(backend: Backend) -> Iterator[Connection]:
             yield c
         finally:
             tx.rollback()
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass

@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
@@ -28,6 +27,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import psycopg
+
+from clients.local_server import free_port
 
 PGBIN = Path(os.environ.get("PRIORDRIVE_PGBIN", "/usr/lib/postgresql/15/bin"))
 TOOLS = ("initdb", "pg_ctl", "pg_basebackup")
@@ -53,12 +54,6 @@ def missing_tools() -> list[str]:
         except KeyError:
             missing.append("user postgres")
     return missing
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _as_postgres() -> list[str]:

@@ -12,11 +12,13 @@ import time
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
+from clients.local_server import serving
 from service.observability.logs import ACCESS_FIELDS, ACCESS_LOGGER
 from service.observability.metrics import operation
 from tests.conftest import Live, free_port
@@ -122,7 +124,7 @@ def test_store_operation_labels_are_bounded() -> None:
 
 
 class Served:
-    def __init__(self, proc: subprocess.Popen[str], base: str, stderr: Path) -> None:
+    def __init__(self, proc: subprocess.Popen[Any], base: str, stderr: Path) -> None:
         self.proc, self.base, self.stderr = proc, base, stderr
 
     def lines(self) -> list[str]:
@@ -130,34 +132,9 @@ class Served:
 
 
 def _serve(tmp: Path, *args: str, env: dict[str, str] | None = None) -> Iterator[Served]:
-    port = free_port()
-    err = tmp / f"serve-{port}.err"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "cli", "serve", "--port", str(port), *args],
-        stdout=subprocess.DEVNULL, stderr=err.open("w"), text=True, env={**os.environ, **(env or {})},
-    )  # fmt: skip
-    base = f"http://127.0.0.1:{port}"
-    # Each worker imports torch and loads the served models (GET /v1/models) before it answers: minutes at worst on
-    # a loaded 2-core machine.
-    deadline = time.monotonic() + 180
-    while True:
-        try:
-            if httpx.get(f"{base}/v1/health", timeout=2).status_code == 200:
-                break
-        except httpx.HTTPError:
-            pass
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            raise RuntimeError(f"serve did not start: {err.read_text()[-2000:]}")
-        time.sleep(0.2)
-    try:
-        yield Served(proc, base, err)
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+    err = tmp / f"serve-{time.monotonic_ns()}.err"
+    with serving(args, env={**os.environ, **(env or {})}, log=err) as server:
+        yield Served(server.proc, server.base, err)
 
 
 def _access(lines: list[str]) -> list[dict[str, object]]:

@@ -5,8 +5,6 @@ typed client's cursor paging on the in-process live server."""
 from __future__ import annotations
 
 import os
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from contextlib import AbstractContextManager
@@ -18,6 +16,7 @@ import pytest
 from fastapi import FastAPI
 from sqlalchemy import Connection
 
+from clients.local_server import ServerStartError, start_serve
 from clients.prior_client import PriorClient
 from service.app import create_app
 from service.auth.keys import Role, create_key
@@ -47,36 +46,18 @@ class Deployed:
 
 
 @pytest.fixture(scope="module")
-def deployed_server(backend: Backend) -> Iterator[tuple[Backend, str]]:
-    port = free_port()
+def deployed_server(backend: Backend, tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Backend, str]]:
     env = {**os.environ, "PRIORDRIVE_KEY_CACHE_TTL_S": str(TTL_S)}
-    cmd = [sys.executable, "-m", "cli", "serve", "--db", backend.url, "--port", str(port),
-           "--workers", str(WORKERS)]  # fmt: skip
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + START_DEADLINE_S
+    log = tmp_path_factory.mktemp("deployed") / "serve.err"
     try:
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(
-                    f"priordrive serve exited with {proc.returncode}: {proc.stdout.read() if proc.stdout else ''}"
-                )
-            try:
-                if httpx.get(f"{url}/v1/health", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail(f"priordrive serve --workers {WORKERS} not healthy within {START_DEADLINE_S:.0f} s")
-            time.sleep(0.1)
-        yield backend, url
+        server = start_serve(["--db", backend.url, "--workers", str(WORKERS)], env=env, log=log,
+                             timeout_s=START_DEADLINE_S)  # fmt: skip
+    except ServerStartError as e:
+        pytest.fail(f"priordrive serve --workers {WORKERS}: {e}")
+    try:
+        yield backend, server.base
     finally:
-        proc.terminate()
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        server.stop(15)
 
 
 @pytest.fixture

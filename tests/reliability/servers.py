@@ -8,15 +8,13 @@ import shutil
 import signal
 import socket
 import subprocess
-import sys
 import tempfile
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
 
-import httpx
-
+from clients.local_server import LocalServer, start_serve
 from service.app import create_app
 from service.settings import Settings
 from tests.conftest import free_port
@@ -39,25 +37,13 @@ class Serve:
         self.db, self.tmp = db, tmp
         self.port = free_port()
         self.base = f"http://127.0.0.1:{self.port}"
+        self.server: LocalServer | None = None
         self.proc: subprocess.Popen[bytes] | None = None
 
     def start(self) -> None:
-        err = (self.tmp / f"serve-{self.port}-{time.monotonic_ns()}.err").open("w")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "cli", "serve", "--db", self.db, "--port", str(self.port), "--workers", "1"],
-            stdout=subprocess.DEVNULL, stderr=err,
-        )  # fmt: skip
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if httpx.get(f"{self.base}/v1/health", timeout=2).status_code == 200:
-                    return
-            except httpx.HTTPError:
-                pass
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                self.proc.kill()
-                raise RuntimeError(f"serve did not start: {Path(err.name).read_text()[-2000:]}")
-            time.sleep(0.1)
+        log = self.tmp / f"serve-{self.port}-{time.monotonic_ns()}.log"
+        self.server = start_serve(["--db", self.db, "--workers", "1"], port=self.port, log=log, timeout_s=60)
+        self.proc = self.server.proc
 
     def kill(self) -> None:
         assert self.proc is not None
@@ -65,12 +51,8 @@ class Serve:
         self.proc.wait(20)
 
     def stop(self) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
+        if self.server is not None:
+            self.server.stop(20)
 
 
 class PgCluster:
