@@ -23,11 +23,13 @@ def _register() -> None:
     from model.uve.cli import pretrain
     from model.worlds.cli import app as world_app
     from service.cli_service import db_app, import_app, keys_app, serve
+    from service.jobs.cli import app as jobs_app
 
     app.command("serve")(serve)
     app.add_typer(db_app, name="db")
     app.add_typer(keys_app, name="keys")
     app.add_typer(import_app, name="import")
+    app.add_typer(jobs_app, name="jobs")
     app.add_typer(world_app, name="world")
     app.command("eval")(eval_command)
     app.command("plot")(plot_command)

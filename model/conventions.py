@@ -33,6 +33,10 @@ LAYER_HD: Final = "hd"
 LAYER_LOCAL: Final = "local"
 LAYERS: Final[tuple[str, ...]] = (LAYER_SD, LAYER_HD, LAYER_LOCAL)
 LAYER_IDS: Final[dict[str, int]] = {name: i for i, name in enumerate(LAYERS)}  # layer ids of packed priors
+# The crowd consensus layer (many vehicles' maps fused, with provenance): served by the store beside the three
+# layers above, but no model is trained on it (it is not among the packed prior layers).
+LAYER_CROWD: Final = "crowd"
+SERVED_LAYERS: Final[tuple[str, ...]] = (*LAYERS, LAYER_CROWD)
 
 # Points per element after arc-length resampling (MapTR's and PriorDrive's 20).
 NUM_POINTS: Final = 20

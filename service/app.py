@@ -18,6 +18,7 @@ from service.elements.endpoints import router as elements_router
 from service.inference.endpoints import router as inference_router
 from service.inference.pool import InferencePool
 from service.inference.registry import ModelRegistry
+from service.jobs.endpoints import router as jobs_router
 from service.maps.endpoints import router as maps_router
 from service.observability.install import install as install_observability
 from service.observability.metrics import instrument_engine
@@ -51,11 +52,20 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     torch.set_num_threads(settings.torch_threads)
     models = ModelRegistry.load(settings.models)  # once per worker; WeightsError: the worker does not start
     pool = InferencePool(settings.inference_workers, settings.inference_queue, settings.torch_threads)
+    jobs_thread = None
+    if settings.jobs_runner:
+        from service.jobs.runner import RunnerThread
+
+        jobs_thread = RunnerThread(make_engine(settings.db, 2), settings)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
         databases.start()  # the standbys' monitor (no-op without PRIORDRIVE_DB_READ)
+        if jobs_thread is not None:
+            jobs_thread.start()
         yield
+        if jobs_thread is not None:
+            jobs_thread.stop()
         pool.shutdown()
         databases.dispose()
         engine.dispose()
@@ -64,7 +74,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.priordrive = AppState(settings, engine, databases, Store(engine.dialect.name),
                                     KeyCache(settings.key_cache_ttl_s), models, pool)  # fmt: skip
     problems.install(app, settings.timeouts.retry_after_s)
-    for router in (uploads_router, priors_router, elements_router, maps_router, system_router, inference_router):
+    for router in (
+        uploads_router,
+        priors_router,
+        elements_router,
+        maps_router,
+        system_router,
+        inference_router,
+        jobs_router,
+    ):
         app.include_router(router)
     install_viewer(app)
     app.add_middleware(BodyLimit, max_bytes=settings.limits.max_body_bytes, read_timeout_s=t.body_read_s,

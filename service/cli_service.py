@@ -40,6 +40,9 @@ def serve(
         help="a shipped model name or a checkpoint folder to serve; repeatable; the first is the "
         "default (default: $PRIORDRIVE_MODELS or priordrive)",
     ),
+    jobs_runner: bool = typer.Option(
+        True, "--jobs-runner/--no-jobs-runner", help="run submitted jobs (POST /v1/jobs) in a thread of each worker"
+    ),
 ) -> None:
     """Run the HTTP API (uvicorn); one log line per request on stderr; Prometheus metrics (docs/api.md)."""
     import uvicorn
@@ -63,6 +66,7 @@ def serve(
         fail(str(exc))
     if settings.db_read and is_sqlite(url):
         fail("PRIORDRIVE_DB_READ (hot standbys) needs a PostgreSQL --db / PRIORDRIVE_DB")
+    os.environ["PRIORDRIVE_JOBS_RUNNER"] = "true" if jobs_runner else "false"
     if model:
         settings = settings.model_copy(update={"models": list(model)})
         os.environ["PRIORDRIVE_MODELS"] = json.dumps(list(model))

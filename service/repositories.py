@@ -7,6 +7,7 @@ or an import and all its elements, commit or roll back together.
 from __future__ import annotations
 
 from service.auth.repository import KeyRepository
+from service.jobs.repository import JobRepository
 from service.maps.repository import MapRepository
 from service.store.dialect import dialect_for
 from service.uploads.repository import UploadRepository
@@ -18,3 +19,4 @@ class Store:
         self.keys = KeyRepository(self.dialect)
         self.uploads = UploadRepository(self.dialect)
         self.maps = MapRepository(self.dialect)
+        self.jobs = JobRepository(self.dialect)

@@ -129,6 +129,25 @@ class Settings(BaseSettings):
     inference_workers: int = Field(default=1, ge=1)
     inference_queue: int = Field(default=4, ge=0)
 
+    # Batch jobs (service/jobs/, POST /v1/jobs): the runner thread of a server (`priordrive serve` turns it on;
+    # else `priordrive jobs run`), how often it looks for pending jobs, after how long without a heartbeat a
+    # running job counts as orphaned (its runner killed) and is taken over, uploads per Ray task.
+    jobs_runner: bool = False
+    jobs_poll_s: float = Field(default=2.0, gt=0)
+    jobs_stale_s: float = Field(default=120.0, ge=0)
+    jobs_chunk: int = Field(default=4, ge=1)
+    # Ray: a cluster's address (else a local one is started: ray.init), the CPUs a local one may use (this box
+    # has 2), re-encoding actors per job (one model load each).
+    ray_address: str | None = None
+    ray_num_cpus: int | None = Field(default=2, ge=1)
+    ray_workers: int = Field(default=1, ge=1)
+    # The crowd consensus layer (model/priors/consensus.py, `consolidate` jobs): Chamfer distance to match
+    # elements of different maps, distinct vehicles an element needs, a vehicle's weight cap, recency half-life.
+    crowd_match_m: float = Field(default=1.5, gt=0)
+    crowd_min_vehicles: int = Field(default=2, ge=1)
+    crowd_vehicle_weight_cap: float = Field(default=1.0, gt=0)
+    crowd_half_life_days: float = Field(default=30.0, gt=0)
+
 
 @lru_cache(maxsize=1)
 def get_settings() -> Settings:

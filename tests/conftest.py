@@ -67,10 +67,15 @@ class Backend:
         with unit_of_work(self.engine, write=True) as conn:
             if self.name == "postgis":
                 conn.execute(
-                    text("TRUNCATE elements, uploads, map_versions, map_sources, api_keys RESTART IDENTITY CASCADE")
+                    text(
+                        "TRUNCATE elements, uploads, map_versions, map_sources, api_keys, jobs RESTART IDENTITY CASCADE"
+                    )
                 )
             else:
                 for t in (
+                    "job_items",
+                    "jobs",
+                    "upload_maps",
                     "elements_rtree",
                     "uploads_rtree",
                     "upload_extents_rtree",

@@ -135,6 +135,21 @@ def test_every_endpoint_answers_what_openapi_says(live: Live) -> None:
         assert contract.check("/v1/uploads/{upload_id}/sweep", put).status_code == 201
         assert contract.check("/v1/uploads/{upload_id}/sweep", ops.get("/v1/uploads/u0/sweep")).status_code == 200
         assert contract.check("/v1/uploads/{upload_id}/sweep", ops.get("/v1/uploads/zz/sweep")).status_code == 404
+        job = {"kind": "reencode", "bbox": [lon - 0.01, lat - 0.01, lon + 0.01, lat + 0.01]}
+        first = contract.check("/v1/jobs", ops.post("/v1/jobs", json=job))
+        assert (
+            first.status_code == 201 and contract.check("/v1/jobs", ops.post("/v1/jobs", json=job)).status_code == 200
+        )
+        assert contract.check("/v1/jobs", ops.post("/v1/jobs", json={**job, "kind": "x"})).status_code == 422
+        assert contract.check("/v1/jobs", ops.get("/v1/jobs")).status_code == 200
+        one = "/v1/jobs/{job_id}"
+        assert contract.check(one, ops.get(f"/v1/jobs/{first.json()['id']}")).status_code == 200
+        assert contract.check(one, ops.get("/v1/jobs/99999")).status_code == 404
+        assert contract.check(one, ops.delete(f"/v1/jobs/{first.json()['id']}")).status_code == 200
+        assert contract.check(one, ops.delete(f"/v1/jobs/{first.json()['id']}")).status_code == 409
+        all_layers: dict[str, str | float] = {"lat": lat, "lon": lon, "yaw": 0.3, "layers": "sd,hd,local,crowd"}
+        r = contract.check("/v1/priors", ops.get("/v1/priors", params=all_layers))
+        assert r.json()["layers"]["local"][0]["version"] == 0 and r.json()["layers"]["crowd"] == []
     assert contract.seen == contract.operations()
 
 
@@ -155,7 +170,7 @@ def test_openapi_declares_security_every_error_status_and_the_limits(live: Live)
             assert "Retry-After" in responses["503"]["headers"]
     assert {p for p, ops in doc["paths"].items() for op in ops.values() if op.get("security")} == {
         "/v1/uploads", "/v1/priors", "/v1/elements", "/v1/maps/import", "/metrics", "/v1/models", "/v1/predict",
-        "/v1/encode", "/v1/uploads/{upload_id}/sweep"}  # fmt: skip
+        "/v1/encode", "/v1/uploads/{upload_id}/sweep", "/v1/jobs", "/v1/jobs/{job_id}"}  # fmt: skip
     lim = live.settings.limits
     params = {p["name"]: p["schema"] for p in doc["paths"]["/v1/priors"]["get"]["parameters"]}
     assert params["lat"]["minimum"] == -90 and params["lat"]["maximum"] == 90

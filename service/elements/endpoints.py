@@ -11,7 +11,7 @@ import orjson
 from fastapi import APIRouter, Query, Request, Response
 from sqlalchemy import Connection
 
-from model.conventions import LAYERS, RING_CLASSES
+from model.conventions import RING_CLASSES, SERVED_LAYERS
 from service.auth.keys import Role
 from service.deps import Principal, ReadConn, require, state
 from service.elements.schemas import FeatureCollection
@@ -86,8 +86,8 @@ def get_elements(
     st = state(request)
     lim = st.settings.limits
     box = _parse_bbox(bbox, lim.elements_max_bbox_deg2)
-    if layer is not None and layer not in LAYERS:
-        raise Problem(422, "Invalid request", f"layer must be one of {', '.join(LAYERS)}", field="layer")
+    if layer is not None and layer not in SERVED_LAYERS:
+        raise Problem(422, "Invalid request", f"layer must be one of {', '.join(SERVED_LAYERS)}", field="layer")
     n = lim.elements_default_limit if limit is None else limit
     if not 1 <= n <= lim.elements_max_limit:
         raise Problem(422, "Invalid request", f"limit must be in [1, {lim.elements_max_limit}]", field="limit")

@@ -5,7 +5,7 @@ from dataclasses import replace
 from fastapi import APIRouter, Query, Request, Response
 from sqlalchemy import Connection
 
-from model.conventions import LAYERS, Window
+from model.conventions import LAYERS, SERVED_LAYERS, Window
 from model.geometry import Pose
 from service.auth.keys import Role
 from service.deps import Principal, ReadConn, require, state
@@ -27,9 +27,9 @@ def _bounded(name: str, value: float, lo: float, hi: float) -> None:
 
 def _parse_layers(raw: str) -> frozenset[str]:
     names = [p.strip() for p in raw.split(",") if p.strip()]
-    unknown = [n for n in names if n not in LAYERS]
+    unknown = [n for n in names if n not in SERVED_LAYERS]
     if unknown or not names:
-        raise Problem(422, "Invalid request", f"layers must be a comma list of {', '.join(LAYERS)}; got {raw!r}",
+        raise Problem(422, "Invalid request", f"layers must be a comma list of {', '.join(SERVED_LAYERS)}; got {raw!r}",
                       field="layers")  # fmt: skip
     return frozenset(names)
 
@@ -69,7 +69,9 @@ def get_priors(
     lat: float = Query(ge=-90, le=90, allow_inf_nan=False, description="WGS84 latitude, degrees"),
     lon: float = Query(ge=-180, le=180, allow_inf_nan=False, description="WGS84 longitude, degrees"),
     yaw: float = Query(allow_inf_nan=False, description="radians, ENU (0 = east, counter-clockwise)"),
-    layers: str = Query(",".join(LAYERS), description="comma list of sd, hd, local"),
+    layers: str = Query(
+        ",".join(LAYERS), description="comma list of sd, hd, local, crowd (the crowd consensus layer: ask for it)"
+    ),
     range_x: float | None = Query(
         None, allow_inf_nan=False, description="half-range forward, metres" + _DEFAULT.format("default_range_x_m")
     ),

@@ -13,7 +13,16 @@ import numpy as np
 import orjson
 from sqlalchemy import Connection
 
-from model.conventions import CLASS_IDS, LAYER_HD, LAYER_LOCAL, LAYER_SD, RING_CLASSES, SECONDS_PER_DAY, Window
+from model.conventions import (
+    CLASS_IDS,
+    LAYER_CROWD,
+    LAYER_HD,
+    LAYER_LOCAL,
+    LAYER_SD,
+    RING_CLASSES,
+    SECONDS_PER_DAY,
+    Window,
+)
 from model.geometry import Pose, clip_elements, lonlat_bbox_of_window, wgs84_to_ego
 from model.geometry.frames import metres_to_degrees_lat, metres_to_degrees_lon
 from model.geometry.resample import resample_polylines
@@ -194,7 +203,7 @@ def answer_bytes(answer: dict[str, Any], max_bytes: int) -> bytes:
         if len(body) <= max_bytes:
             return body
         keep = max_bytes / len(body) * 0.9
-        lists = [layers[n] for n in (LAYER_SD, LAYER_HD) if n in layers]
+        lists = [layers[n] for n in (LAYER_SD, LAYER_HD, LAYER_CROWD) if n in layers]
         lists += [m["elements"] for m in layers.get(LAYER_LOCAL, [])]
         for lst in lists:
             del lst[int(len(lst) * keep) :]
@@ -214,6 +223,7 @@ class Gathered:
     owners: list[ElementRow]  # the stored element of each part
     parts: np.ndarray  # (M, P, 2) float64 ego frame metres, clipped to the window and resampled
     truncated: bool  # a bound of the answer cut something
+    served: dict[int, tuple[int, str]] = field(default_factory=dict)  # upload pk -> (map version, producer)
 
 
 def gather(
@@ -223,21 +233,24 @@ def gather(
     limits: Limits | None = None,
     now: datetime | None = None,
     causal_own_trip: bool = False,
+    skip_own_trip: bool = False,
 ) -> Gathered:
     """Map layers and the ranked local maps around ``q.pose``, in its ego frame, bounded, clipped and resampled.
     ``causal_own_trip``: maps of the caller's own trip only from strictly before ``now`` (a frame at time
-    ``now`` being mapped: not its own answer, as PriorBench's retrieval)."""
+    ``now`` being mapped: not its own answer, as PriorBench's retrieval). ``skip_own_trip``: none of the caller's
+    own trip (a stored upload re-encoded: never its own trip's maps)."""
     limits = limits or Limits()
     now = now or datetime.now(UTC)
     pose, window = q.pose, q.window
 
-    map_layers = [name for name in (LAYER_SD, LAYER_HD) if name in q.layers]
+    map_layers = [name for name in (LAYER_SD, LAYER_HD, LAYER_CROWD) if name in q.layers]
     map_rows = (
         store.maps.map_elements(conn, BBox(*lonlat_bbox_of_window(pose, window)), map_layers) if map_layers else []
     )
 
     picked: list[tuple[UploadRow, float]] = []
-    local_rows = []
+    local_rows: list[ElementRow] = []
+    served: dict[int, tuple[int, str]] = {}
     if LAYER_LOCAL in q.layers and q.max_local > 0:
         r = q.search_radius_m * 1.01 + 0.01
         dlat = metres_to_degrees_lat(r)
@@ -250,11 +263,13 @@ def gather(
             conn, box, pose.lon, pose.lat, lon_scale, q.trip_id, min_ts, limit=2 * q.max_local + 4,
             per_vehicle=per_vehicle, vehicle_id=q.viewer.vehicle_id,
         )  # fmt: skip
-        if causal_own_trip:
+        if skip_own_trip:
+            same = []
+        elif causal_own_trip:
             same = [u for u in same if u.ts < now]
         picked = rank_local(pose, others, same, q.search_radius_m, q.max_local, per_vehicle,
                             own_same=q.viewer.vehicle_id is not None)  # fmt: skip
-        local_rows = store.uploads.upload_elements(conn, [u.pk for u, _ in picked])
+        local_rows, served = store.uploads.served_maps(conn, [u.pk for u, _ in picked])
 
     rows = list(map_rows) + list(local_rows)
     ego = _to_ego(pose, decode_lines([r.wkb for r in rows]))
@@ -265,14 +280,16 @@ def gather(
     owners = [row for row, parts in zip(rows, clipped, strict=True) for _ in parts]
     flat = [p for parts in clipped for p in parts]
     resampled = resample_polylines(flat, q.points).reshape(len(flat), q.points, 2)
-    return Gathered(now, picked, owners, resampled, truncated)
+    return Gathered(now, picked, owners, resampled, truncated, served)
 
 
 def fused_priors(conn: Connection, store: Store, q: PriorQuery, limits: Limits | None = None) -> dict[str, Any]:
     """The GET /v1/priors document of a pose."""
     g = gather(conn, store, q, limits)
     now, pose, window, picked, owners, truncated = g.now, q.pose, q.window, g.picked, g.owners, g.truncated
-    layers: dict[str, list[Any]] = {name: [] for name in (LAYER_SD, LAYER_HD, LAYER_LOCAL) if name in q.layers}
+    layers: dict[str, list[Any]] = {
+        name: [] for name in (LAYER_SD, LAYER_HD, LAYER_LOCAL, LAYER_CROWD) if name in q.layers
+    }
     # Kept as numpy: orjson serializes (contiguous) arrays natively, far faster than lists of floats.
     resampled = np.round(g.parts, _DECIMALS)
     by_upload: dict[int, list[dict[str, Any]]] = {u.pk: [] for u, _ in picked}
@@ -288,8 +305,10 @@ def fused_priors(conn: Connection, store: Store, q: PriorQuery, limits: Limits |
         local = []
         for u, d in picked:
             upload_id, vehicle_id, trip_id = q.viewer.ids(u)
+            version, producer = g.served.get(u.pk, (0, u.model))
             local.append({
                 "upload_id": upload_id, "vehicle_id": vehicle_id, "trip_id": trip_id, "model": u.model,
+                "version": version, "producer": producer,
                 "distance_m": round(d, _DECIMALS), "age_s": round((now - u.ts).total_seconds(), 3),
                 "elements": by_upload[u.pk],
             })  # fmt: skip

@@ -157,3 +157,54 @@ elements = Table(
     Index("ix_elements_version_id", "version_id"),
     Index("ix_elements_geom", "geom", postgresql_using="gist"),
 )
+
+# A cloud-optimized map of an upload (migration 0005): the served mapper re-run over its kept sweep with the
+# priors the store held then. Versioned per upload (1, 2, ...; the raw map in ``uploads`` is version 0 and stays);
+# ``producer`` is the model id; one per (job, upload), so a resumed job cannot write an upload's map twice.
+upload_maps = Table(
+    "upload_maps",
+    metadata,
+    Column("id", Id, primary_key=True, autoincrement=True),
+    Column("upload_pk", BigInteger, ForeignKey("uploads.id", ondelete="CASCADE"), nullable=False),
+    Column("version", Integer, nullable=False),
+    Column("producer", String(128), nullable=False),
+    Column("job_id", BigInteger, nullable=False),
+    Column("created_at", DateTime(timezone=True), nullable=False),
+    Column("element_count", Integer, nullable=False),
+    Column("geoms", LargeBinary),  # one MultiLineString WKB (lon/lat), part i = element i; NULL when empty
+    Column("classes", Text, nullable=False),
+    Column("scores", Text, nullable=False),
+    UniqueConstraint("upload_pk", "version", name="uq_upload_maps_upload_version"),
+    UniqueConstraint("job_id", "upload_pk", name="uq_upload_maps_job_upload"),
+)
+
+# Batch jobs (service/jobs/): one row per job, its items (an upload, a region) one row each. Progress is the
+# items' states; an item is marked done in the transaction that writes its result.
+jobs = Table(
+    "jobs",
+    metadata,
+    Column("id", Id, primary_key=True, autoincrement=True),
+    Column("job_key", String(64), nullable=False, unique=True),
+    Column("kind", String(32), nullable=False),
+    Column("spec", Text, nullable=False),  # the submitted body, as JSON
+    Column("state", String(16), nullable=False),  # pending | running | done | failed | cancelled
+    Column("created_at", DateTime(timezone=True), nullable=False),
+    Column("started_at", DateTime(timezone=True)),
+    Column("finished_at", DateTime(timezone=True)),
+    Column("heartbeat_at", DateTime(timezone=True)),  # the runner's last sign of life (a stale one is taken over)
+    Column("runner", String(128)),
+    Column("planned", Boolean, nullable=False, default=False),  # the items are written
+    Column("error", Text),
+    Index("ix_jobs_state", "state"),
+)
+
+job_items = Table(
+    "job_items",
+    metadata,
+    Column("job_id", BigInteger, ForeignKey("jobs.id", ondelete="CASCADE"), primary_key=True),
+    Column("item", BigInteger, primary_key=True),  # an upload's row id (reencode), 0 (consolidate: the region)
+    Column("state", String(16), nullable=False),  # pending | done | failed
+    Column("error", Text),
+    Column("seconds", Float),
+    Column("finished_at", DateTime(timezone=True)),
+)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from datetime import datetime
+from types import SimpleNamespace
 from typing import Any
 
 import orjson
@@ -143,18 +144,43 @@ class UploadRepository:
         return [upload_row(r) for r in others], [upload_row(r) for r in same]
 
     def upload_elements(self, conn: Connection, upload_pks: Sequence[int]) -> list[ElementRow]:
-        """The elements of these uploads, in upload order as given, each upload's in its upload order."""
+        """The elements of these uploads' served maps, in upload order as given, each upload's in its order."""
+        return self.served_maps(conn, upload_pks)[0]
+
+    def served_maps(
+        self, conn: Connection, upload_pks: Sequence[int]
+    ) -> tuple[list[ElementRow], dict[int, tuple[int, str]]]:
+        """The newest map of each upload (its newest cloud-optimized version in ``upload_maps``, else the raw
+        map it was uploaded with, version 0): the elements in upload order as given, and per upload pk which
+        map was served, (version, producer: the optimizing model's id, or the upload's own model)."""
         if not upload_pks:
-            return []
+            return [], {}
         stmt = self.dialect.stmt(
             ("upload_elements",),
             lambda: (
-                f"SELECT u.id, u.upload_id, {self.dialect.geom_out('u', 'geoms')} AS wkb, u.classes, u.scores "
-                f"FROM uploads u WHERE {self.dialect.in_list('u.id', 'pks')}"
+                f"SELECT u.id, u.upload_id, u.model, {self.dialect.geom_out('u', 'geoms')} AS wkb, u.classes, u.scores, "
+                "m.version AS m_version, m.producer AS m_producer, m.geoms AS m_wkb, m.classes AS m_classes, "
+                "m.scores AS m_scores FROM uploads u LEFT JOIN upload_maps m ON m.upload_pk = u.id AND m.version = "
+                "(SELECT MAX(m2.version) FROM upload_maps m2 WHERE m2.upload_pk = u.id) "
+                f"WHERE {self.dialect.in_list('u.id', 'pks')}"
             ),
         )
         rows = {int(r.id): r for r in conn.execute(stmt, {"pks": self.dialect.list_param(upload_pks)}).all()}
-        return [el for pk in upload_pks if pk in rows for el in upload_row_elements(rows[pk])[0]]
+        out: list[ElementRow] = []
+        served: dict[int, tuple[int, str]] = {}
+        for pk in upload_pks:
+            r = rows.get(pk)
+            if r is None:
+                continue
+            if r.m_version is None:
+                served[pk] = (0, r.model)
+                out += upload_row_elements(r)[0]
+            else:
+                served[pk] = (int(r.m_version), r.m_producer)
+                opt = SimpleNamespace(id=r.id, upload_id=r.upload_id, wkb=r.m_wkb, classes=r.m_classes,
+                                      scores=r.m_scores)  # fmt: skip
+                out += upload_row_elements(opt)[0]
+        return out, served
 
     # ------------------------------------------------------------------------------------------- sweeps
     def put_sweep(self, conn: Connection, upload_pk: int, points: int, columns: int, codec: str, data: bytes,

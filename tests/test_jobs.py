@@ -1,0 +1,243 @@
+"""Batch jobs (service/jobs/): POST /v1/jobs -> the runner on a local Ray -> optimized maps served by GET /v1/priors;
+the crowd consensus layer built by ``consolidate``; cancel, duplicate keys, bad input, a killed runner resumed.
+
+Real server (``live_committed``: committed transactions, as Ray's worker processes see them), both backends, the
+shipped ``priordrive`` weights on frames of the small PriorBench build; one local Ray for the session.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+import pytest
+from sqlalchemy import text
+
+from model.geometry import Pose, ego_to_wgs84
+from model.priorbench.loader import BenchReader
+from service.auth.keys import Role
+from service.inference.schemas import sweep_to_arrow
+from service.jobs.runner import Runner, ensure_ray
+from service.settings import Settings
+from service.store import unit_of_work
+from tests.conftest import REPO, Live
+from tests.helpers import upload_body
+
+ARROW = {"content-type": "application/vnd.apache.arrow.stream"}
+FRAMES = 4
+
+
+@pytest.fixture(scope="session")
+def ray_local() -> Iterator[None]:
+    import ray
+
+    ensure_ray(Settings(ray_num_cpus=2))
+    yield
+    ray.shutdown()
+
+
+def _frames(bench: Path) -> tuple[BenchReader, list[int]]:
+    r = BenchReader(bench)
+    return r, [int(i) for i in r.frame_ids("test")[:FRAMES]]
+
+
+def _bbox_around(poses: list[Pose], pad: float = 0.002) -> list[float]:
+    return [min(p.lon for p in poses) - pad, min(p.lat for p in poses) - pad,
+            max(p.lon for p in poses) + pad, max(p.lat for p in poses) + pad]  # fmt: skip
+
+
+def _store_frames(live: Live, bench: Path) -> tuple[list[Pose], str]:
+    """FRAMES test frames predicted and stored (upload + sweep) by three vehicles, each on its own trip."""
+    r, ids = _frames(bench)
+    keys = {v: live.new_key(Role.VEHICLE, f"fleet{v}") for v in range(3)}
+    poses, model = [], ""
+    t0 = datetime(2026, 12, 12, 10, 0, tzinfo=UTC)
+    for n, fid in enumerate(ids):
+        f = r.frame(fid)
+        v = n % 3
+        opts = {"pose": {"lat": f.pose.lat, "lon": f.pose.lon, "yaw": f.pose.yaw}, "store": True,
+                "upload_id": f"u{n}", "trip_id": f"trip{v}", "timestamp": (t0 + timedelta(seconds=n)).isoformat()}  # fmt: skip
+        with _as(live, keys[v]) as c:
+            res = c.post("/v1/predict", content=sweep_to_arrow(f.sweep, opts), headers=ARROW)
+        assert res.status_code == 200, res.text
+        poses.append(f.pose)
+        model = res.json()["model"]
+    return poses, model
+
+
+def _as(live: Live, key: str) -> httpx.Client:
+    return httpx.Client(base_url=live.base_url, headers={"Authorization": f"Bearer {key}"}, timeout=60)
+
+
+def _runner(live: Live, **kw: Any) -> Runner:
+    return Runner(live.backend.engine, Settings(db=live.backend.url, ray_num_cpus=2), **kw)
+
+
+def _map_counts(live: Live, job_id: int) -> dict[int, int]:
+    with unit_of_work(live.backend.engine) as c:
+        return live.backend.store.jobs.upload_map_counts(c, job_id)
+
+
+def test_reencode_lifecycle_and_optimized_maps_served(live_committed: Live, small_bench: Path, ray_local: None) -> None:
+    live = live_committed
+    poses, model = _store_frames(live, small_bench)
+    body = {"kind": "reencode", "bbox": _bbox_around(poses), "model": "priordrive"}
+    with live.client("ops") as ops:
+        first = ops.post("/v1/jobs", json=body)
+        assert first.status_code == 201, first.text
+        job = first.json()
+        assert job["state"] == "pending" and job["items_total"] is None and job["spec"]["model"] == "priordrive"
+        again = ops.post("/v1/jobs", json=body)  # the same job: the first one
+        assert again.status_code == 200 and again.json()["id"] == job["id"]
+        assert _runner(live).run_pending() == [job["id"]]
+        done = ops.get(f"/v1/jobs/{job['id']}").json()
+        assert done["state"] == "done" and done["items_total"] == done["items_done"] == FRAMES, done
+        assert done["items_failed"] == 0 and done["timings"]["run_s"] > 0 and done["timings"]["item_s_mean"] > 0
+        assert ops.get("/v1/jobs").json()["jobs"][0]["id"] == job["id"]
+        assert ops.post("/v1/jobs", json=body).json()["state"] == "done"  # still the first job, not a rerun
+        assert set(_map_counts(live, job["id"]).values()) == {1}
+        # GET /v1/priors serves each upload's newest map and says which: version 1, made by the served model
+        p = poses[0]
+        res = ops.get("/v1/priors", params={"lat": p.lat, "lon": p.lon, "yaw": p.yaw, "layers": "local"}).json()
+        local = res["layers"]["local"]
+        assert local and all(m["version"] == 1 and m["producer"] == model for m in local), local
+        assert all(m["model"] == model for m in local)  # the raw upload's model stays
+        # a second run (another key) writes version 2 beside it; the raw map stays version 0 underneath
+        rerun = ops.post("/v1/jobs", json={**body, "key": "lap-2"}).json()
+        assert rerun["id"] != job["id"]
+        _runner(live, use_ray=False).run_pending()
+        res = ops.get("/v1/priors", params={"lat": p.lat, "lon": p.lon, "yaw": p.yaw, "layers": "local"}).json()
+        assert {m["version"] for m in res["layers"]["local"]} == {2}
+    with unit_of_work(live.backend.engine) as c:
+        n_raw = c.execute(text("SELECT COUNT(*) FROM uploads")).scalar_one()
+        n_opt = c.execute(text("SELECT COUNT(*) FROM upload_maps")).scalar_one()
+    assert (n_raw, n_opt) == (FRAMES, 2 * FRAMES)
+
+
+def test_cancel_and_bad_input(live_committed: Live) -> None:
+    live = live_committed
+    box = [9.5, 47.1, 9.51, 47.11]
+    bad: list[tuple[dict[str, Any], int, str]] = [
+        ({"kind": "shred", "bbox": box}, 422, "/kind"),
+        ({"kind": "reencode", "bbox": [9.5, 47.1, 9.4, 47.2]}, 422, "/bbox"),
+        ({"kind": "reencode", "bbox": [9.5, 47.1, 9.6]}, 422, "/bbox"),
+        ({"kind": "reencode"}, 422, "/bbox"),
+        ({"kind": "reencode", "bbox": [0, 0, 10, 10]}, 422, "/bbox"),  # larger than a region may be
+        ({"kind": "reencode", "bbox": box, "model": "nope"}, 422, "/model"),
+        ({"kind": "reencode", "tiles": ["1/5/0"]}, 422, "/tiles/0"),
+        ({"kind": "consolidate", "bbox": box, "model": "priordrive"}, 422, "/model"),
+        ({"kind": "reencode", "bbox": box, "colour": "red"}, 422, "/colour"),
+    ]
+    with live.client("ops") as ops, live.client("vehicle") as veh:
+        for body, status, field in bad:
+            r = ops.post("/v1/jobs", json=body)
+            assert r.status_code == status and r.headers["content-type"] == "application/problem+json", (body, r.text)
+            assert r.json()["errors"][0]["field"] == field, (body, r.json())
+        assert veh.post("/v1/jobs", json={"kind": "consolidate", "bbox": box}).status_code == 403
+        assert ops.get("/v1/jobs/999").status_code == 404 and ops.delete("/v1/jobs/999").status_code == 404
+        job = ops.post("/v1/jobs", json={"kind": "reencode", "tiles": ["18/137000/91000"]}).json()
+        gone = ops.delete(f"/v1/jobs/{job['id']}")
+        assert gone.status_code == 200 and gone.json()["state"] == "cancelled"
+        again = ops.delete(f"/v1/jobs/{job['id']}")
+        assert again.status_code == 409 and again.json()["errors"][0]["field"] == "job_id"
+        assert _runner(live, use_ray=False).run_pending() == []  # nothing to run: it was cancelled
+        assert ops.get("/v1/jobs", params={"state": "cancelled"}).json()["jobs"][0]["id"] == job["id"]
+
+
+def test_killed_runner_resumes_without_redoing_items(live_committed: Live, small_bench: Path, ray_local: None) -> None:
+    """``priordrive jobs run`` SIGKILLed mid-job; a runner taking over the orphaned job writes only the rest."""
+    live = live_committed
+    poses, _ = _store_frames(live, small_bench)
+    with live.client("ops") as ops:
+        job = ops.post("/v1/jobs", json={"kind": "reencode", "bbox": _bbox_around(poses)}).json()
+    env = {**os.environ, "PRIORDRIVE_JOBS_CHUNK": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "jobs", "run", "--no-ray", "--db", live.backend.url],
+                            cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)  # fmt: skip
+    deadline = time.monotonic() + 120
+    try:
+        while not _map_counts(live, job["id"]):
+            assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+            assert time.monotonic() < deadline, "the runner wrote nothing in 120 s"
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    written = _map_counts(live, job["id"])
+    assert 0 < len(written) < FRAMES, written  # killed mid-way
+    with live.client("ops") as ops:
+        orphan = ops.get(f"/v1/jobs/{job['id']}").json()
+        assert orphan["state"] == "running" and orphan["items_done"] == len(written)
+        # not taken over while its heartbeat is fresh; taken over once stale (here: at once)
+        assert _runner(live).run_pending() == []
+        assert _runner(live).run_pending(stale_s=0) == [job["id"]]
+        done = ops.get(f"/v1/jobs/{job['id']}").json()
+    assert done["state"] == "done" and done["items_done"] == done["items_total"] == FRAMES
+    counts = _map_counts(live, job["id"])
+    assert len(counts) == FRAMES and set(counts.values()) == {1}  # none twice, none missing
+
+
+def _shifted(elements: list[dict[str, Any]], dy: float) -> list[dict[str, Any]]:
+    return [{**e, "points": [[x, y + dy] for x, y in e["points"]]} for e in elements]
+
+
+PLACE = {"lat": 47.14, "lon": 9.52, "yaw": 0.3}
+HONEST: list[dict[str, Any]] = [{"class": "divider", "points": [[-20.0, -2.0], [0.0, -2.0], [20.0, -2.0]], "score": 0.9},
+          {"class": "boundary", "points": [[-25.0, 6.0], [25.0, 6.0]], "score": 0.8}]  # fmt: skip
+
+
+def _crowd(live: Live, poison: bool) -> list[dict[str, Any]]:
+    """Three honest vehicles map PLACE (a little noise each); with ``poison`` a fourth uploads it 100 times,
+    shifted 3 m; consolidate; the crowd layer at PLACE."""
+    rng = np.random.default_rng(0)
+    vehicles = ["h0", "h1", "h2"] + (["evil"] if poison else [])
+    t0 = datetime(2026, 12, 12, 10, 0, tzinfo=UTC)
+    for v in vehicles:
+        key = live.new_key(Role.VEHICLE, v)
+        with _as(live, key) as c:
+            for n in range(100 if v == "evil" else 2):
+                els = _shifted(HONEST, 3.0) if v == "evil" else [
+                    {**e, "points": (np.array(e["points"]) + rng.normal(0, 0.05, (len(e["points"]), 2))).tolist()}
+                    for e in HONEST]  # fmt: skip
+                body = upload_body(upload_id=f"{v}-{n}", vehicle_id=v, trip_id=f"{v}-t{n}", elements=els,
+                                   timestamp=(t0 + timedelta(minutes=n)).isoformat(), **PLACE)  # fmt: skip
+                assert c.post("/v1/uploads", json=body).status_code == 201
+    lon, lat = ego_to_wgs84(Pose(PLACE["lat"], PLACE["lon"], PLACE["yaw"]), [0.0], [0.0])
+    box = [float(lon[0]) - 0.001, float(lat[0]) - 0.001, float(lon[0]) + 0.001, float(lat[0]) + 0.001]
+    with live.client("ops") as ops:
+        job = ops.post("/v1/jobs", json={"kind": "consolidate", "bbox": box}).json()
+        assert _runner(live, use_ray=False).run_pending() == [job["id"]]
+        done = ops.get(f"/v1/jobs/{job['id']}").json()
+        assert done["state"] == "done" and done["items_done"] == 1, done
+        res = ops.get("/v1/priors", params={**PLACE, "layers": "crowd"})
+        assert res.status_code == 200, res.text
+        geo = ops.get("/v1/elements", params={"bbox": ",".join(map(str, box)), "layer": "crowd"})
+        assert geo.status_code == 200 and len(geo.json()["features"]) == 2, geo.text
+    return sorted(res.json()["layers"]["crowd"], key=lambda e: e["class"])
+
+
+def test_crowd_layer_with_and_without_a_poisoning_vehicle(live_committed: Live) -> None:
+    live = live_committed
+    clean = _crowd(live, poison=False)
+    assert [e["class"] for e in clean] == ["boundary", "divider"]
+    div = clean[1]
+    assert div["source"] == "crowd" and div["attributes"]["vehicles"] == 3 and div["attributes"]["observations"] == 6
+    assert abs(div["attributes"]["mean_score"] - 0.9) < 1e-6
+    assert div["attributes"]["first_seen"].startswith("2026-12-12T10:00")
+    assert np.abs(np.array(div["points"])[:, 1] + 2.0).max() < 0.1  # the fused line where the honest saw it
+    live.backend.reset()
+    live.with_keys()
+    poisoned = _crowd(live, poison=True)
+    assert [e["class"] for e in poisoned] == ["boundary", "divider"]
+    for a, b in zip(clean, poisoned, strict=True):
+        assert np.allclose(np.array(a["points"]), np.array(b["points"]), atol=2e-3), a["class"]  # served to the mm
+        assert b["attributes"]["vehicles"] == 3
