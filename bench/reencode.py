@@ -6,8 +6,8 @@ uploads into the crowd layer.
 Stores ``--frames`` test frames of the small PriorBench build (or ``--data``) as uploads with their sweeps (the
 frames' stand-in maps as the vehicles' maps; SQLite in a temporary folder unless --db), then re-encodes them
 with the shipped ``priordrive`` model three times, each a reencode job over the same uploads: the
-``ReencodeWorker`` in this process (torch on ``--cpus`` threads), and on a local Ray with 1 and with 2 actors
-(``--cpus`` CPUs shared among them). Each job's items are the same work: the store's priors for the upload's pose
+``ReencodeWorker`` in this process, and on a local Ray (``--cpus`` CPUs) with 1 and with 2 actors; torch runs
+``--threads`` threads in each worker (the server's ``torch_threads``, 1). Each job's items are the same work: the store's priors for the upload's pose
 (never its own trip), the model, the optimized map written with its done mark. Model loads and Ray start-up
 are outside the timings (once per worker, not per job). Then ``--consolidate`` synthetic uploads (vehicles
 driving 100 places, noisy copies of each place's lines) are written and one consolidate job over them is
@@ -33,7 +33,6 @@ from model.conventions import HD_CLASSES  # noqa: E402
 from model.geometry import Pose, ego_to_wgs84  # noqa: E402
 from model.priorbench.loader import BenchReader  # noqa: E402
 from service.jobs import consolidate  # noqa: E402
-from service.jobs.reencode import ReencodeWorker  # noqa: E402
 from service.jobs.runner import Runner, ensure_ray  # noqa: E402
 from service.jobs.schemas import JobIn  # noqa: E402
 from service.jobs.service import submit  # noqa: E402
@@ -127,7 +126,8 @@ def main() -> None:
     ap.add_argument("--db", default=None, help="SQLAlchemy URL (default: SQLite in a temporary folder)")
     ap.add_argument("--data", type=Path, default=None, help="a PriorBench build (default: build the small one)")
     ap.add_argument("--frames", type=int, default=8)
-    ap.add_argument("--cpus", type=int, default=2, help="torch threads in process; Ray's CPUs")
+    ap.add_argument("--cpus", type=int, default=2, help="Ray's CPUs")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads per worker (in process and each actor)")
     ap.add_argument("--consolidate", type=int, default=10_000, help="synthetic uploads to consolidate")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="reencode-bench-"))
@@ -141,14 +141,14 @@ def main() -> None:
     url = args.db or f"sqlite:///{tmp / 'store.db'}"
     upgrade_schema(url)
     bbox = _store_frames(url, bench, args.frames)
-    settings = Settings(db=url, ray_num_cpus=args.cpus, jobs_chunk=2)
+    settings = Settings(db=url, ray_num_cpus=args.cpus, jobs_chunk=2, torch_threads=args.threads)
     engine = make_engine(url)
     out: dict[str, float] = {}
     rows = []
 
-    torch.set_num_threads(args.cpus)
+    torch.set_num_threads(args.threads)
     inproc = Runner(engine, settings, use_ray=False)
-    inproc._pools[MODEL] = [ReencodeWorker(url, MODEL, settings.limits.model_dump(), args.cpus)]  # noqa: SLF001
+    inproc.workers_for(MODEL)  # load the model (not timed)
     s, n = _timed_job(inproc, _job(inproc, bbox, "bench-inprocess"))
     out["inprocess_uploads_per_s"] = round(n / s, 3)
     rows.append(("in process", 1, n, s))
@@ -171,7 +171,8 @@ def main() -> None:
     out["consolidate_10k_s"] = round(s, 3)
     engine.dispose()
 
-    print(f"re-encoding {args.frames} uploads (shipped {MODEL}, {args.cpus} CPUs; {url.split(':')[0]})")
+    print(f"re-encoding {args.frames} uploads (shipped {MODEL}; {args.threads} torch thread(s) per worker, Ray "
+          f"on {args.cpus} CPUs; {url.split(':')[0]})")  # fmt: skip
     print(f"{'runner':<12}{'workers':>8}{'uploads':>9}{'s':>9}{'uploads/s':>11}")
     for name, w, n, s in rows:
         print(f"{name:<12}{w:>8}{n:>9}{s:>9.2f}{n / s:>11.3f}")

@@ -114,6 +114,8 @@ def test_reencode_lifecycle_and_optimized_maps_served(live_committed: Live, smal
         # a second run (another key) writes version 2 beside it; the raw map stays version 0 underneath
         rerun = ops.post("/v1/jobs", json={**body, "key": "lap-2"}).json()
         assert rerun["id"] != job["id"]
+        clash = ops.post("/v1/jobs", json={**body, "key": "lap-2", "since": "2026-01-01T00:00:00Z"})
+        assert clash.status_code == 409 and clash.json()["errors"][0]["field"] == "/key"
         _runner(live, use_ray=False).run_pending()
         res = ops.get("/v1/priors", params={"lat": p.lat, "lon": p.lon, "yaw": p.yaw, "layers": "local"}).json()
         assert {m["version"] for m in res["layers"]["local"]} == {2}
@@ -241,3 +243,35 @@ def test_crowd_layer_with_and_without_a_poisoning_vehicle(live_committed: Live) 
     for a, b in zip(clean, poisoned, strict=True):
         assert np.allclose(np.array(a["points"]), np.array(b["points"]), atol=2e-3), a["class"]  # served to the mm
         assert b["attributes"]["vehicles"] == 3
+
+
+def test_the_servers_runner_thread_runs_submitted_jobs(live_committed: Live) -> None:
+    """With ``jobs_runner`` (what ``priordrive serve`` turns on) a job finishes without any CLI."""
+    from service.app import create_app
+    from tests.conftest import free_port
+    from tests.servers import serve_in_thread
+
+    live = live_committed
+    app = create_app(Settings(db=live.backend.url, jobs_runner=True, jobs_poll_s=0.2))
+    with serve_in_thread(app, free_port()) as url, httpx.Client(base_url=url, timeout=30,
+                                                               headers={"Authorization": f"Bearer {live.keys['ops']}"}) as ops:  # fmt: skip
+        job = ops.post("/v1/jobs", json={"kind": "consolidate", "bbox": [9.5, 47.1, 9.51, 47.11]}).json()
+        deadline = time.monotonic() + 30
+        while (state := ops.get(f"/v1/jobs/{job['id']}").json())["state"] != "done":
+            assert state["state"] in ("pending", "running") and time.monotonic() < deadline, state
+            time.sleep(0.1)
+    assert state["items_done"] == state["items_total"] == 1 and state["timings"]["finished_at"]
+
+
+def test_cli_list_show_and_clear_errors(tmp_path: Path) -> None:
+    from tests.cli_checks import assert_clear_error
+
+    db = f"sqlite:///{tmp_path / 'jobs.db'}"
+    run = [sys.executable, "-m", "service.cli", "jobs"]
+    listed = subprocess.run([*run, "list", "--db", db], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert listed.returncode == 0 and "kind" in listed.stdout, listed.stderr
+    none = subprocess.run([*run, "run", "--no-ray", "--db", db], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert none.returncode == 0 and "no runnable job" in none.stderr
+    missing = subprocess.run([*run, "show", "999", "--db", db], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert missing.returncode == 2
+    assert_clear_error(missing, "no job 999")

@@ -48,6 +48,9 @@ def ensure_ray(settings: Settings) -> None:
     path = os.environ.get("PYTHONPATH", "")
     if str(REPO_ROOT) not in path.split(os.pathsep):
         os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO_ROOT), path) if p)
+    # Ray starts its workers 15 nice steps below the raylet (raylet config worker_niceness); here they ARE the
+    # job, so they run at the runner's priority (else, on a loaded box, 1 actor ran 8x slower than in process).
+    os.environ.setdefault("RAY_worker_niceness", "0")
     if settings.ray_address:
         ray.init(address=settings.ray_address, ignore_reinit_error=True, log_to_driver=False)
     else:
@@ -69,8 +72,8 @@ class Runner:
 
     # ---- workers -----------------------------------------------------------------------------------
     def _worker_args(self, model: str) -> tuple[Any, ...]:
-        cpus = self.settings.ray_num_cpus or os.cpu_count() or 1
-        threads = max(1, cpus // self.workers) if self.use_ray else None
+        # torch threads per actor: the server's setting (1); in process the caller's threads stay as they are
+        threads = self.settings.torch_threads if self.use_ray else None
         return (self.settings.db, model, self.settings.limits.model_dump(), threads)
 
     def workers_for(self, model: str) -> Any:

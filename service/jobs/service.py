@@ -87,7 +87,10 @@ def submit(conn: Connection, jobs: JobRepository, body: JobIn, limits: Limits,
     spec = check_spec(body, limits, model)
     if body.key:
         spec["key"] = body.key
-    return jobs.create(conn, job_key(spec, body.key), body.kind, spec)
+    job, created = jobs.create(conn, job_key(spec, body.key), body.kind, spec)
+    if not created and job.spec != spec:  # a key names one job: as an upload id names one body
+        raise Conflict(f"job key {body.key!r} names job {job.id}, which is another job", field="/key")
+    return job, created
 
 
 def get(conn: Connection, jobs: JobRepository, job_id: int) -> JobRow:
