@@ -133,11 +133,11 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="reencode-bench-"))
     bench = args.data
     if bench is None:
-        from model.priorbench.build import build
+        from model.priorbench.build import build_bench
         from model.priorbench.config import preset
 
         bench = tmp / "small"
-        build(preset("small", 0), bench)
+        build_bench(preset("small", 0), bench)
     url = args.db or f"sqlite:///{tmp / 'store.db'}"
     upgrade_schema(url)
     bbox = _store_frames(url, bench, args.frames)
