@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from sqlalchemy import Engine
+from sqlalchemy.exc import SQLAlchemyError
 
 from service.jobs import consolidate, reencode
 from service.jobs.reencode import ItemResult, ReencodeWorker
@@ -207,6 +208,8 @@ class RunnerThread:
         while not self._stop.is_set():
             try:
                 self.runner.run_pending()
-            except Exception:  # noqa: BLE001 - a database outage: try again at the next poll
+            except SQLAlchemyError as exc:  # a database outage: one line (as the API logs it), retried next poll
+                log.warning("job runner: database unavailable: %s", str(exc).strip().splitlines()[:1])
+            except Exception:  # noqa: BLE001 - the thread must outlive one bad poll
                 log.exception("job runner poll failed")
             self._stop.wait(self.runner.settings.jobs_poll_s)
