@@ -162,7 +162,7 @@ def test_killed_runner_resumes_without_redoing_items(live_committed: Live, small
     with live.client("ops") as ops:
         job = ops.post("/v1/jobs", json={"kind": "reencode", "bbox": _bbox_around(poses)}).json()
     env = {**os.environ, "PRIORDRIVE_JOBS_CHUNK": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "jobs", "run", "--no-ray", "--db", live.backend.url],
+    proc = subprocess.Popen([sys.executable, "-m", "cli", "jobs", "run", "--no-ray", "--db", live.backend.url],
                             cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             start_new_session=True)  # fmt: skip
     deadline = time.monotonic() + 120
@@ -267,7 +267,7 @@ def test_cli_list_show_and_clear_errors(tmp_path: Path) -> None:
     from tests.cli_checks import assert_clear_error
 
     db = f"sqlite:///{tmp_path / 'jobs.db'}"
-    run = [sys.executable, "-m", "service.cli", "jobs"]
+    run = [sys.executable, "-m", "cli", "jobs"]
     listed = subprocess.run([*run, "list", "--db", db], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert listed.returncode == 0 and "kind" in listed.stdout, listed.stderr
     none = subprocess.run([*run, "run", "--no-ray", "--db", db], cwd=REPO, capture_output=True, text=True, timeout=120)
