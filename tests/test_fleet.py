@@ -51,7 +51,8 @@ def test_fleet_two_laps_on_its_own_server(small_bench: Path, tmp_path: Path) -> 
     # the first lap's uploads are the second lap's local priors (the local layer started empty)
     assert laps[1]["local_maps_per_frame"] > laps[0]["local_maps_per_frame"]
     assert (tmp_path / "lap1.pred.json").read_text() != (tmp_path / "lap2.pred.json").read_text()
-    assert "no reencode job" in r.output and laps[0]["jobs"]["reencode"].startswith("skipped")
+    # its own server runs the jobs between laps (the jobs runner of `priordrive serve`)
+    assert laps[0]["jobs"]["reencode"].startswith("done") and laps[0]["jobs"]["consolidate"].startswith("done")
     assert (tmp_path / "fleet.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert json.loads((tmp_path / "fleet.json").read_text())["laps"] == laps
 
@@ -59,8 +60,9 @@ def test_fleet_two_laps_on_its_own_server(small_bench: Path, tmp_path: Path) -> 
 def test_fleet_against_a_running_server(live: Live, small_bench: Path, tmp_path: Path) -> None:
     """A server whose store holds no maps: only the local layer, which the vehicles' own uploads fill."""
     r = _fleet("--data", str(small_bench), "--laps", "2", "--vehicles", "2", "--max-frames", "4", "--server",
-               live.base_url, "--key", live.keys["vehicle"], "--key", live.keys["vehicle2"], "--ops-key",
-               live.keys["ops"], "--out", str(tmp_path))  # fmt: skip
+               live.base_url, "--key", live.keys["vehicle"], "--key", live.keys["vehicle2"],
+               "--out", str(tmp_path))  # fmt: skip
+    # no ops key: this server (the test's, in rolled-back savepoints) has no job runner, jobs stay pending
     assert r.exit_code == 0, r.output
     laps = _laps(r.output)
     assert all(lap["errors"] == 0 and lap["priors_per_frame"]["hd"] == 0 for lap in laps)
