@@ -147,6 +147,24 @@ def test_local_prior_order_other_trips_nearest_then_same_trip_latest(live: Live)
         assert order == ["o-near", "o-mid", "o-far", "o-out", "s-new"]
 
 
+def test_a_vehicle_at_the_same_poses_again_is_served_its_newest_map(live: Live) -> None:
+    """One map per vehicle, and a vehicle that drives the same poses again (a fleet lap) ties with itself on
+    distance: the newer upload wins, so the next vehicle gets the latest map, not the first one ever."""
+    q = Pose(47.14, 9.52, 0.0)
+    key = live.new_key(Role.VEHICLE, "vLap")
+    lon, lat = ego_to_lonlat(q.lat, q.lon, q.yaw, 1.0, 0.0)
+    for lap, score in ((1, 0.5), (2, 0.9)):
+        els = [{"class": "divider", "points": [[5.0, -2.0], [25.0, -2.0]], "score": score}]
+        body = upload_body(upload_id=f"lap{lap}", vehicle_id="vLap", trip_id=f"lap{lap}", lat=float(lat),
+                           lon=float(lon), timestamp=f"2026-12-12T10:0{lap}:00Z", elements=els)  # fmt: skip
+        r = httpx.post(live.base_url + "/v1/uploads", json=body, headers={"Authorization": f"Bearer {key}"})
+        assert r.status_code == 201, r.text
+    with live.client() as c:
+        maps = c.get("/v1/priors", params={"lat": q.lat, "lon": q.lon, "yaw": 0.0, "layers": "local"}).json()
+    (only,) = maps["layers"]["local"]
+    assert only["elements"][0]["score"] == 0.9  # lap 2's map
+
+
 def test_elements_geojson_pages_with_cursor(live: Live) -> None:
     pose = Pose(47.14, 9.52, 0.0)
     _import_hd(live, "v1", [NewElement("divider", _wgs(pose, [[i, 0], [i, 3]])) for i in range(5)]

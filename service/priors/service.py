@@ -89,7 +89,7 @@ def rank_local(
     own_same: bool = False,
 ) -> list[tuple[UploadRow, float]]:
     """The paper's retrieval (``model.priors.retrieval.rank_local``, the one implementation): other trips
-    nearest first, then the same trip latest first, within the radius; ties by primary key. With
+    nearest first (at equal distance the newest upload), then the same trip latest first, within the radius. With
     ``max_per_vehicle``, a vehicle's maps past that many are passed over (one vehicle with many trip ids at
     the query point cannot fill every slot); PriorBench ranks without it. ``own_same``: the same-trip maps
     are the caller's own (a vehicle's query), exempt from that cap."""
@@ -105,7 +105,7 @@ def rank_local(
         [u.ts.timestamp() for u in cands],
         radius_m=radius_m,
         max_maps=len(cands) if max_per_vehicle is not None else max_local,
-        tiebreak=[u.pk for u in cands],
+        tiebreak=[-u.pk for u in cands],  # at equal distance the newest upload first
     )
     out: list[tuple[UploadRow, float]] = []
     taken: dict[str, int] = {}

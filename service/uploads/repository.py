@@ -106,7 +106,8 @@ class UploadRepository:
         """Candidates in ``box``: (other trips by approximate distance, same trip latest first).
 
         ``lon_scale`` = metres per degree of longitude / metres per degree of latitude at the query, so the
-        SQL ordering is by (nearly) metric distance; callers re-rank exactly. ``per_vehicle``: at most that
+        SQL ordering is by (nearly) metric distance, the newest upload first at equal distance (a vehicle that
+        drives the same poses again is served its latest map of them); callers re-rank exactly. ``per_vehicle``: at most that
         many of each vehicle's nearest among the others (so one vehicle's many uploads at the query point do not
         crowd everyone else out of the ``limit``). ``vehicle_id``: the same trip is that vehicle's only (trip ids
         are the vehicles' own names).
@@ -122,12 +123,12 @@ class UploadRepository:
         dist = "(u.lon - :lon) * (u.lon - :lon) * :k + (u.lat - :lat) * (u.lat - :lat)"
         frm_where = f"FROM {frm} WHERE {where}{age}"
         if per_vehicle is None:
-            sql_others = f"SELECT {cols} {frm_where} AND u.trip_id <> :trip ORDER BY {dist} LIMIT :n"
+            sql_others = f"SELECT {cols} {frm_where} AND u.trip_id <> :trip ORDER BY {dist}, u.id DESC LIMIT :n"
         else:
-            inner = (f"SELECT {cols}, {dist} AS d, ROW_NUMBER() OVER (PARTITION BY u.vehicle_id ORDER BY {dist}, u.id) "
+            inner = (f"SELECT {cols}, {dist} AS d, ROW_NUMBER() OVER (PARTITION BY u.vehicle_id ORDER BY {dist}, u.id DESC) "
                      f"AS rn {frm_where} AND u.trip_id <> :trip")  # fmt: skip
             outer = ", ".join(f"q.{c.strip()}" for c in UPLOAD_COLS.split(","))
-            sql_others = f"SELECT {outer} FROM ({inner}) q WHERE q.rn <= :per_vehicle ORDER BY q.d, q.id LIMIT :n"
+            sql_others = f"SELECT {outer} FROM ({inner}) q WHERE q.rn <= :per_vehicle ORDER BY q.d, q.id DESC LIMIT :n"
         others = conn.execute(
             self.dialect.stmt(("others", age, str(per_vehicle is None)), lambda: sql_others), params
         ).all()
