@@ -114,12 +114,16 @@ def ground_truth(reader: BenchReader, frame_ids: Sequence[int]) -> list[Sample]:
     return out
 
 
-def split_bbox(reader: BenchReader, frame_ids: Sequence[int]) -> list[float]:
-    """[min_lon, min_lat, max_lon, max_lat] of the frames' poses, with a margin: the region the jobs run on."""
-    poses = [reader.meta(fid)[0] for fid in frame_ids]
-    lon, lat = [p.lon for p in poses], [p.lat for p in poses]
+def split_regions(reader: BenchReader, frame_ids: Sequence[int]) -> list[list[float]]:
+    """[min_lon, min_lat, max_lon, max_lat] of the frames' poses per world, with a margin: the regions the jobs
+    run on (one box around places far apart would pass the server's bound on a job's region)."""
+    by_world: dict[str, list[Any]] = {}
+    for fid in frame_ids:
+        pose, _, trip = reader.meta(fid)
+        by_world.setdefault(reader.manifest["trips"][trip]["world"], []).append(pose)
     m = _BBOX_MARGIN_DEG
-    return [min(lon) - m, min(lat) - m, max(lon) + m, max(lat) + m]
+    return [[min(p.lon for p in ps) - m, min(p.lat for p in ps) - m, max(p.lon for p in ps) + m,
+             max(p.lat for p in ps) + m] for _, ps in sorted(by_world.items())]  # fmt: skip
 
 
 def _post_retrying(call: Callable[[], dict[str, Any]]) -> dict[str, Any]:
@@ -163,7 +167,7 @@ class Fleet:
             raise FleetError(f"--split: no frames in {cfg.split!r}")
         self.gt = ground_truth(reader, self.frame_ids)
         self.poses = {fid: reader.meta(fid)[0] for fid in self.frame_ids}
-        self.bbox = split_bbox(reader, self.frame_ids)
+        self.regions = split_regions(reader, self.frame_ids)
         self._jobs_missing: set[str] = set()
         self.run_id = uuid.uuid4().hex[:12]  # names this run's jobs
 
@@ -243,14 +247,17 @@ class Fleet:
             return {k: "skipped (no ops key)" for k in JOB_KINDS}
         done: dict[str, str] = {}
         with PriorClient(self.base_url, self.ops_key, timeout=self.timeout_s) as ops:
-            reencode: dict[str, Any] = {"kind": "reencode", "bbox": self.bbox, "key": self._job_key(lap, "reencode")}
-            if self.cfg.model is not None:
-                reencode["model"] = self.cfg.model
-            else:
-                reencode["model"] = next((m["name"] for m in ops.models() if m.get("default")), None)
-            done["reencode"] = self._job(ops, reencode)
-            consolidate = {"kind": "consolidate", "bbox": self.bbox, "key": self._job_key(lap, "consolidate")}
-            done["consolidate"] = self._job(ops, consolidate)
+            model = self.cfg.model
+            if model is None:
+                model = next((m["name"] for m in ops.models() if m.get("default")), None)
+            for kind in JOB_KINDS:  # every region re-encoded before any is consolidated
+                states = []
+                for r, bbox in enumerate(self.regions):
+                    body: dict[str, Any] = {"kind": kind, "bbox": bbox, "key": self._job_key(lap, f"{kind}-r{r}")}
+                    if kind == "reencode":
+                        body["model"] = model
+                    states.append(self._job(ops, body))
+                done[kind] = states[0] if len(set(states)) == 1 else ", ".join(states)
         return done
 
     def _job_key(self, lap: int, kind: str) -> str:
