@@ -232,6 +232,8 @@ def test_researcher_cannot_store(live: Live) -> None:
     [({}, "/vectors"), ({"vectors": [{"class": "divider", "points": [[0, 0], [1, 0]]}], "pose": POSE}, "/vectors"),
      ({"vectors": [{"class": "lamp", "points": [[0, 0]]}]}, "/vectors/0/class"),
      ({"vectors": [{"class": "divider", "points": []}]}, "/vectors/0/points"),
+     ({"vectors": [{"class": "divider", "points": [[0, 0], [1, 1]]}, {"class": "divider", "points": [[0, 0], [1e39, 0]]}]},
+      "/vectors/1/points"),
      ({"vectors": [{"class": "divider", "points": [[0, 0]]}] * 513}, "/vectors")],
 )  # fmt: skip
 def test_bad_encode_input(live: Live, body: dict[str, Any], field: str) -> None:

@@ -127,6 +127,10 @@ def _vectors_priors(body: EncodeIn) -> tuple[FramePriors, list[int]]:
     for i in order:
         v = vecs[i]
         pts = resample_polyline(np.asarray(v.points, dtype=np.float64), NUM_POINTS)
+        with np.errstate(over="ignore", invalid="ignore"):  # the model reads float32: a value past it is refused
+            if not np.isfinite(pts.astype(np.float32)).all():
+                raise InvalidInput("a coordinate past float32's range (or a segment too long to resample)",
+                                   field=f"/vectors/{i}/points")  # fmt: skip
         local = v.layer == LAYER_LOCAL
         if local and v.local_index >= LOCAL_MAX_MAPS:
             raise InvalidInput(f"local_index must be below {LOCAL_MAX_MAPS}", field=f"/vectors/{i}/local_index")
