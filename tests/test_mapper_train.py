@@ -76,6 +76,14 @@ def test_train_resume_predict_and_cli(small_bench: Path, tmp_path: Path) -> None
         assert torch.allclose(pa, pb, atol=1e-6), name
     with pytest.raises(ValueError, match="another configuration"):
         train(exp, small_bench, tmp_path / "b", seed=4, resume=True, progress=False)
+    # fine-tuning: a wider model starts from every tensor of the checkpoint that fits, and says so
+    wide = dataclasses.replace(exp, model=dataclasses.replace(exp.model, seg_hidden=8))
+    st = train(wide, small_bench, tmp_path / "ft", seed=3, progress=False, stop_after=1, init=tmp_path / "a")
+    assert st["init"]["loaded"] > 0 and st["init"]["kept"] == 4  # the wider segmentation head's 2 convs
+    with pytest.raises(ValueError, match="another configuration"):  # resuming without the same init
+        train(wide, small_bench, tmp_path / "ft", seed=3, resume=True, progress=False)
+    with pytest.raises(FileNotFoundError, match="--init"):
+        train(wide, small_bench, tmp_path / "ft2", seed=3, progress=False, init=tmp_path / "nothing")
 
     runner = CliRunner()
     pred = tmp_path / "pred.json"

@@ -37,6 +37,9 @@ def train_command(
         [], "--local-priors", help="prediction files (predict --npz) to use as online local priors; repeatable"
     ),
     stop_after: int | None = typer.Option(None, min=1, help="stop after this many epochs (resume later)"),
+    init: str | None = typer.Option(
+        None, help="a checkpoint whose tensors of the same name and shape start the run (fine-tuning)"
+    ),
 ) -> None:
     """Train a mapper experiment on the train split; validation mAP on the val split."""
     import torch
@@ -52,7 +55,8 @@ def train_command(
     torch.set_num_threads(max(1, threads))
     try:
         state = train(exp, data, out, seed=seed, resume=resume, progress=progress, console=Console(stderr=True),
-                      stop_after=stop_after, local_predictions=local_priors, auto_threads=threads == 0)  # fmt: skip
+                      stop_after=stop_after, local_predictions=local_priors, auto_threads=threads == 0,
+                      init=init)  # fmt: skip
     except (BenchDataError, ValueError, FileNotFoundError) as e:
         fail(str(e))
     last = state["history"][-1] if state["history"] else {}

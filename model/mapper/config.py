@@ -74,6 +74,15 @@ class MapperConfig(DictConfig):
     w_dir: float = 0.005
     w_seg: float = 1.0  # auxiliary BEV segmentation of the GT lines; 0 = off
     seg_line_width_m: float = 1.0
+    # Width of a 3x3 conv layer before the segmentation head's 1x1 classifier; 0 = the 1x1 alone (a linear read
+    # of the decoder's BEV). The vectorized segmentation (model/mapper/vectorize.py) needs the stronger head.
+    seg_hidden: int = 0
+    # Two-stage queries (as Deformable DETR's two-stage variant, from the segmentation instead of encoder
+    # proposals): up to ``proposals`` more rows, each starting its reference points at one element of the
+    # vectorized segmentation (highest scores first, probability threshold ``proposal_threshold``), with a
+    # learned query of its class and its points' positions. Learnable rows stay. 0 = off; needs w_seg > 0.
+    proposals: int = 0
+    proposal_threshold: float = 0.5
 
     def __post_init__(self) -> None:
         if self.dim % self.heads:
@@ -86,6 +95,8 @@ class MapperConfig(DictConfig):
             raise ValueError("aux_queries and aux_repeat must both be positive (one-to-many on) or both 0 (off)")
         if not 0 < self.max_prior_vectors <= self.uve.max_vectors:
             raise ValueError(f"max_prior_vectors must be in [1, {self.uve.max_vectors}] (the UVE's vector slots)")
+        if self.proposals < 0 or (self.proposals and self.w_seg <= 0):
+            raise ValueError("proposals must be >= 0 and need the segmentation head (w_seg > 0)")
         bad = set(self.priors) - set(LAYERS)
         if bad:
             raise ValueError(f"unknown prior layers {sorted(bad)}; expected a subset of {LAYERS}")

@@ -80,6 +80,12 @@ LARGE: dict[str, Any] = dict(
 V2 = TrainConfig(epochs=3, max_frames=3000, warmup_steps=150, flip_p=0.5, val_spread=True)
 V2_MODEL: dict[str, Any] = dict(num_queries=80, topk=80)
 V2_SHORT = dataclasses.replace(V2, epochs=2, max_frames=2000, warmup_steps=100)  # 500 steps
+# Fine-tuning a V2 checkpoint (``train --init``) with the segmentation head weighted up and widened: the
+# vectorized segmentation decodes the baseline's maps (model/mapper/vectorize.py). Short warm-up: not from scratch.
+V2_FINETUNE = dataclasses.replace(V2, epochs=6, warmup_steps=50)
+V2_SEG: dict[str, Any] = dict(w_seg=4.0, seg_hidden=64)
+# Then the decoder's two-stage rows: 60 proposals from that segmentation beside the 80 learnable queries.
+V2_PROP: dict[str, Any] = dict(**V2_SEG, proposals=60)
 # The realistic prior setting: HD-EX outdated, local maps of other trips only; priors get a rigid error.
 V2_PRIORS = DataConfig(hd_mode=HDEX_OUTDATED, other_trips_only=True)
 
@@ -93,6 +99,8 @@ def _registry() -> dict[str, Experiment]:
     pd: dict[str, Any] = dict(priors=ALL_PRIORS, hpquery="concat", uve_weights=PRETRAINED_UVE)
     exps = [
         _exp("baseline-v2", V2, **V2_MODEL),
+        _exp("baseline-v2-seg", V2_FINETUNE, **V2_MODEL, **V2_SEG),
+        _exp("baseline-v2-prop", V2_FINETUNE, **V2_MODEL, **V2_PROP),
         _exp(
             "priordrive-v2",
             dataclasses.replace(V2, prior_shift_m=0.5, prior_rot_deg=1.0),

@@ -3,6 +3,7 @@
     sweeps -> pillarize (B, F, H, W) -> BEVEncoder (B, C, h, w)          (or precomputed BEV features)
     priors -> UVE (or per-layer MLPs) -> HPQuery with q_ins (N, 2C), q_pt (P, 2C) -> queries (B, Q, P, 2C)
     queries = [positional | content]; reference points = sigmoid(Linear(positional))       # (B, Q, P, 2)
+    (cfg.proposals) + rows started at the vectorized BEV segmentation's elements            # (B, M, P, 2)
     L x decoder layer:
         inter-instance self-attention (B*P, Q, C), intra-instance self-attention (B*Q, P, C),
         deformable cross-attention to the BEV (grid_sample at reference points + learned offsets),
@@ -24,6 +25,7 @@ from torch import Tensor, nn
 
 from model.mapper.bev import BEVEncoder, pillarize
 from model.mapper.config import MapperConfig
+from model.mapper.vectorize import VectorizeConfig, vectorize
 from model.uve.config import HPQueryConfig, source_id
 from model.uve.hpquery import HPQuery
 from model.uve.model import UVE, UVEOutput
@@ -179,12 +181,22 @@ class Mapper(nn.Module):
                 HPQueryConfig(mode=cfg.hpquery, prior_dim=cfg.uve.dim, query_dim=2 * c, num_points=cfg.num_points)
             )
         self.ref_point = nn.Linear(c, 2)
+        if cfg.proposals:
+            self.q_prop = nn.Parameter(torch.randn(cfg.num_classes, 2 * c) * 0.02)  # (K, 2C) per proposal class
+            self.prop_pos = nn.Sequential(nn.Linear(2, c), nn.ReLU(), nn.Linear(c, c))  # point position -> (C,)
         self.layers = nn.ModuleList(DecoderLayer(cfg) for _ in range(cfg.decoder_layers))
         cls_heads = [nn.Linear(c, cfg.num_classes) for _ in range(cfg.decoder_layers)]
         reg_last = [nn.Linear(c, 2) for _ in range(cfg.decoder_layers)]
         self.cls_heads = nn.ModuleList(cls_heads)
         self.reg_heads = nn.ModuleList(nn.Sequential(nn.Linear(c, c), nn.ReLU(), last) for last in reg_last)
-        self.seg_head = nn.Conv2d(c, cfg.num_classes, 1) if cfg.w_seg > 0 else None
+        self.seg_head: nn.Module | None = None
+        if cfg.w_seg > 0:
+            k = cfg.num_classes
+            self.seg_head = (
+                nn.Sequential(nn.Conv2d(c, cfg.seg_hidden, 3, padding=1), nn.ReLU(), nn.Conv2d(cfg.seg_hidden, k, 1))
+                if cfg.seg_hidden
+                else nn.Conv2d(c, k, 1)
+            )
         prior_prob = 0.01  # focal-loss bias init (RetinaNet): every query starts as background
         for head in cls_heads:
             nn.init.constant_(head.bias, -math.log((1 - prior_prob) / prior_prob))
@@ -193,11 +205,11 @@ class Mapper(nn.Module):
             nn.init.zeros_(last.bias)
 
     # Learned query embeddings: no weight decay (as DETR's and nanoGPT's embeddings), whatever their rank.
-    NO_DECAY = ("q_ins", "q_pt", "q_aux")
+    NO_DECAY = ("q_ins", "q_pt", "q_aux", "q_prop")
 
     def configure_optimizer(self, lr: float, weight_decay: float) -> torch.optim.AdamW:
         """AdamW with weight decay on weight matrices only: biases, norms and query embeddings take none."""
-        skip = {id(p) for name in self.NO_DECAY if (p := getattr(self, name)) is not None}
+        skip = {id(p) for name in self.NO_DECAY if (p := getattr(self, name, None)) is not None}
         params = list(self.parameters())
         decay = [p for p in params if p.ndim > 1 and id(p) not in skip]
         rest = [p for p in params if not (p.ndim > 1 and id(p) not in skip)]
@@ -253,13 +265,38 @@ class Mapper(nn.Module):
         ref = self.ref_point(q[..., : cfg.dim]).sigmoid()  # (B, Q, P, 2)
         if cfg.prior_reference and prior_xy is not None and prior_index is not None:
             ref = self.prior_references(ref, prior_xy, prior_index)
+        seg = self.seg_head(bev) if self.seg_head is not None and (self.training or cfg.proposals) else None
+        if cfg.proposals:
+            assert seg is not None
+            pq, pmask, pref = self.proposal_queries(seg)  # (B, M, P, 2C), (B, M), (B, M, P, 2)
+            q, qmask, ref = torch.cat([q, pq], 1), torch.cat([qmask, pmask], 1), torch.cat([ref, pref], 1)
         out = self._decode_group(bev, q, qmask, ref)
+        out.seg = seg if self.training else None
         if self.q_aux is not None and self.training:
             qa = (self.q_aux[:, None, :] + self.q_pt[None, :, :]).expand(bev.shape[0], -1, -1, -1)  # (B, Qa, P, 2C)
             amask = torch.ones(qa.shape[:2], dtype=torch.bool, device=qa.device)
             out.aux = self._decode_group(bev, qa, amask, self.ref_point(qa[..., : cfg.dim]).sigmoid())
-            out.aux.seg = None  # the BEV loss is the main group's
         return out
+
+    def proposal_queries(self, seg: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """Rows for the top ``cfg.proposals`` vectorized elements of ``seg`` (B, K, h, w) logits: queries
+        (B, M, P, 2C), validity (B, M) and reference points (B, M, P, 2) in [0, 1]. The vectorizer is not
+        differentiable: the segmentation learns from its own loss, the rows from the set loss."""
+        cfg, c = self.cfg, self.cfg.dim
+        b, m, p = seg.shape[0], cfg.proposals, cfg.num_points
+        prob = seg.detach().float().sigmoid().cpu().numpy()
+        vc = VectorizeConfig(threshold=cfg.proposal_threshold)
+        pts = torch.zeros(b, m, p, 2)
+        labels = torch.zeros(b, m, dtype=torch.long)
+        mask = torch.zeros(b, m, dtype=torch.bool)
+        for i in range(b):
+            found = sorted(vectorize(prob[i], cfg.range_x, cfg.range_y, p, vc), key=lambda e: -e.score)[:m]
+            for j, el in enumerate(found):
+                pts[i, j], labels[i, j], mask[i, j] = torch.from_numpy(el.points), el.label, True
+        ref = to_unit(pts, cfg).clamp(0.0, 1.0).to(seg.device)  # (B, M, P, 2)
+        base = self.q_prop[labels.to(seg.device)][:, :, None, :] + self.q_pt[None, None]  # (B, M, P, 2C)
+        q = torch.cat([base[..., :c] + self.prop_pos(ref), base[..., c:]], dim=-1)
+        return q, mask.to(seg.device), ref
 
     def _decode_group(self, bev: Tensor, q: Tensor, qmask: Tensor, ref: Tensor) -> MapperOutput:
         """Decoder layers over one query group: q (B, Q, P, 2C), qmask (B, Q), ref (B, Q, P, 2) in [0, 1]."""
@@ -273,8 +310,7 @@ class Mapper(nn.Module):
             logits.append(cls_head(x.mean(dim=2)))  # (B, Q, K)
             points.append(new_ref)
             ref = new_ref.detach()  # as Deformable DETR / MapTR: no gradient through the next layer's sampling
-        seg = self.seg_head(bev) if self.seg_head is not None and self.training else None
-        return MapperOutput(logits, points, qmask, seg)
+        return MapperOutput(logits, points, qmask, None)
 
 
 @dataclass

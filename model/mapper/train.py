@@ -9,6 +9,7 @@ resumable at epoch boundaries, deterministic by seed (data order, dropout and in
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -27,7 +28,7 @@ from model.cli_common import progress_bar
 from model.conventions import HD_CLASSES
 from model.evaluation.evaluator import EvalResult, evaluate
 from model.evaluation.samples import Sample
-from model.mapper.checkpoint import CONFIG_FILE, WEIGHTS_FILE, load_mapper, save_mapper
+from model.mapper.checkpoint import CONFIG_FILE, WEIGHTS_FILE, load_mapper, resolve, save_mapper
 from model.mapper.config import MapperConfig
 from model.mapper.criterion import criterion
 from model.mapper.data import augment, draw_augmentation, priors_of, sweeps_of, targets_of
@@ -190,6 +191,7 @@ def train(
     stop_after: int | None = None,
     local_predictions: Sequence[str | Path] = (),
     auto_threads: bool = False,
+    init: str | Path | None = None,
 ) -> dict[str, Any]:
     """Train ``exp`` on the train split of ``data``; returns the final state (history of losses and val mAP).
 
@@ -198,7 +200,9 @@ def train(
 
     ``stop_after``: end this call after that many epochs (the schedule stays the full one; ``resume`` goes on).
     ``local_predictions``: prediction files (``priordrive predict --npz``) used as the online local priors
-    instead of the dataset's stand-in maps."""
+    instead of the dataset's stand-in maps.
+    ``init``: a mapper checkpoint (folder or shipped name) whose tensors of the same name and shape start this
+    run (fine-tuning, as MapTR's ``load_from``); the others keep their initialisation. Recorded in the state."""
     console = console or Console(stderr=True)
     out = Path(out)
     tc = exp.train
@@ -215,12 +219,16 @@ def train(
     total = steps_per_epoch * tc.epochs
     state: dict[str, Any] = {"experiment": exp.to_dict(), "seed": seed, "epoch": 0, "step": 0, "history": [],
                              "data": str(data), "local_predictions": local}  # fmt: skip
+    if init is not None:
+        state["init"] = init_from(model, init)
+        console.print(f"init from {init}: {state['init']['loaded']} tensors loaded, {state['init']['kept']} kept")
     if resume:
         if not (out / STATE_FILE).exists():
             raise FileNotFoundError(f"--resume: no checkpoint in {out}")
         prev = json.loads((out / STATE_FILE).read_text())
         if (prev["experiment"] != json.loads(json.dumps(exp.to_dict())) or prev["seed"] != seed
-                or prev.get("local_predictions", []) != local):  # fmt: skip
+                or prev.get("local_predictions", []) != local
+                or prev.get("init", {}).get("weights_sha256") != state.get("init", {}).get("weights_sha256")):  # fmt: skip
             raise ValueError(f"--resume: the checkpoint in {out} was trained with another configuration or seed")
         loaded, _ = load_mapper(out)
         model.load_state_dict(loaded.state_dict())
@@ -280,6 +288,22 @@ def train(
             console.print(_epoch_line(rec))
     log.close()
     return state
+
+
+def init_from(model: Mapper, init: str | Path) -> dict[str, Any]:
+    """Copy ``init``'s tensors into ``model`` where name and shape agree; what was loaded, kept and from where."""
+    try:
+        path = resolve(init)
+        src, _ = load_mapper(path)
+    except FileNotFoundError as e:
+        raise FileNotFoundError(f"--init: {e}") from None
+    own = model.state_dict()
+    same = {k: v for k, v in src.state_dict().items() if k in own and own[k].shape == v.shape}
+    if not same:
+        raise ValueError(f"--init: {init} shares no tensor with {model.cfg.name}")
+    model.load_state_dict(same, strict=False)
+    digest = hashlib.sha256((path / WEIGHTS_FILE).read_bytes()).hexdigest()
+    return {"path": str(init), "weights_sha256": digest, "loaded": len(same), "kept": len(own) - len(same)}
 
 
 def _epoch_line(rec: dict[str, Any]) -> str:
