@@ -14,6 +14,7 @@ from model.conventions import LABEL_IDS
 from model.mapper.config import MapperConfig
 from model.mapper.criterion import criterion, seg_targets, targets_from_gt
 from model.mapper.model import Mapper, build, to_metres
+from model.mapper.predictor import FrameInput, Predictor
 from model.mapper.vectorize import VectorizeConfig, vectorize
 
 CFG = MapperConfig(num_queries=4, topk=8, dim=16, heads=2, decoder_layers=2, ffn_dim=32, bev_channels=(8, 16))
@@ -131,3 +132,15 @@ def test_proposal_rows_start_on_the_vectorized_segmentation_and_every_parameter_
 def test_proposals_need_the_segmentation_head() -> None:
     with pytest.raises(ValueError, match="w_seg"):
         MapperConfig(proposals=10, w_seg=0.0)
+
+
+def test_segmentation_decode_is_the_vectorized_raster() -> None:
+    model = proposal_model().eval()
+    (pred,) = Predictor(model, {}, "seg", decode="segmentation").predict([FrameInput(sweep().numpy())])
+    assert pred.labels.tolist() == [DIV] and pred.points.shape == (1, model.cfg.num_points, 2)
+    assert float(np.abs(pred.points[0, :, 1]).max()) < 1.0  # the window's centre line
+    with pytest.raises(ValueError, match="decode"):
+        Predictor(model, {}, "seg", decode="raster")
+    plain = build(dataclasses.replace(CFG, w_seg=0.0)).eval()
+    with pytest.raises(ValueError, match="no segmentation head"):
+        Predictor(plain, {}, "plain", decode="segmentation").predict([FrameInput(sweep().numpy())])

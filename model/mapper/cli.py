@@ -81,6 +81,9 @@ def predict_command(
     standin_local: bool = typer.Option(
         False, "--standin-local", help="allow the build's stand-in maps (degraded GT) as local priors"
     ),
+    decode: str = typer.Option(
+        "queries", help="queries (the decoder's rows) or segmentation (its BEV raster vectorized, no decoder)"
+    ),
 ) -> None:
     """Run a mapper over a split and write PRED.json (tokens as ``priordrive bench export-gt``).
 
@@ -89,6 +92,7 @@ def predict_command(
     import torch
 
     from model.conventions import LAYER_LOCAL
+    from model.mapper.model import DECODES
     from model.mapper.predictor import Predictor, WeightsError
     from model.mapper.train import check_window, predict
     from model.priorbench.config import HDEX_PAPER
@@ -102,6 +106,10 @@ def predict_command(
     except WeightsError as e:
         fail(f"--weights: {e}")
     cfg, meta = predictor.cfg, predictor.meta
+    if decode not in DECODES:
+        fail(f"--decode: expected one of {', '.join(DECODES)}, got {decode!r}")
+    if decode == "segmentation" and predictor.model.seg_head is None:
+        fail(f"--decode: {weights} has no segmentation head; decode it with its queries")
     if priors is not None and no_priors:
         fail("--priors and --no-priors exclude each other")
     layers = list(cfg.priors)
@@ -131,7 +139,7 @@ def predict_command(
                                       max_local_maps=dcfg.get("max_local_maps"), local_predictions=local_priors,
                                       search_radius_m=dcfg.get("search_radius_m"), other_trips_only=others)
                     for s in splits]  # fmt: skip
-        samples = [s for ds in datasets for s in predict(predictor.model, ds, batch_size)]
+        samples = [s for ds in datasets for s in predict(predictor.model, ds, batch_size, decode=decode)]
     except (BenchDataError, ValueError) as e:
         fail(f"--data: {e}")
     write_predictions(samples, reader, out, npz, producer=str(weights))

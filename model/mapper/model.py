@@ -19,6 +19,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -333,6 +334,28 @@ def postprocess(out: MapperOutput, cfg: MapperConfig) -> list[Detections]:
         qi, ci = idx // k, idx % k
         keep = s > 0
         result.append(Detections(ci[keep], s[keep], to_metres(out.points[-1][i, qi[keep]].float(), cfg)))
+    return result
+
+
+DECODES: tuple[str, ...] = ("queries", "segmentation")  # what a prediction reads: the decoder or the raster
+
+
+def segmentation_detections(model: Mapper, sweeps: list[Tensor]) -> list[Detections]:
+    """The vectorized segmentation alone as the output (what proposal rows start from), top-k by score: how much
+    the decoder adds over its raster is the difference between the two decodes."""
+    cfg = model.cfg
+    if model.seg_head is None:
+        raise ValueError(f"model {cfg.name} has no segmentation head (w_seg = 0): decode it with its queries")
+    seg = model.seg_head(model.bev(pillarize(sweeps, cfg).to(model.q_ins.device)))  # (B, K, h, w)
+    prob = seg.float().sigmoid().cpu().numpy()
+    vc = VectorizeConfig(threshold=cfg.proposal_threshold)
+    result = []
+    for i in range(len(sweeps)):
+        found = sorted(vectorize(prob[i], cfg.range_x, cfg.range_y, cfg.num_points, vc), key=lambda e: -e.score)
+        found = found[: cfg.topk]
+        pts = torch.tensor(np.array([e.points for e in found]), dtype=torch.float32).reshape(-1, cfg.num_points, 2)
+        result.append(Detections(torch.tensor([e.label for e in found], dtype=torch.long),
+                                 torch.tensor([e.score for e in found], dtype=torch.float32), pts))  # fmt: skip
     return result
 
 

@@ -22,7 +22,7 @@ from torch import Tensor
 from model.conventions import SWEEP_COLUMNS, SWEEP_OPTIONAL, Window
 from model.mapper.checkpoint import CONFIG_FILE, WEIGHTS_FILE, load_mapper, resolve
 from model.mapper.config import MapperConfig
-from model.mapper.model import Mapper, postprocess
+from model.mapper.model import DECODES, Mapper, postprocess, segmentation_detections
 from model.priors.packing import PaddedPriors, pack_priors, to_prior_batch
 from model.priors.vectors import FramePriors, ordered_layers
 from model.uve.model import UVE
@@ -64,8 +64,13 @@ def _card_summary(path: Path) -> str:
 class Predictor:
     """A mapper's weights, loaded once (a shipped name under ``weights/`` or a checkpoint folder)."""
 
-    def __init__(self, model: Mapper, meta: dict[str, Any], name: str, path: Path | None = None) -> None:
+    def __init__(
+        self, model: Mapper, meta: dict[str, Any], name: str, path: Path | None = None, decode: str = DECODES[0]
+    ) -> None:
+        if decode not in DECODES:
+            raise ValueError(f"decode must be one of {', '.join(DECODES)}, got {decode!r}")
         self.model = model.eval()
+        self.decode = decode  # "segmentation": the vectorized raster instead of the decoder's rows
         self.meta = meta
         self.name = name
         self.path = path
@@ -153,7 +158,11 @@ class Predictor:
 
     @torch.no_grad()
     def run(self, sweeps: Sequence[Tensor], priors: PriorBatch | None) -> list[Prediction]:
-        out = postprocess(self.model([self._sweep(s) for s in sweeps], priors), self.cfg)
+        tensors = [self._sweep(s) for s in sweeps]
+        if self.decode == "segmentation":
+            out = segmentation_detections(self.model, tensors)
+        else:
+            out = postprocess(self.model(tensors, priors), self.cfg)
         return [
             Prediction(d.labels.numpy().astype(np.int64), d.scores.numpy().astype(np.float32),
                        d.points.numpy().astype(np.float32))

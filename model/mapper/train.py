@@ -104,11 +104,11 @@ def forward_batch(model: Mapper, batch: Batch) -> Any:
 
 @torch.no_grad()
 def predict_with_gt(
-    model: Mapper, ds: Any, batch_size: int = 8, on_batch: Callable[[int], None] | None = None
+    model: Mapper, ds: Any, batch_size: int = 8, on_batch: Callable[[int], None] | None = None, decode: str = "queries"
 ) -> tuple[list[Sample], list[Sample]]:
     """Predictions for every frame of ``ds`` in the evaluator's form (metres, ego frame, sigmoid scores) and
-    the frames' GT samples (the clipped lines the items carry)."""
-    predictor = Predictor(model, {}, model.cfg.name)
+    the frames' GT samples (the clipped lines the items carry); ``decode`` as :class:`Predictor`'s."""
+    predictor = Predictor(model, {}, model.cfg.name, decode=decode)
     out: list[Sample] = []
     gt: list[Sample] = []
     for batch in _loader(ds, batch_size, None):
@@ -122,9 +122,11 @@ def predict_with_gt(
     return out, gt
 
 
-def predict(model: Mapper, ds: Any, batch_size: int = 8, on_batch: Callable[[int], None] | None = None) -> list[Sample]:
+def predict(
+    model: Mapper, ds: Any, batch_size: int = 8, on_batch: Callable[[int], None] | None = None, decode: str = "queries"
+) -> list[Sample]:
     """Predictions for every frame of ``ds`` in the evaluator's form (metres, ego frame, sigmoid scores)."""
-    return predict_with_gt(model, ds, batch_size, on_batch)[0]
+    return predict_with_gt(model, ds, batch_size, on_batch, decode)[0]
 
 
 def prediction_document(samples: Sequence[Sample]) -> dict[str, Any]:
