@@ -114,6 +114,12 @@ def _registry() -> dict[str, Experiment]:
             **{**pd, **V2_MODEL},
         ),
         _exp(
+            "priordrive-v2-prop-short",
+            dataclasses.replace(V2_SHORT, prior_shift_m=0.5, prior_rot_deg=1.0, warmup_steps=50),
+            V2_PRIORS,
+            **{**pd, **V2_MODEL, **V2_PROP},
+        ),  # the realistic row plus the baseline's proposal rows, fine-tuned (--init) from priordrive-v2-short
+        _exp(
             "priordrive-v2-nolocal-short",
             dataclasses.replace(V2_SHORT, prior_shift_m=0.5, prior_rot_deg=1.0),
             V2_PRIORS,
