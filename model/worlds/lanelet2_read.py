@@ -16,21 +16,6 @@ from model.worlds.errors import WorldSourceError
 
 F64 = NDArray[np.float64]
 
-DIVIDER_TYPES = frozenset({"line_thin", "line_thick"})
-BOUNDARY_TYPES = frozenset({"road_border", "curbstone"})
-SOLID_SUBTYPES = frozenset({"solid", "solid_solid"})
-UNTYPED = ""
-ZEBRA_TYPE = "zebra_marking"
-ZEBRA_WIDTH_M = 4.0  # German zebra crossings: at least 3 m, usually 4 m
-NOT_ON_ROAD = frozenset({"wall", "fence", "building"})
-# Lanelets that are not driven on: they do not make a line a kerb between lanes.
-PEDESTRIAN_SUBTYPES = frozenset({"crosswalk", "walkway", "stairs"})
-# One-sidedness test of a kerb candidate: probes this far to each side, every SIDE_STEP_M along the line; a
-# side "has a lanelet" when at least SIDE_MIN of its probes lie inside a drivable lanelet (lanes >= 2.5 m).
-SIDE_OFFSET_M = 1.0
-SIDE_STEP_M = 2.0
-SIDE_MIN = 0.5
-# lat/lon and local_x/local_y that agree to within this are the same georeference (lat/lon are kept).
 # lat/lon and local_x/local_y that agree to within this are the same georeference (lat/lon are kept).
 COORDS_AGREE_M = 1.0
 MGRS_SQUARE_M = 100_000.0
