@@ -13,7 +13,7 @@ the model so that the OpenAPI document still shows the request body (``openapi_b
 from __future__ import annotations
 
 import re
-from collections.abc import Awaitable, Callable, Iterator
+from collections.abc import Awaitable, Callable, Iterator, Mapping
 from typing import Any, TypeVar
 
 import orjson
@@ -22,7 +22,7 @@ from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
 from starlette.concurrency import run_in_threadpool
 
-from service.problems import MEDIA_TYPE, Problem, ProblemOut
+from service.problems import MEDIA_TYPE, FastJSON, Problem, ProblemOut
 
 M = TypeVar("M", bound=BaseModel)
 # Models referenced by hand from the OpenAPI document (bodies read by ``json_body``, non-JSON responses).
@@ -30,8 +30,13 @@ _MODELS: dict[str, type[BaseModel]] = {ProblemOut.__name__: ProblemOut}
 _REF = "#/components/schemas/{model}"
 
 
+def media_type(content_type: str) -> str:
+    """The media type of a Content-Type value: lower case, parameters (``; charset=...``) dropped."""
+    return content_type.split(";", 1)[0].strip().lower()
+
+
 def _is_json(content_type: str) -> bool:
-    media = content_type.split(";", 1)[0].strip().lower()
+    media = media_type(content_type)
     return media == "application/json" or (media.startswith("application/") and media.endswith("+json"))
 
 
@@ -107,12 +112,16 @@ def check_raw_json(raw: bytes) -> None:
                                        "type": "value_error"}])  # fmt: skip
 
 
+def body_errors(exc: ValidationError) -> RequestValidationError:
+    """A body model's validation errors as FastAPI's own (every 422 alike: each field named under ``body``)."""
+    return RequestValidationError([{**e, "loc": ("body", *e["loc"])} for e in exc.errors(include_url=False)])
+
+
 def _validate(model: type[M], raw: bytes) -> M:
     try:
         out = model.model_validate_json(raw)
     except ValidationError as exc:
-        errors = [{**e, "loc": ("body", *e["loc"])} for e in exc.errors(include_url=False)]
-        raise RequestValidationError(errors) from None
+        raise body_errors(exc) from None
     check_raw_json(raw)
     return out
 
@@ -145,6 +154,20 @@ def openapi_body(model: type[BaseModel]) -> dict[str, Any]:
     """``openapi_extra`` of a route whose body ``json_body(model)`` reads."""
     ref = {"$ref": _REF.format(model=model.__name__)}
     return {"requestBody": {"required": True, "content": {"application/json": {"schema": ref}}}}
+
+
+def created_or_found(
+    model: type[BaseModel], found: str, more: Mapping[int, dict[str, Any]] | None = None
+) -> dict[str, Any]:
+    """Route arguments of an idempotent create: 201 with what it made, 200 with what an equal request made
+    before (``found`` says when); ``more``: further ``responses`` by status. Answered by ``created_answer``."""
+    responses = {200: {"model": model, "description": found}, **(more or {})}
+    return {"status_code": 201, "response_model": model, "responses": responses}
+
+
+def created_answer(content: Any, created: bool) -> FastJSON:
+    """An idempotent create's answer: 201 when this request made it, 200 when it existed."""
+    return FastJSON(content, status_code=201 if created else 200)
 
 
 _ERRORS = {

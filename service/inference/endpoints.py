@@ -2,22 +2,23 @@ from __future__ import annotations
 
 import io
 import time
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import numpy as np
 import orjson
 from fastapi import APIRouter, Depends, Request, Response
-from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
 
 from service.auth.keys import Role
-from service.deps import Principal, Transactions, require, state, transactions
+from service.deps import AppState, Principal, Transactions, require, state, transactions
 from service.inference import service
 from service.inference.schemas import EncodeIn, EncodeOut, ModelsOut, PredictIn, PredictOptions, PredictOut
 from service.inference.sweeps import ARROW_STREAM, sweep_from_arrow, sweep_from_rows
 from service.priors.endpoints import viewer_of
+from service.priors.service import Viewer
 from service.problems import FastJSON, Problem
-from service.routing import openapi_body, register_schema
+from service.routing import body_errors, media_type, openapi_body, register_schema
 
 router = APIRouter(prefix="/v1", tags=["inference"])
 NPY = "application/x-npy"
@@ -40,9 +41,27 @@ def _validated(model: type[M], raw: bytes | dict[str, Any]) -> M:
         # Options of a binary body came as JSON too: validated as JSON (the strict models' JSON rules).
         return model.model_validate_json(raw if isinstance(raw, bytes) else orjson.dumps(raw))
     except ValidationError as exc:
-        raise RequestValidationError(
-            [{**e, "loc": ("body", *e["loc"])} for e in exc.errors(include_url=False)]
-        ) from None
+        raise body_errors(exc) from None
+
+
+@dataclass(frozen=True)
+class _ModelCall:
+    """What every model endpoint starts from: the app, how to open units of work (in the pool thread), what the
+    caller may see of other vehicles' ids, and the body's media type (JSON when the request does not say)."""
+
+    st: AppState
+    tx: Transactions
+    viewer: Viewer
+    media: str
+
+
+async def _model_call(
+    request: Request,
+    principal: Principal = require(Role.RESEARCHER, Role.VEHICLE),
+    tx: Transactions = Depends(transactions),
+) -> _ModelCall:
+    media = media_type(request.headers.get("content-type", "application/json"))
+    return _ModelCall(state(request), tx, viewer_of(request, principal), media)
 
 
 register_schema(PredictIn)
@@ -60,19 +79,13 @@ register_schema(EncodeIn)
     },
     responses={503: {"description": "the inference queue is full (Retry-After)"}},
 )
-async def post_predict(
-    request: Request,
-    principal: Principal = require(Role.RESEARCHER, Role.VEHICLE),
-    tx: Transactions = Depends(transactions),
-) -> Response:
-    st = state(request)
-    limits = st.settings.limits
-    ctype = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
+async def post_predict(request: Request, call: _ModelCall = Depends(_model_call)) -> Response:
+    st, limits = call.st, call.st.settings.limits
     raw = await request.body()
-    if ctype == ARROW_STREAM:
+    if call.media == ARROW_STREAM:
         options, sweep = sweep_from_arrow(raw, limits)
         opts = _validated(PredictOptions, options)
-    elif ctype == "application/json":
+    elif call.media == "application/json":
         body = _validated(PredictIn, raw)
         sweep = sweep_from_rows(body.sweep, limits)
         opts = body
@@ -80,11 +93,11 @@ async def post_predict(
         raise Problem(415, "Unsupported media type", f"the body must be application/json or {ARROW_STREAM}",
                       field="Content-Type")  # fmt: skip
     predictor = st.models.get(opts.model)
-    viewer = viewer_of(request, principal)
     enqueued = time.perf_counter()
 
     def job() -> dict[str, Any]:
-        return service.predict(tx, st.store, limits, predictor, opts, sweep, viewer, time.perf_counter() - enqueued)
+        waited = time.perf_counter() - enqueued
+        return service.predict(call.tx, st.store, limits, predictor, opts, sweep, call.viewer, waited)
 
     return FastJSON(await st.pool.run(job))
 
@@ -96,21 +109,15 @@ async def post_predict(
     openapi_extra=openapi_body(EncodeIn),
     responses={200: {"content": {NPY: {}}, "description": "format npy: the (V, D) / (V, P, D) float32 array"}},
 )
-async def post_encode(
-    request: Request,
-    principal: Principal = require(Role.RESEARCHER, Role.VEHICLE),
-    tx: Transactions = Depends(transactions),
-) -> Response:
-    st = state(request)
-    ctype = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
-    if ctype != "application/json":
+async def post_encode(request: Request, call: _ModelCall = Depends(_model_call)) -> Response:
+    st = call.st
+    if call.media != "application/json":
         raise Problem(415, "Unsupported media type", "the body must be application/json", field="Content-Type")
     body = _validated(EncodeIn, await request.body())
     predictor = st.models.get(body.model)
-    viewer = viewer_of(request, principal)
 
     def job() -> Any:
-        return service.encode(tx, st.store, st.settings.limits, predictor, body, viewer)
+        return service.encode(call.tx, st.store, st.settings.limits, predictor, body, call.viewer)
 
     vec, pts, index, timing = await st.pool.run(job)
     if body.format == "npy":

@@ -11,8 +11,7 @@ from service.errors import Conflict, InvalidInput
 from service.maps.importers import MapImportError, geojson_records, run_import
 from service.maps.schemas import MapImportIn, MapImportOut
 from service.observability.metrics import observe_import
-from service.problems import FastJSON
-from service.routing import json_body, openapi_body
+from service.routing import created_answer, created_or_found, json_body, openapi_body
 from service.store import StoreConflict
 
 router = APIRouter(prefix="/v1", tags=["maps"])
@@ -20,9 +19,7 @@ router = APIRouter(prefix="/v1", tags=["maps"])
 
 @router.post(
     "/maps/import",
-    status_code=201,
-    response_model=MapImportOut,
-    responses={200: {"model": MapImportOut, "description": "this version was imported before with the same content"}},
+    **created_or_found(MapImportOut, "this version was imported before with the same content"),
     summary="Import one version of a map source (ops)",
     openapi_extra=openapi_body(MapImportIn),
 )
@@ -44,4 +41,4 @@ def import_map(
     observe_import(result.layer, result.elements, result.status == "imported")
     out = {"source": result.source, "version": result.version, "layer": result.layer,
            "elements": result.elements, "status": result.status}  # fmt: skip
-    return FastJSON(out, status_code=201 if result.status == "imported" else 200)
+    return created_answer(out, result.status == "imported")

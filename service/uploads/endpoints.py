@@ -13,8 +13,8 @@ from service.deps import Principal, ReadConn, WriteConn, require, state
 from service.inference.schemas import ARROW_STREAM
 from service.inference.sweeps import sweep_from_arrow
 from service.observability.metrics import observe_upload
-from service.problems import FastJSON, Problem
-from service.routing import json_body, openapi_body
+from service.problems import Problem
+from service.routing import created_answer, created_or_found, json_body, media_type, openapi_body
 from service.uploads.schemas import UploadIn, UploadOut
 from service.uploads.service import get_sweep, put_sweep, store_upload
 
@@ -25,13 +25,14 @@ router = APIRouter(prefix="/v1", tags=["uploads"])
 
 @router.post(
     "/uploads",
-    status_code=201,
-    response_model=UploadOut,
-    responses={
-        200: {"model": UploadOut, "description": "stored before with the same body (idempotent retry)"},
-        409: {"description": "upload_id exists with a different body"},
-        415: {"description": "the body is not JSON"},
-    },  # fmt: skip
+    **created_or_found(
+        UploadOut,
+        "stored before with the same body (idempotent retry)",
+        {
+            409: {"description": "upload_id exists with a different body"},
+            415: {"description": "the body is not JSON"},
+        },
+    ),  # fmt: skip
     summary="Upload a vehicle's online local map for one frame, in its ego frame",
     openapi_extra=openapi_body(UploadIn),
 )
@@ -49,7 +50,7 @@ def post_upload(
     row = outcome.row
     observe_upload(outcome.created, row.element_count, LAYER_LOCAL)
     out = {"upload_id": row.upload_id, "elements": row.element_count, "received_at": row.received_at.isoformat()}
-    return FastJSON(out, status_code=201 if outcome.created else 200)
+    return created_answer(out, outcome.created)
 
 
 @router.put(
@@ -71,15 +72,14 @@ async def put_upload_sweep(
     conn: Connection = WriteConn,
 ) -> Response:
     st = state(request)
-    ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
-    if ctype != ARROW_STREAM:
+    if media_type(request.headers.get("content-type", "")) != ARROW_STREAM:
         raise Problem(415, "Unsupported media type", f"the body must be {ARROW_STREAM}", field="Content-Type")
     _, sweep = sweep_from_arrow(await request.body(), st.settings.limits, options=False)
     assert principal.vehicle_id is not None
     created = await run_in_threadpool(put_sweep, conn, st.store, upload_id, principal.vehicle_id, sweep,
                                       st.settings.limits)  # fmt: skip
     body = {"upload_id": upload_id, "points": int(sweep.shape[0]), "columns": int(sweep.shape[1]), "created": created}
-    return FastJSON(body, status_code=201 if created else 200)
+    return created_answer(body, created)
 
 
 @router.get(
