@@ -14,5 +14,5 @@ $pd train --config "$cfg" --data "$data" --out "$out" --seed "$seed" --no-progre
 t1=$SECONDS
 $pd predict --weights "$out" --data "$data" --split test --out "$out/test-pred.json.gz" "${lp[@]}"
 t2=$SECONDS
-$pd bench subsets "$data" --pred "$out/test-pred.json.gz" --out "$out/test-subsets.json" > /dev/null
+$pd bench subsets --data "$data" --pred "$out/test-pred.json.gz" --out "$out/test-subsets.json" > /dev/null
 printf 'train_s %d\npredict_s %d\n' $((t1 - t0)) $((t2 - t1)) | tee "$out/wall.txt"

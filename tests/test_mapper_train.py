@@ -107,9 +107,8 @@ def test_train_resume_predict_and_cli(small_bench: Path, tmp_path: Path) -> None
     samples = load_samples(pred, is_pred=True)
     assert len(samples) == json.loads((small_bench / "manifest.json").read_text())["splits"]["val"]["frames"]
     gt = tmp_path / "gt.json"
-    assert (
-        runner.invoke(app, ["bench", "export-gt", str(small_bench), "--split", "val", "--out", str(gt)]).exit_code == 0
-    )
+    r = runner.invoke(app, ["bench", "export-gt", "--data", str(small_bench), "--split", "val", "--out", str(gt)])
+    assert r.exit_code == 0, r.output
     res = tmp_path / "res.json"
     r = runner.invoke(app, ["eval", "--gt", str(gt), "--pred", str(pred), "--out", str(res), "--workers", "1"])
     assert r.exit_code == 0, r.output

@@ -175,7 +175,9 @@ def test_torch_loader_and_collate(small: Path) -> None:
 
 def test_export_gt_eval_and_plot(small: Path, tmp_path: Path) -> None:
     gt, pred = tmp_path / "gt.json.gz", tmp_path / "pred.json"
-    code, text = _cli("bench", "export-gt", str(small), "--split", "test", "--out", str(gt), "--pred-out", str(pred))
+    code, text = _cli(
+        "bench", "export-gt", "--data", str(small), "--split", "test", "--out", str(gt), "--pred-out", str(pred)
+    )
     assert code == 0, text
     samples = load_samples(gt, is_pred=False)
     assert len(samples) == json.loads((small / MANIFEST).read_text())["splits"]["test"]["frames"]
@@ -184,7 +186,7 @@ def test_export_gt_eval_and_plot(small: Path, tmp_path: Path) -> None:
     res = json.loads((tmp_path / "r.json").read_text())
     assert 0.1 < res["mAP"] < 0.9  # the stand-in: a weak mapper, not the GT
     token = samples[3].token
-    code, text = _cli("bench", "frame", str(small), "--token", token, "--out-dir", str(tmp_path / "f"))
+    code, text = _cli("bench", "frame", "--data", str(small), "--token", token, "--out-dir", str(tmp_path / "f"))
     assert code == 0, text
     f = tmp_path / "f"
     code, text = _cli("plot", "--gt", str(f / "gt.json"), "--pred", str(f / "pred.json"), "--token", token,
@@ -207,11 +209,19 @@ def test_export_gt_eval_and_plot(small: Path, tmp_path: Path) -> None:
         (["bench", "build", "--out", "{tmp}/x", "--window", "60"], "--window"),
         (["bench", "build", "--out", "{tmp}/x", "--window", "60,-3"], "--window"),
         (["bench", "build", "--out", "{tmp}/x", "--window", "500,30"], "--window"),
-        (["bench", "export-gt", "{tmp}", "--split", "test", "--out", "{tmp}/gt.json"], "not a PriorBench dataset"),
-        (["bench", "export-gt", "{small}", "--split", "holdout", "--out", "{tmp}/gt.json"], "--split"),
-        (["bench", "frame", "{small}", "--token", "abc", "--out-dir", "{tmp}/f"], "--token"),
-        (["bench", "frame", "{small}", "--token", "f9999999", "--out-dir", "{tmp}/f"], "no frame"),
-        (["bench", "frame", "{small}", "--token", "f0000001", "--out-dir", "{tmp}/f", "--hd-mode", "x"], "--hd-mode"),
+        (
+            ["bench", "export-gt", "--data", "{tmp}", "--split", "test", "--out", "{tmp}/gt.json"],
+            "not a PriorBench dataset",
+        ),
+        (["bench", "export-gt", "--data", "{small}", "--split", "holdout", "--out", "{tmp}/gt.json"], "--split"),
+        (["bench", "frame", "--data", "{small}", "--token", "abc", "--out-dir", "{tmp}/f"], "--token"),
+        (["bench", "frame", "--data", "{small}", "--token", "f9999999", "--out-dir", "{tmp}/f"], "no frame"),
+        (
+            ["bench", "frame", "--data", "{small}", "--token", "f0000001", "--out-dir", "{tmp}/f", "--hd-mode", "x"],
+            "--hd-mode",
+        ),
+        (["bench", "subsets", "--pred", "{tmp}/p.json"], "--data: missing"),
+        (["bench", "export-gt", "{small}", "--data", "{small}", "--split", "test", "--out", "{tmp}/gt.json"], "--data"),
     ],
 )
 def test_bad_input_is_a_clear_error(small: Path, tmp_path: Path, args: list[str], needle: str) -> None:
@@ -219,6 +229,20 @@ def test_bad_input_is_a_clear_error(small: Path, tmp_path: Path, args: list[str]
     code, text = _cli(*[a.format(tmp=tmp_path, small=small) for a in args])
     assert code == 2, text
     assert "error:" in text and needle in text and "Traceback" not in text
+
+
+def test_positional_dataset_still_works_with_a_warning(small: Path, tmp_path: Path) -> None:
+    """The 0.1 spelling (``bench frame DIR``) for one more release: the same files, and a warning naming --data."""
+    token = "f0000001"
+    new, old = tmp_path / "new", tmp_path / "old"
+    code, text = _cli("bench", "frame", "--data", str(small), "--token", token, "--out-dir", str(new))
+    assert code == 0 and "deprecated" not in text, text
+    code, text = _cli("bench", "frame", str(small), "--token", token, "--out-dir", str(old))
+    assert code == 0, text
+    assert "warning:" in text and "deprecated" in text and f"--data {small}" in text
+    assert (old / "gt.json").read_bytes() == (new / "gt.json").read_bytes()
+    usage = _cli("bench", "frame", "--help")[1]
+    assert "--data" in usage and "positional" not in usage  # the old form is not advertised
 
 
 def _tiny(seed: int, out: Path, window: Window = DEFAULT_WINDOW) -> dict:

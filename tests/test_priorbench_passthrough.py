@@ -19,7 +19,7 @@ runner = CliRunner()
 
 def test_passthrough_rows_match_the_evaluator_on_files(small_bench: Path, tmp_path: Path) -> None:
     r = runner.invoke(
-        app, ["bench", "passthrough", str(small_bench), "--split", "test", "--out", str(tmp_path / "p.json")]
+        app, ["bench", "passthrough", "--data", str(small_bench), "--split", "test", "--out", str(tmp_path / "p.json")]
     )
     assert r.exit_code == 0, r.output
     doc = json.loads(r.stdout.strip().splitlines()[-1])
@@ -35,9 +35,8 @@ def test_passthrough_rows_match_the_evaluator_on_files(small_bench: Path, tmp_pa
             for p, c in zip(pts, lab, strict=True)]})  # fmt: skip
     pred, gt = tmp_path / "hd.json", tmp_path / "gt.json"
     pred.write_text(json.dumps({"samples": samples}))
-    assert (
-        runner.invoke(app, ["bench", "export-gt", str(small_bench), "--split", "test", "--out", str(gt)]).exit_code == 0
-    )
+    r = runner.invoke(app, ["bench", "export-gt", "--data", str(small_bench), "--split", "test", "--out", str(gt)])
+    assert r.exit_code == 0, r.output
     r = runner.invoke(
         app, ["eval", "--gt", str(gt), "--pred", str(pred), "--workers", "1", "--out", str(tmp_path / "e.json")]
     )
@@ -64,5 +63,5 @@ def test_other_trips_only_never_serves_the_frames_own_trip(small_bench: Path) ->
 
 @pytest.mark.parametrize(("args", "needle"), [(["--rows", "hd,sd"], "--rows"), (["--split", "holdout"], "--split")])
 def test_passthrough_bad_input(small_bench: Path, args: list[str], needle: str) -> None:
-    r = runner.invoke(app, ["bench", "passthrough", str(small_bench), *args])
+    r = runner.invoke(app, ["bench", "passthrough", "--data", str(small_bench), *args])
     assert r.exit_code == 2 and needle in r.output and "Traceback" not in r.output, r.output

@@ -67,7 +67,7 @@ def test_clip_far_keeps_the_parts_at_range_with_their_scores() -> None:
 
 def test_subsets_command_on_the_small_build(small_bench: Path, tmp_path: Path) -> None:
     gt, pred = tmp_path / "gt.json", tmp_path / "pred.json"
-    r = runner.invoke(app, ["bench", "export-gt", str(small_bench), "--split", "test", "--out", str(gt),
+    r = runner.invoke(app, ["bench", "export-gt", "--data", str(small_bench), "--split", "test", "--out", str(gt),
                             "--pred-out", str(pred)])  # fmt: skip
     assert r.exit_code == 0, r.output
     r = runner.invoke(
@@ -75,7 +75,7 @@ def test_subsets_command_on_the_small_build(small_bench: Path, tmp_path: Path) -
     )
     assert r.exit_code == 0, r.output
     overall = json.loads((tmp_path / "e.json").read_text())["mAP"]
-    r = runner.invoke(app, ["bench", "subsets", str(small_bench), "--pred", str(pred), "--split", "test",
+    r = runner.invoke(app, ["bench", "subsets", "--data", str(small_bench), "--pred", str(pred), "--split", "test",
                             "--out", str(tmp_path / "s.json")])  # fmt: skip
     assert r.exit_code == 0, r.output
     doc = json.loads(r.stdout.strip().splitlines()[-1])
@@ -113,6 +113,6 @@ def test_subsets_command_on_the_small_build(small_bench: Path, tmp_path: Path) -
 )
 def test_subsets_bad_input_is_a_clear_error(small_bench: Path, tmp_path: Path, args: list[str], needle: str) -> None:
     (tmp_path / "one.json").write_text(json.dumps({"samples": [{"token": "f0000000", "predictions": []}]}))
-    r = runner.invoke(app, ["bench", "subsets", str(small_bench), *[a.format(tmp=tmp_path) for a in args]])
+    r = runner.invoke(app, ["bench", "subsets", "--data", str(small_bench), *[a.format(tmp=tmp_path) for a in args]])
     assert_clear_error(r, "error:")
     assert needle in r.output

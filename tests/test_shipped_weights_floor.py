@@ -5,7 +5,7 @@ Measured 2026-12-16 on the small build (seed 0; 245 test frames of Karlsruhe eas
 stand-in local priors (no --local-priors):
 
     priordrive bench build --out S --size small --seed 0
-    priordrive bench export-gt S --split test --out G
+    priordrive bench export-gt --data S --split test --out G
     priordrive predict --weights NAME --data S --split test --out P --threads 1 --standin-local
     priordrive eval --gt G --pred P --workers 1
 
@@ -45,7 +45,9 @@ FLOORS = {"baseline": 0.004, "priordrive": 0.38}
 @pytest.fixture(scope="module")
 def test_gt(small_bench: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("gt") / "gt.json"
-    r = CliRunner().invoke(app, ["bench", "export-gt", str(small_bench), "--split", "test", "--out", str(out)])
+    r = CliRunner().invoke(
+        app, ["bench", "export-gt", "--data", str(small_bench), "--split", "test", "--out", str(out)]
+    )
     assert r.exit_code == 0, r.output
     return out
 

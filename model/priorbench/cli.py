@@ -10,13 +10,44 @@ import time
 from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import typer
+from typer.core import TyperCommand
 
 from model.cli_common import fail, progress_bar
 from model.cli_common import stderr as _err
 
 app = typer.Typer(help="PriorBench: datasets of trips through real maps with priors and LiDAR.", no_args_is_help=True)
+
+# The dataset is ``--data DIR``, as in every other command. The 0.1 positional form (``bench export-gt DIR ...``)
+# still works for this one release, hidden from the help and with a warning on stderr; the next one drops it.
+_DATA = typer.Option(None, "--data", help="A built dataset folder (priordrive bench build --out). Required.")
+_DATA_POSITIONAL = typer.Argument(None, hidden=True, help="Deprecated: use --data DIR.")
+
+
+class _DataCommand(TyperCommand):
+    """A ``bench`` command reading a dataset: its usage line leaves out the hidden positional dataset."""
+
+    def collect_usage_pieces(self, ctx: Any) -> list[str]:  # ctx: typer's own click Context
+        pieces = [self.options_metavar] if self.options_metavar else []
+        for param in self.get_params(ctx):
+            if not getattr(param, "hidden", False):
+                pieces.extend(param.get_usage_pieces(ctx))
+        return pieces
+
+
+def _dataset(data: Path | None, positional: Path | None) -> Path:
+    """The dataset folder of a ``bench`` command, from ``--data`` or (deprecated) its positional argument."""
+    if positional is not None:
+        if data is not None:
+            fail(f"--data: given twice ({data} and the positional {positional}); give only --data DIR")
+        _err.print(f"warning: the dataset as a positional argument is deprecated; use --data {positional}",
+                   highlight=False, soft_wrap=True)  # fmt: skip
+        return positional
+    if data is None:
+        fail("--data: missing; a built dataset folder (priordrive bench build --out) is required")
+    return data
 
 
 def _emit(table: object, doc: Mapping[str, object], out: Path | None) -> None:
@@ -87,9 +118,10 @@ def build_command(
     )
 
 
-@app.command("export-gt")
+@app.command("export-gt", cls=_DataCommand)
 def export_gt_command(
-    root: Path = typer.Argument(..., help="A built dataset folder."),
+    positional: Path | None = _DATA_POSITIONAL,
+    data: Path | None = _DATA,
     split: str = typer.Option(..., "--split", help="Split to export (train, val, test or a --source split)."),
     out: Path = typer.Option(..., "--out", help="GT JSON to write (.json.gz: gzipped), as priordrive eval reads."),
     pred_out: Path | None = typer.Option(
@@ -97,6 +129,7 @@ def export_gt_command(
     ),
 ) -> None:
     """Write the evaluator's GT format for a split (tokens = frame tokens, f0000042)."""
+    root = _dataset(data, positional)
     from model.evaluation.io import write_json
     from model.priorbench.loader import BenchDataError, BenchReader, gt_document, standin_prediction_document
 
@@ -115,15 +148,17 @@ def export_gt_command(
     _err.print(f"wrote {out}: {len(doc['samples'])} samples", highlight=False)
 
 
-@app.command("frame")
+@app.command("frame", cls=_DataCommand)
 def frame_command(
-    root: Path = typer.Argument(..., help="A built dataset folder."),
+    positional: Path | None = _DATA_POSITIONAL,
+    data: Path | None = _DATA,
     token: str = typer.Option(..., "--token", help="Frame token (f0000042)."),
     out_dir: Path = typer.Option(..., "--out-dir", help="Folder for gt.json, pred.json, priors.json, sweep.npy."),
     hd_mode: str = typer.Option("paper", "--hd-mode", help="HD-EX mode of the hd layer: paper or outdated."),
     plot: Path | None = typer.Option(None, "--plot", help="Also draw it (as priordrive plot) into this PNG."),
 ) -> None:
     """Write one frame as the files ``priordrive plot`` reads (GT, stand-in prediction, priors, sweep)."""
+    root = _dataset(data, positional)
     import numpy as np
 
     from model.evaluation.io import write_json
@@ -170,9 +205,10 @@ def _hd(class_id: int) -> str:
     return HD_CLASSES[class_id]
 
 
-@app.command("subsets")
+@app.command("subsets", cls=_DataCommand)
 def subsets_command(
-    root: Path = typer.Argument(..., help="A built dataset folder."),
+    positional: Path | None = _DATA_POSITIONAL,
+    data: Path | None = _DATA,
     pred: Path = typer.Option(..., "--pred", help="Predictions of the split's frames (priordrive predict --out)."),
     split: str = typer.Option("test", "--split", help="Split the predictions cover."),
     out: Path | None = typer.Option(None, "--out", help="Also write the results as JSON here."),
@@ -180,6 +216,7 @@ def subsets_command(
     """Score predictions on the split's subsets: all, heavy occlusion, rain, fog, far range (|x| >= 20 m).
 
     A table on stderr; the last line on stdout is one JSON object with every subset's frames, mAP and APs."""
+    root = _dataset(data, positional)
     from rich.table import Table
 
     from model.conventions import HD_CLASSES
@@ -205,9 +242,10 @@ def subsets_command(
     _emit(table, doc, out)
 
 
-@app.command("passthrough")
+@app.command("passthrough", cls=_DataCommand)
 def passthrough_command(
-    root: Path = typer.Argument(..., help="A built dataset folder."),
+    positional: Path | None = _DATA_POSITIONAL,
+    data: Path | None = _DATA,
     split: str = typer.Option("test", "--split", help="Split to score."),
     rows: str | None = typer.Option(
         None, "--rows", help="Comma-separated rows: hd-paper, hd-outdated, local, sd (default: all)"
@@ -224,6 +262,7 @@ def passthrough_command(
     centerlines as dividers): what a prior-aware mapper's gain must be read beside.
 
     A table on stderr; the last line on stdout is one JSON object with every row's mAP and APs."""
+    root = _dataset(data, positional)
     from rich.table import Table
 
     from model.conventions import HD_CLASSES
