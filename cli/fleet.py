@@ -182,8 +182,7 @@ def run_command(
     from clients.fleet import Fleet, FleetConfig, FleetError
     from clients.prior_client import PriorServiceError
     from model.cli_common import progress_bar
-    from model.evaluation.io import write_json
-    from model.mapper.train import prediction_document
+    from model.evaluation.io import evaluator_pred_document, write_json
     from model.priorbench.config import BenchBuildError
     from model.priorbench.loader import BenchDataError, BenchReader
 
@@ -228,7 +227,7 @@ def run_command(
         (out / "fleet.json").write_text(json.dumps({"config": {"data": str(data), **vars(cfg)}, **doc}, indent=1))
         plot_laps(results, out / "fleet.png", title)
         for r in results:  # each lap's uploaded maps, as the evaluator reads them (priordrive eval --pred)
-            write_json(out / f"lap{r.lap}.pred.json", prediction_document(r.predictions))
+            write_json(out / f"lap{r.lap}.pred.json", evaluator_pred_document(r.predictions))
     except OSError as e:
         fail(f"--out: cannot write {out} ({e})")
     _stderr.print(f"wrote {out}: fleet.json, fleet.png, lap*.pred.json", highlight=False)

@@ -7,11 +7,14 @@ from __future__ import annotations
 
 import gzip
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import orjson
 
+from model.conventions import HD_CLASSES
 from model.evaluation.samples import Checked, EvalInputError, Sample, check_sample, where
 
 GZIP_MAGIC = b"\x1f\x8b"
@@ -51,6 +54,22 @@ def write_json(path: Path | str, doc: Any) -> None:
             fh.write(text)
     else:
         path.write_text(text, encoding="utf-8")
+
+
+def evaluator_pred_document(samples: Sequence[Sample]) -> dict[str, Any]:
+    """Samples (a mapper's answers) as the evaluator's PRED document (docs/evaluation.md; ``load_samples`` reads
+    it back), points rounded to millimetres."""
+    docs = []
+    for s in samples:
+        labels = np.asarray(s.labels, dtype=np.int64)
+        scores = np.asarray(s.scores, dtype=np.float64)
+        preds = [
+            {"label": HD_CLASSES[int(lab)], "points": np.round(np.asarray(pts, dtype=np.float64), 3).tolist(),
+             "score": round(float(sc), 5)}
+            for lab, pts, sc in zip(labels, s.points, scores, strict=True)
+        ]  # fmt: skip
+        docs.append({"token": s.token, "predictions": preds})
+    return {"samples": docs}
 
 
 def _item(item: Any, loc: str, fields: tuple[str, ...]) -> list[Any]:

@@ -153,12 +153,11 @@ def write_predictions(
     """A split's predictions as the evaluator's PRED file (``out``) and / or a local-prior file (``npz``): what
     ``priordrive predict`` writes, in process or through a server."""
     from model.conventions import NUM_POINTS
-    from model.evaluation.io import write_json
-    from model.mapper.train import prediction_document
+    from model.evaluation.io import evaluator_pred_document, write_json
     from model.priorbench.loader import save_predictions
 
     if out is not None:
-        write_json(out, prediction_document(samples))
+        write_json(out, evaluator_pred_document(samples))
     if npz is not None:
         maps = {reader.token_id(s.token): (np.asarray(np.stack(s.points) if len(s.points) else np.zeros((0, NUM_POINTS, 2)), np.float32),
                                           np.asarray(s.labels, np.int64),

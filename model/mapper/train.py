@@ -25,7 +25,6 @@ from rich.progress import Progress, TextColumn
 from torch.utils.data import DataLoader, Subset
 
 from model.cli_common import progress_bar
-from model.conventions import HD_CLASSES
 from model.evaluation.evaluator import EvalResult, evaluate
 from model.evaluation.samples import Sample
 from model.mapper.checkpoint import CONFIG_FILE, WEIGHTS_FILE, load_mapper, resolve, save_mapper
@@ -127,21 +126,6 @@ def predict(
 ) -> list[Sample]:
     """Predictions for every frame of ``ds`` in the evaluator's form (metres, ego frame, sigmoid scores)."""
     return predict_with_gt(model, ds, batch_size, on_batch, decode)[0]
-
-
-def prediction_document(samples: Sequence[Sample]) -> dict[str, Any]:
-    """The evaluator's PRED format (docs/evaluation.md), points rounded to millimetres."""
-    docs = []
-    for s in samples:
-        labels = np.asarray(s.labels, dtype=np.int64)
-        scores = np.asarray(s.scores, dtype=np.float64)
-        preds = [
-            {"label": HD_CLASSES[int(lab)], "points": np.round(np.asarray(pts, dtype=np.float64), 3).tolist(),
-             "score": round(float(sc), 5)}
-            for lab, pts, sc in zip(labels, s.points, scores, strict=True)
-        ]  # fmt: skip
-        docs.append({"token": s.token, "predictions": preds})
-    return {"samples": docs}
 
 
 def validate(

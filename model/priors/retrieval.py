@@ -1,5 +1,5 @@
 """Online local prior retrieval, the paper's rules, in ONE implementation (PriorBench's retrieval keys and the
-service's ``rank_local`` both call it).
+service's ``rank_uploads`` both call it).
 
 Candidates are maps predicted on earlier drives, each with the pose it was predicted at (a position in one
 metric frame), its trip and its time. :func:`rank_local` picks, for a query pose:

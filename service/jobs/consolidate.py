@@ -64,7 +64,9 @@ def observations(conn: Connection, store: Store, jobs: JobRepository, box: BBox,
     return obs
 
 
-def build(conn: Connection, store: Store, jobs: JobRepository, box: BBox, cfg: ConsensusConfig) -> list[NewElement]:
+def consensus_elements(
+    conn: Connection, store: Store, jobs: JobRepository, box: BBox, cfg: ConsensusConfig
+) -> list[NewElement]:
     """The region's consensus elements (lon/lat) with provenance attributes."""
     origin = Pose((box.minlat + box.maxlat) / 2, (box.minlon + box.maxlon) / 2, 0.0)
     fused = consensus(observations(conn, store, jobs, box, origin), cfg, now=datetime.now(UTC).timestamp())
@@ -93,7 +95,7 @@ def run(conn: Connection, store: Store, jobs: JobRepository, job_id: int, spec: 
     """Rebuild the region in the caller's unit of work (which also marks the item done); elements written."""
     t0 = time.perf_counter()
     (box,) = regions(spec)
-    new = [e for e in build(conn, store, jobs, box, config(settings)) if _meets(e, box)]
+    new = [e for e in consensus_elements(conn, store, jobs, box, config(settings)) if _meets(e, box)]
     kept = []
     for row in store.maps.map_elements(conn, _WORLD, [LAYER_CROWD]):
         ll = np.asarray(shapely.get_coordinates(shapely.from_wkb(row.wkb)))

@@ -79,7 +79,7 @@ def _to_ego(pose: Pose, lonlats: list[np.ndarray]) -> list[np.ndarray]:
     return np.split(np.stack([x, y], axis=1), np.cumsum([len(a) for a in lonlats])[:-1])
 
 
-def rank_local(
+def rank_uploads(
     pose: Pose,
     others: list[UploadRow],
     same: list[UploadRow],
@@ -267,7 +267,7 @@ def gather(
             same = []
         elif causal_own_trip:
             same = [u for u in same if u.ts < now]
-        picked = rank_local(pose, others, same, q.search_radius_m, q.max_local, per_vehicle,
+        picked = rank_uploads(pose, others, same, q.search_radius_m, q.max_local, per_vehicle,
                             own_same=q.viewer.vehicle_id is not None)  # fmt: skip
         local_rows, served = store.uploads.served_maps(conn, [u.pk for u, _ in picked])
 
