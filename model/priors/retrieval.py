@@ -10,8 +10,8 @@ metric frame), its trip and its time. :func:`rank_local` picks, for a query pose
 4. at most ``max_maps`` (the paper: 3-5 maps work best).
 
 Ties are broken by ``tiebreak`` (ascending among other trips, descending within the own trip, as the service
-orders by primary key) and then by candidate index. The official code differs in two documented ways (see
-/work/shared/reference/notes.md): it orders the own trip farthest first, and it uses the stored maps in their
+orders by primary key) and then by candidate index. The official code (MIV-XJTU/PriorDrive) differs in two
+ways (docs/priorbench.md): it orders the own trip farthest first, and it uses the stored maps in their
 own ego frame without a transform; here a retrieved map is carried into the query's ego frame
 (:func:`to_query_frame`, :func:`to_query_frame_wgs84`).
 """
