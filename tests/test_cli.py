@@ -151,3 +151,26 @@ def test_db_upgrade_and_unreachable_server(backend: Backend) -> None:
     assert r.returncode == 0 and "schema at head" in r.stderr, r.stderr
     r = cli("db", "upgrade", "--db", "postgresql+psycopg://nobody@127.0.0.1:1/none")
     assert r.returncode == 2 and "Traceback" not in r.stderr
+
+
+def test_every_command_reads_a_dataset_as_data_dir() -> None:
+    """One convention: a built PriorBench dataset is ``--data DIR`` in every command (docs/conventions.md); the
+    only other spelling is the deprecated, hidden positional of ``bench ...``."""
+    import typer.main
+
+    from cli.app import app
+
+    def commands(group: Any, path: tuple[str, ...] = ()) -> Any:
+        for name, sub in group.commands.items():
+            if hasattr(sub, "commands"):
+                yield from commands(sub, (*path, name))
+            else:
+                yield (*path, name), sub
+
+    readers = []
+    for path, command in commands(typer.main.get_command(app)):
+        for param in command.params:
+            if "dataset folder" in (getattr(param, "help", None) or "") and not getattr(param, "hidden", False):
+                readers.append(" ".join(path))
+                assert param.opts == ["--data"], (path, param.opts)
+    assert {"train", "predict", "fleet run", "bench export-gt", "bench frame", "bench subsets"} <= set(readers)
