@@ -199,7 +199,8 @@ def test_elements_geojson_pages_with_cursor(live: Live) -> None:
     assert isinstance(props.pop("age_s"), float)  # seconds since the frame's timestamp
     assert props == {"layer": "local", "class": "ped_crossing", "score": 0.8, "upload_id": "veh42-trip7-000123",
                      "index": 1, "vehicle_id": "veh42", "trip_id": "trip7",
-                     "timestamp": "2026-12-12T10:00:00+00:00"}  # fmt: skip
+                     "timestamp": "2026-12-12T10:00:00+00:00",
+                     "version": 0, "producer": "priordrive-lidar-v1", "latest_version": 0}  # fmt: skip
     assert all("timestamp" in f["properties"] and f["properties"]["age_s"] >= 0 for f in hd)  # the import time
     assert [f["id"] for f in hd] == [f["id"] for f in feats[:6]]
 

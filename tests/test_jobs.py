@@ -29,7 +29,9 @@ from service.inference.schemas import sweep_to_arrow
 from service.jobs.runner import Runner, ensure_ray
 from service.settings import Settings
 from service.store import unit_of_work
+from service.store.geometry import encode_multiline
 from tests.conftest import REPO, Live
+from tests.geodesy import lonlat_line, lonlat_to_ego
 from tests.helpers import upload_body
 
 ARROW = {"content-type": "application/vnd.apache.arrow.stream"}
@@ -275,3 +277,81 @@ def test_cli_list_show_and_clear_errors(tmp_path: Path) -> None:
     missing = subprocess.run([*run, "show", "999", "--db", db], cwd=REPO, capture_output=True, text=True, timeout=120)
     assert missing.returncode == 2
     assert_clear_error(missing, "no job 999")
+
+
+def _elements(c: httpx.Client, **params: Any) -> list[dict[str, Any]]:
+    """Every feature of a GET /v1/elements listing, paged one feature at a time (the cursor under test too)."""
+    feats: list[dict[str, Any]] = []
+    cursor = None
+    while True:
+        r = c.get("/v1/elements", params={**params, "limit": 1, **({"cursor": cursor} if cursor else {})})
+        assert r.status_code == 200, r.text
+        feats += r.json()["features"]
+        if not (cursor := r.json().get("next")):
+            return feats
+
+
+def test_elements_list_raw_newest_and_every_optimized_map(live: Live) -> None:
+    """GET /v1/elements ``map=``: raw (the default: as uploaded, each saying its newest version), newest (what
+    GET /v1/priors serves) and optimized (every version a job wrote, with producer and job)."""
+    pose = Pose(PLACE["lat"], PLACE["lon"], PLACE["yaw"])
+    # three vehicles at one place (GET /v1/priors serves one map per vehicle): A one divider, B no optimized
+    # map, E an empty raw map
+    owners = {"A": "veh42", "B": "veh7", "E": "veh9"}
+    keys = {"veh42": live.keys["vehicle"], "veh7": live.keys["vehicle2"], "veh9": live.new_key(Role.VEHICLE, "veh9")}
+    for uid, els in (("A", HONEST[:1]), ("B", HONEST[1:]), ("E", [])):
+        body = upload_body(upload_id=uid, vehicle_id=owners[uid], trip_id=f"t{uid}", elements=els,
+                           lat=pose.lat, lon=pose.lon, yaw=pose.yaw)  # fmt: skip
+        with _as(live, keys[owners[uid]]) as veh:
+            assert veh.post("/v1/uploads", json=body).status_code == 201
+    with live.client("ops") as ops:  # two runs: versions 1 and 2
+        jobs = {v: ops.post("/v1/jobs", json={"kind": "reencode", "bbox": _bbox_around([pose]), "key": f"run{v}"}).json()["id"]
+                for v in (1, 2)}  # fmt: skip
+    job = {"id": jobs[2]}
+    lines = {1: [[[-20.0, -1.0], [20.0, -1.0]]], 2: [[[-20.0, -1.5], [20.0, -1.5]], [[-25.0, 6.0], [25.0, 6.0]]]}
+    with live.tx() as c:
+        pk = {u: live.backend.store.uploads.get_upload(c, v, u).pk for u, v in owners.items()}  # type: ignore[union-attr]
+        for version, ls in lines.items():
+            wkb, _ = encode_multiline([lonlat_line(pose.lat, pose.lon, pose.yaw, ego) for ego in ls])
+            classes = ["divider", "boundary"][: len(ls)]
+            n = live.backend.store.jobs.put_upload_map(c, pk["A"], f"priordrive@v{version}", jobs[version], wkb, classes,
+                                                       [0.5] * len(ls))  # fmt: skip
+            assert n == version
+        wkb, _ = encode_multiline([lonlat_line(pose.lat, pose.lon, pose.yaw, [[-29.0, 12.0], [-27.0, 12.0]])])
+        live.backend.store.jobs.put_upload_map(c, pk["E"], "priordrive@v1", jobs[1], wkb, ["divider"], [0.7])
+    bbox = ",".join(map(str, _bbox_around([pose])))
+
+    def props(f: dict[str, Any]) -> tuple[Any, ...]:
+        p = f["properties"]
+        return f["id"], p["version"], p["producer"], p["latest_version"], p.get("job_id"), p["class"]
+
+    with live.client("researcher") as res:
+        raw = [props(f) for f in _elements(res, bbox=bbox, layer="local")]
+        assert raw == [("A/0", 0, "priordrive-lidar-v1", 2, None, "divider"),
+                       ("B/0", 0, "priordrive-lidar-v1", 0, None, "boundary")]  # fmt: skip
+        assert [f["id"] for f in _elements(res, bbox=bbox)] == ["A/0", "B/0"]  # the default is raw, as before
+        newest = _elements(res, bbox=bbox, layer="local", map="newest")
+        assert [props(f) for f in newest] == [
+            ("A@2/0", 2, "priordrive@v2", 2, job["id"], "divider"), ("A@2/1", 2, "priordrive@v2", 2, job["id"], "boundary"),
+            ("B/0", 0, "priordrive-lidar-v1", 0, None, "boundary"), ("E@1/0", 1, "priordrive@v1", 1, jobs[1], "divider"),
+        ]  # fmt: skip
+        # the optimized geometry, not the raw one: A's newest divider lies 1.5 m right of the pose's x axis
+        ego_y = lonlat_to_ego(pose.lat, pose.lon, pose.yaw, *np.array(newest[0]["geometry"]["coordinates"]).T)[1]
+        assert np.allclose(ego_y, -1.5, atol=1e-3)
+        every = [props(f) for f in _elements(res, bbox=bbox, layer="local", map="optimized")]
+        assert [f[:3] for f in every] == [("A@1/0", 1, "priordrive@v1"), ("A@2/0", 2, "priordrive@v2"),
+                                          ("A@2/1", 2, "priordrive@v2"), ("E@1/0", 1, "priordrive@v1")]  # fmt: skip
+        # GET /v1/priors serves the same newest maps
+        pri = res.get("/v1/priors", params={**PLACE, "layers": "local"}).json()["layers"]["local"]
+        assert sorted((m["upload_id"], m["version"], m["producer"]) for m in pri) == [
+            ("A", 2, "priordrive@v2"), ("B", 0, "priordrive-lidar-v1"), ("E", 1, "priordrive@v1")]  # fmt: skip
+        # a bbox that meets only E's optimized element (12 m left, 28 m behind) lists only it
+        lo, la = lonlat_line(pose.lat, pose.lon, pose.yaw, [[-28.0, 12.0]])[0]
+        tight = f"{lo - 1e-6},{la - 1e-6},{lo + 1e-6},{la + 1e-6}"
+        assert [f["id"] for f in _elements(res, bbox=tight, map="newest")] == ["E@1/0"]
+        assert _elements(res, bbox=tight) == []  # E's raw map is empty
+        bad = res.get("/v1/elements", params={"bbox": bbox, "map": "best"})
+        assert bad.status_code == 422 and bad.json()["errors"][0]["field"] == "map"
+        page = res.get("/v1/elements", params={"bbox": bbox, "layer": "local", "map": "optimized", "limit": 1}).json()
+        mixed = res.get("/v1/elements", params={"bbox": bbox, "cursor": page["next"]})  # a map=optimized cursor
+        assert mixed.status_code == 400 and mixed.json()["errors"][0]["field"] == "cursor"

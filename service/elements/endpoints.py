@@ -19,6 +19,7 @@ from service.problems import Problem
 from service.routing import register_schema
 from service.store import BBox, ElementKey
 from service.store.geometry import decode_lines
+from service.store.records import LISTED_MAPS, MAP_OPTIMIZED, MAP_RAW
 
 router = APIRouter(prefix="/v1", tags=["elements"])
 GEOJSON = "application/geo+json"
@@ -56,7 +57,7 @@ def decode_cursor(raw: str) -> ElementKey:
         if not isinstance(parts, list) or len(parts) != 3 or not all(type(v) is int for v in parts):
             raise ValueError(parts)
         phase, pk, index = parts
-        if phase not in (0, 1) or not (0 <= pk <= _MAX_KEY and 0 <= index <= _MAX_KEY):
+        if phase not in (0, 1, 2) or not (0 <= pk <= _MAX_KEY and 0 <= index <= _MAX_KEY):
             raise ValueError(phase)
     except (ValueError, KeyError, TypeError, orjson.JSONDecodeError):
         raise Problem(400, "Bad request", "cursor is not one this server issued", field="cursor") from None
@@ -74,7 +75,14 @@ def _geometry(cls: str, coords: list[list[float]]) -> dict[str, Any]:
 def get_elements(
     request: Request,
     bbox: str = Query(description="minlon,minlat,maxlon,maxlat (WGS84)"),
-    layer: str | None = Query(None, description="sd | hd | local"),
+    layer: str | None = Query(None, description=" | ".join(SERVED_LAYERS)),
+    maps: str = Query(
+        MAP_RAW,
+        alias="map",
+        description="which maps of the uploads (layer local): raw (the vehicles' maps as uploaded), newest (each "
+        "upload's newest map, as GET /v1/priors serves it: its newest optimized version, else the raw one), "
+        "optimized (every optimized map a reencode job wrote, each version)",
+    ),
     limit: int | None = Query(
         None,
         description="features per page (default and cap: limits.elements_default_limit, elements_max_limit of GET /v1/capabilities)",
@@ -88,11 +96,15 @@ def get_elements(
     box = _parse_bbox(bbox, lim.elements_max_bbox_deg2)
     if layer is not None and layer not in SERVED_LAYERS:
         raise Problem(422, "Invalid request", f"layer must be one of {', '.join(SERVED_LAYERS)}", field="layer")
+    if maps not in LISTED_MAPS:
+        raise Problem(422, "Invalid request", f"map must be one of {', '.join(LISTED_MAPS)}", field="map")
     n = lim.elements_default_limit if limit is None else limit
     if not 1 <= n <= lim.elements_max_limit:
         raise Problem(422, "Invalid request", f"limit must be in [1, {lim.elements_max_limit}]", field="limit")
     after = decode_cursor(cursor) if cursor else ElementKey(0, 0)
-    rows = st.store.maps.list_elements(conn, box, layer, after, n + 1)
+    if (after.phase == 2) != (maps == MAP_OPTIMIZED) and after.phase != 0:
+        raise Problem(400, "Bad request", f"cursor is from a listing of other maps than map={maps}", field="cursor")
+    rows = st.store.maps.list_elements(conn, box, layer, after, n + 1, maps)
     more = len(rows) > n
     rows = rows[:n]
     features = []
@@ -105,6 +117,11 @@ def get_elements(
             props["source"], props["version"] = row.source, row.version
         if row.upload_id is not None:
             props["upload_id"], props["index"] = row.upload_id, row.index
+            # which map of the upload (0 raw, n the n-th optimized), who made it, the upload's newest version
+            props["version"], props["producer"] = row.map_version, row.producer
+            props["latest_version"] = row.latest_version
+            if row.job_id is not None:
+                props["job_id"] = row.job_id
         if row.vehicle_id is not None:
             props["vehicle_id"], props["trip_id"] = row.vehicle_id, row.trip_id
         if row.timestamp is not None:
@@ -113,8 +130,15 @@ def get_elements(
             props["age_s"] = round((now - row.timestamp).total_seconds(), 3)
         if row.attributes:
             props["attributes"] = row.attributes
-        # Map elements: their row id; upload elements: "<upload_id>/<position in the upload>".
-        fid: int | str = row.id if row.upload_id is None else f"{row.upload_id}/{row.index}"
+        # Map elements: their row id; upload elements: "<upload_id>/<position in the upload>", of an optimized map
+        # "<upload_id>@<version>/<position in that map>" ('@' is no id character).
+        fid: int | str = row.id
+        if row.upload_id is not None:
+            fid = (
+                f"{row.upload_id}/{row.index}"
+                if not row.map_version
+                else f"{row.upload_id}@{row.map_version}/{row.index}"
+            )
         features.append({"type": "Feature", "id": fid, "geometry": _geometry(row.cls, coords.tolist()),
                          "properties": props})  # fmt: skip
     body: dict[str, Any] = {"type": "FeatureCollection", "features": features, "numberReturned": len(features)}

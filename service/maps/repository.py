@@ -1,24 +1,50 @@
 """Imported map sources, their immutable versions and elements (one row each), and the element listing of
-GET /v1/elements (imported elements by id, then upload elements by upload and position)."""
+GET /v1/elements (imported elements by id, then upload elements by upload and position: the raw maps, each
+upload's newest map, or every optimized map by its row id)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import replace
+from types import SimpleNamespace
 from typing import Any
 
 import orjson
 from sqlalchemy import Connection, text
 
-from model.conventions import LAYER_LOCAL
+from model.conventions import LARGE_WINDOW, LAYER_LOCAL, WINDOW_SLACK_M
+from model.geometry.frames import metres_to_degrees_lat, metres_to_degrees_lon
 from service.store.dialect import Dialect, aware, box_params, now
 from service.store.geometry import encode_lines, morton_order
-from service.store.records import BBox, ElementKey, ElementRow, ImportResult, NewElement, StoreConflict
+from service.store.records import (
+    MAP_NEWEST,
+    MAP_OPTIMIZED,
+    MAP_RAW,
+    BBox,
+    ElementKey,
+    ElementRow,
+    ImportResult,
+    NewElement,
+    StoreConflict,
+)
 from service.store.rows import content_hash, upload_row_elements
 
 _CHUNK = 5000
 # Uploads fetched per round while paging local elements out of a bbox.
 _LOCAL_PAGE_UPLOADS = 64
+# How far from its pose any map of an upload reaches: a raw map lies within the default window + the upload
+# slack, an optimized one within its model's window (at most the large window). Optimized maps have no spatial
+# index of their own: they are found through their upload's pose in the bbox grown by this.
+_UPLOAD_REACH_M = LARGE_WINDOW.half_diagonal + WINDOW_SLACK_M
+_LATEST = "(SELECT MAX(m2.version) FROM upload_maps m2 WHERE m2.upload_pk = u.id)"
+
+
+def _grown(box: BBox, m: float) -> BBox:
+    """``box`` grown by ``m`` metres on every side (the longitude margin at its pole-most latitude)."""
+    dlat = metres_to_degrees_lat(m)
+    dlon = metres_to_degrees_lon(m, min(max(abs(box.minlat), abs(box.maxlat)) + dlat, 90.0))
+    return BBox(max(box.minlon - dlon, -180.0), max(box.minlat - dlat, -90.0),
+                min(box.maxlon + dlon, 180.0), min(box.maxlat + dlat, 90.0))  # fmt: skip
 
 
 def _attrs(value: Any) -> dict[str, Any] | None:
@@ -134,16 +160,21 @@ class MapRepository:
         ]
 
     def list_elements(
-        self, conn: Connection, box: BBox, layer: str | None, after: ElementKey, limit: int
+        self, conn: Connection, box: BBox, layer: str | None, after: ElementKey, limit: int, maps: str = MAP_RAW
     ) -> list[ElementRow]:
-        """Up to ``limit`` raw elements whose bbox meets ``box``, in key order after ``after``: imported map
-        elements (latest versions only) by id, then upload elements by (upload, position)."""
+        """Up to ``limit`` elements whose bbox meets ``box``, in key order after ``after``: imported map elements
+        (latest versions only) by id, then upload elements: of the uploads' raw maps (``maps`` raw) or newest maps
+        (newest) by (upload, position), or of every optimized map (optimized) by (map row, position)."""
         out: list[ElementRow] = []
         if layer != LAYER_LOCAL and after.phase == 0:
             out = self._list_map_elements(conn, box, layer, after.id, limit)
         if layer in (None, LAYER_LOCAL) and len(out) < limit:
-            start = after if after.phase == 1 else ElementKey(1, 0, -1)
-            out += self._list_local_elements(conn, box, start, limit - len(out))
+            phase = 2 if maps == MAP_OPTIMIZED else 1
+            start = after if after.phase == phase else ElementKey(phase, 0, -1)
+            if maps == MAP_RAW:
+                out += self._list_local_elements(conn, box, start, limit - len(out))
+            else:
+                out += self._list_served_elements(conn, box, start, limit - len(out), maps == MAP_OPTIMIZED)
         return out
 
     def _list_map_elements(
@@ -183,7 +214,8 @@ class MapRepository:
             ("list_local",),
             lambda: (
                 f"SELECT u.id, u.upload_id, {self.dialect.geom_out('u', 'geoms')} AS wkb, u.classes, u.scores, "
-                f"u.vehicle_id, u.trip_id, u.ts FROM {frm} WHERE {where} AND u.id >= :after ORDER BY u.id LIMIT :lim"
+                f"u.vehicle_id, u.trip_id, u.ts, u.model, {_LATEST} AS latest FROM {frm} "
+                f"WHERE {where} AND u.id >= :after ORDER BY u.id LIMIT :lim"
             ),
         )
         out: list[ElementRow] = []
@@ -194,11 +226,56 @@ class MapRepository:
                 els, bounds = upload_row_elements(r)
                 meets = ((bounds[:, 2] >= box.minlon) & (bounds[:, 0] <= box.maxlon)
                          & (bounds[:, 3] >= box.minlat) & (bounds[:, 1] <= box.maxlat))  # fmt: skip
-                seen = {"vehicle_id": r.vehicle_id, "trip_id": r.trip_id, "timestamp": aware(r.ts)}
+                seen = {"vehicle_id": r.vehicle_id, "trip_id": r.trip_id, "timestamp": aware(r.ts), "map_version": 0,
+                        "producer": r.model, "latest_version": int(r.latest or 0)}  # fmt: skip
                 out += [replace(e, **seen) for e, m in zip(els, meets, strict=True) if m and e.key > after]
             if len(rows) < _LOCAL_PAGE_UPLOADS:
                 break
             first_pk = int(rows[-1].id) + 1
+        return out[:limit]
+
+    def _list_served_elements(
+        self, conn: Connection, box: BBox, after: ElementKey, limit: int, every_version: bool
+    ) -> list[ElementRow]:
+        """Elements of each upload's newest map (optimized if any, else raw: what GET /v1/priors serves), by upload;
+        or (``every_version``) of every optimized map, by its row id. Uploads are found by pose (see
+        ``_UPLOAD_REACH_M``); each element is listed when its own bbox meets ``box``."""
+        frm, where = self.dialect.bbox_join("uploads", "u")
+        cols = ("u.id, u.upload_id, u.model, u.vehicle_id, u.trip_id, u.ts, m.id AS m_id, m.version AS m_version, "
+                f"m.producer AS m_producer, m.job_id AS m_job, m.geoms AS m_wkb, m.classes AS m_classes, "
+                f"m.scores AS m_scores, {_LATEST} AS latest")  # fmt: skip
+        if every_version:
+            sql = (f"SELECT {cols} FROM {frm} JOIN upload_maps m ON m.upload_pk = u.id "
+                   f"WHERE {where} AND m.id >= :after ORDER BY m.id LIMIT :lim")  # fmt: skip
+        else:
+            sql = (f"SELECT {cols}, {self.dialect.geom_out('u', 'geoms')} AS wkb, u.classes, u.scores FROM {frm} "
+                   f"LEFT JOIN upload_maps m ON m.upload_pk = u.id AND m.version = {_LATEST} "
+                   f"WHERE {where} AND u.id >= :after ORDER BY u.id LIMIT :lim")  # fmt: skip
+        stmt = self.dialect.stmt(("list_served", MAP_OPTIMIZED if every_version else MAP_NEWEST), lambda: sql)
+        search = box_params(_grown(box, _UPLOAD_REACH_M))
+        out: list[ElementRow] = []
+        first = after.id
+        while len(out) < limit:
+            rows = conn.execute(stmt, {**search, "after": first, "lim": _LOCAL_PAGE_UPLOADS}).all()
+            for r in rows:
+                seen: dict[str, Any] = {"vehicle_id": r.vehicle_id, "trip_id": r.trip_id, "timestamp": aware(r.ts),
+                                        "latest_version": int(r.latest or 0)}  # fmt: skip
+                if r.m_version is None:  # no optimized map: the raw one is the newest
+                    els, bounds = upload_row_elements(r)
+                    seen |= {"map_version": 0, "producer": r.model}
+                else:
+                    opt = SimpleNamespace(id=r.id, upload_id=r.upload_id, wkb=r.m_wkb, classes=r.m_classes,
+                                          scores=r.m_scores)  # fmt: skip
+                    els, bounds = upload_row_elements(opt)
+                    seen |= {"map_version": int(r.m_version), "producer": r.m_producer, "job_id": int(r.m_job)}
+                    if every_version:
+                        seen["map_pk"] = int(r.m_id)
+                meets = ((bounds[:, 2] >= box.minlon) & (bounds[:, 0] <= box.maxlon)
+                         & (bounds[:, 3] >= box.minlat) & (bounds[:, 1] <= box.maxlat))  # fmt: skip
+                out += [e for e, m in zip((replace(e, **seen) for e in els), meets, strict=True) if m and e.key > after]
+            if len(rows) < _LOCAL_PAGE_UPLOADS:
+                break
+            first = int(rows[-1].m_id if every_version else rows[-1].id) + 1
         return out[:limit]
 
     def counts(self, conn: Connection) -> dict[str, int]:

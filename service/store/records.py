@@ -49,9 +49,16 @@ class UploadRow(UploadFields):
     element_count: int
 
 
+# Which maps of the uploads GET /v1/elements lists (``map=``): the vehicles' raw maps, each upload's newest map
+# (what GET /v1/priors serves: its newest optimized version, else the raw one), or every optimized version.
+MAP_RAW, MAP_NEWEST, MAP_OPTIMIZED = "raw", "newest", "optimized"
+LISTED_MAPS: tuple[str, ...] = (MAP_RAW, MAP_NEWEST, MAP_OPTIMIZED)
+
+
 class ElementKey(NamedTuple):
     """Where an element sits in ``MapRepository.list_elements`` order: imported map elements (phase 0) by id, then
-    upload elements (phase 1) by (upload row id, position in the upload)."""
+    upload elements (phase 1) by (upload row id, position in the upload) -- or, listing every optimized map
+    (phase 2), by (``upload_maps`` row id, position in that map)."""
 
     phase: int
     id: int
@@ -79,10 +86,23 @@ class ElementRow:
     vehicle_id: str | None = None
     trip_id: str | None = None
     timestamp: datetime | None = None
+    # Which map of its upload an upload element belongs to (listings): 0 the raw map, n >= 1 the n-th optimized
+    # map; who made it (the upload's model, or the optimizing model's id) and, for an optimized map, which job;
+    # the upload's newest map version (0: none optimized yet). ``map_pk``: the optimized map's row id, set only
+    # when listing by map (phase 2 keys).
+    map_version: int | None = None
+    producer: str | None = None
+    job_id: int | None = None
+    latest_version: int | None = None
+    map_pk: int | None = None
 
     @property
     def key(self) -> ElementKey:
-        return ElementKey(0, self.id) if self.upload_pk is None else ElementKey(1, self.upload_pk, self.index)
+        if self.upload_pk is None:
+            return ElementKey(0, self.id)
+        if self.map_pk is not None:
+            return ElementKey(2, self.map_pk, self.index)
+        return ElementKey(1, self.upload_pk, self.index)
 
 
 @dataclass(frozen=True)
