@@ -9,6 +9,7 @@ from typing import Any
 import httpx
 import numpy as np
 
+from model.conventions import SERVED_LAYERS
 from model.geometry import Pose
 from service.auth.keys import Role
 from service.maps.importers import run_import
@@ -203,6 +204,28 @@ def test_elements_geojson_pages_with_cursor(live: Live) -> None:
                      "version": 0, "producer": "priordrive-lidar-v1", "latest_version": 0}  # fmt: skip
     assert all("timestamp" in f["properties"] and f["properties"]["age_s"] >= 0 for f in hd)  # the import time
     assert [f["id"] for f in hd] == [f["id"] for f in feats[:6]]
+
+
+def test_capabilities_list_every_layer_priors_and_elements_take(live: Live) -> None:
+    """GET /v1/capabilities ``layers`` is what GET /v1/priors and GET /v1/elements take (crowd included): the one
+    constant all three read; every listed layer is served, a name outside the list is refused by both."""
+    pose = {"lat": 47.14, "lon": 9.52, "yaw": 0.3}
+    with live.client(None) as anon, live.client("researcher") as c:
+        caps = anon.get("/v1/capabilities").json()["layers"]
+        assert caps == list(SERVED_LAYERS) and "crowd" in caps
+        for name in caps:
+            r = c.get("/v1/priors", params={**pose, "layers": name})
+            assert r.status_code == 200 and list(r.json()["layers"]) == [name], (name, r.text)
+            assert c.get("/v1/elements", params={"bbox": "9.51,47.13,9.53,47.15", "layer": name}).status_code == 200
+        every = c.get("/v1/priors", params={**pose, "layers": ",".join(caps)}).json()["layers"]
+        assert set(every) == set(caps)
+        for bad in ("lanes", "crowds"):
+            r = c.get("/v1/priors", params={**pose, "layers": bad})
+            assert r.status_code == 422 and r.json()["errors"][0]["field"] == "layers"
+            r = c.get("/v1/elements", params={"bbox": "9.51,47.13,9.53,47.15", "layer": bad})
+            assert r.status_code == 422 and r.json()["errors"][0]["field"] == "layer"
+        schemas = anon.get("/openapi.json").json()["components"]["schemas"]
+        assert schemas["ElementProperties"]["properties"]["layer"]["enum"] == caps
 
 
 def test_health_and_capabilities(live: Live) -> None:

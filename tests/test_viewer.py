@@ -17,7 +17,7 @@ import httpx
 import numpy as np
 import pytest
 
-from model.conventions import LAYERS
+from model.conventions import SERVED_LAYERS
 from service.auth.keys import Role
 from tests.conftest import DATA_DIR, Live
 from tests.data_required import require_data
@@ -116,7 +116,7 @@ def _check_counts(page: Any, live: Live) -> dict[str, int]:
     st = page.evaluate("window.priordriveViewer")
     assert not st["errors"], st["errors"]
     bbox = page.evaluate("window.priordriveViewer.loadedBbox.join(',')")
-    assert set(st["layers"]) == set(LAYERS)
+    assert set(st["layers"]) == set(SERVED_LAYERS)  # from GET /v1/capabilities: crowd too
     for layer in st["layers"]:
         n = len(_api_features(live, bbox, layer))
         assert st["counts"][layer] == n, layer

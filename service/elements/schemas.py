@@ -6,6 +6,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
+from model.conventions import SERVED_LAYERS
+
 
 class Geometry(BaseModel):
     type: Literal["LineString", "Polygon"]
@@ -14,7 +16,7 @@ class Geometry(BaseModel):
 
 class ElementProperties(BaseModel):
     model_config = {"populate_by_name": True}
-    layer: Literal["sd", "hd", "local"]
+    layer: str = Field(json_schema_extra={"enum": list(SERVED_LAYERS)})
     cls: str = Field(alias="class")
     score: float | None = None
     source: str | None = None

@@ -70,7 +70,9 @@ def get_priors(
     lon: float = Query(ge=-180, le=180, allow_inf_nan=False, description="WGS84 longitude, degrees"),
     yaw: float = Query(allow_inf_nan=False, description="radians, ENU (0 = east, counter-clockwise)"),
     layers: str = Query(
-        ",".join(LAYERS), description="comma list of sd, hd, local, crowd (the crowd consensus layer: ask for it)"
+        ",".join(LAYERS),
+        description=f"comma list of {', '.join(SERVED_LAYERS)} (GET /v1/capabilities layers; default the model "
+        "prior layers, crowd on request)",
     ),
     range_x: float | None = Query(
         None, allow_inf_nan=False, description="half-range forward, metres" + _DEFAULT.format("default_range_x_m")

@@ -6,7 +6,7 @@ from anyio import to_thread
 from fastapi import APIRouter, Depends, Request, Response
 from sqlalchemy.exc import SQLAlchemyError
 
-from model.conventions import ALL_CLASSES, HD_CLASSES, LAYERS, NUM_POINTS
+from model.conventions import ALL_CLASSES, HD_CLASSES, NUM_POINTS, SERVED_LAYERS
 from service.deps import Transactions, state, transactions
 from service.problems import FastJSON, unavailable
 from service.store.engine import ping
@@ -55,7 +55,8 @@ def capabilities(request: Request, tx: Transactions = Depends(transactions)) -> 
             "api": "v1",
             "limits": limits,
             "classes": {"hd": list(HD_CLASSES), "all": list(ALL_CLASSES)},
-            "layers": list(LAYERS),
+            # every layer GET /v1/priors and GET /v1/elements take (the viewer draws these): the one constant
+            "layers": list(SERVED_LAYERS),
             "points_per_element": NUM_POINTS,
             "frame": {"x": "forward", "y": "left", "units": "m", "pose_yaw": "radians ENU, 0 = east, CCW"},
             "sweeps": sweeps,

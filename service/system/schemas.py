@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 # A read standby's state (service/store/replicas.py); reads use only "ok" ones.
 ReplicaState = Literal["unknown", "ok", "lagging", "paused", "unreachable", "not_standby"]
@@ -47,7 +47,7 @@ class CapabilitiesOut(BaseModel):
     api: str
     limits: dict[str, float]
     classes: ClassInfo
-    layers: list[str]
+    layers: list[str] = Field(description="the layers GET /v1/priors (layers=) and GET /v1/elements (layer=) take")
     points_per_element: int
     frame: FrameInfo
     sweeps: SweepsInfo | None  # null while the database is unreachable
