@@ -355,3 +355,43 @@ def test_elements_list_raw_newest_and_every_optimized_map(live: Live) -> None:
         page = res.get("/v1/elements", params={"bbox": bbox, "layer": "local", "map": "optimized", "limit": 1}).json()
         mixed = res.get("/v1/elements", params={"bbox": bbox, "cursor": page["next"]})  # a map=optimized cursor
         assert mixed.status_code == 400 and mixed.json()["errors"][0]["field"] == "cursor"
+
+
+def test_reencode_since_takes_only_frames_from_then_on(live_committed: Live) -> None:
+    """``since``: only uploads whose frame time is at or after it are planned and re-encoded (in process: the
+    runner's plan is what is under test); bad values are 422 at ``/since``, nothing stored."""
+    live = live_committed
+    t0 = datetime(2026, 12, 12, 10, 0, tzinfo=UTC)
+    rng = np.random.default_rng(18)
+    sweep = np.concatenate([rng.uniform(-30, 30, (2000, 2)), rng.uniform(-0.2, 0.3, (2000, 1)),
+                            rng.uniform(0, 1, (2000, 1))], axis=1).astype(np.float32)  # fmt: skip
+    with live.client() as veh:
+        for n in range(3):  # frames at t0, t0 + 1 min, t0 + 2 min
+            body = upload_body(upload_id=f"s{n}", trip_id=f"ts{n}", timestamp=(t0 + timedelta(minutes=n)).isoformat(),
+                               lat=PLACE["lat"], lon=PLACE["lon"], yaw=PLACE["yaw"])  # fmt: skip
+            assert veh.post("/v1/uploads", json=body).status_code == 201
+            put = veh.put(f"/v1/uploads/s{n}/sweep", content=sweep_to_arrow(sweep, {}), headers=ARROW)
+            assert put.status_code == 201, put.text
+    box = _bbox_around([Pose(PLACE["lat"], PLACE["lon"], PLACE["yaw"])])
+    with live.client("ops") as ops:
+        for since in ("2026-12-12", "soon", 1765533600, "2026-12-12T10:01:00", "0001-01-01T00:00:00+01:00"):
+            r = ops.post("/v1/jobs", json={"kind": "reencode", "bbox": box, "since": since})
+            assert r.status_code == 422 and r.headers["content-type"] == "application/problem+json", (since, r.text)
+            assert r.json()["errors"][0]["field"] == "/since", (since, r.json())
+        r = ops.post("/v1/jobs", json={"kind": "consolidate", "bbox": box, "since": "2026-12-12T10:01:00Z"})
+        assert r.status_code == 422 and r.json()["errors"][0]["field"] == "/since"
+        assert ops.get("/v1/jobs").json()["jobs"] == []  # none of them was stored
+        # 10:01 in UTC+01:00 is 09:01 UTC, before every frame; 11:01+01:00 = 10:01 UTC, the second frame's time
+        every = ops.post("/v1/jobs", json={"kind": "reencode", "bbox": box, "since": "2026-12-12T10:01:00+01:00"})
+        later = ops.post("/v1/jobs", json={"kind": "reencode", "bbox": box, "since": "2026-12-12T11:01:00+01:00"})
+        assert every.status_code == later.status_code == 201, (every.text, later.text)
+        assert later.json()["spec"]["since"] == "2026-12-12T10:01:00+00:00"  # kept in UTC
+        ran = _runner(live, use_ray=False).run_pending()
+        assert sorted(ran) == sorted([every.json()["id"], later.json()["id"]])
+        done = {j: ops.get(f"/v1/jobs/{j}").json() for j in ran}
+    assert done[every.json()["id"]]["items_total"] == done[every.json()["id"]]["items_done"] == 3
+    assert done[later.json()["id"]]["items_total"] == done[later.json()["id"]]["items_done"] == 2
+    with unit_of_work(live.backend.engine) as c:
+        mapped = c.execute(text("SELECT u.upload_id FROM upload_maps m JOIN uploads u ON u.id = m.upload_pk "
+                                "WHERE m.job_id = :j ORDER BY u.upload_id"), {"j": later.json()["id"]}).scalars().all()  # fmt: skip
+    assert mapped == ["s1", "s2"]  # s0 (10:00) is older than since (10:01): not re-encoded

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from datetime import UTC, datetime
 from typing import Literal
 
-from pydantic import AwareDatetime, BaseModel, Field
+from pydantic import AwareDatetime, BaseModel, Field, field_validator
 
 from service.wire import TEXT_PATTERN, Finite, Identifier, Strict
 
@@ -30,6 +31,15 @@ class JobIn(Strict):
         description="the job's idempotency key (default: the job's content): the same key again returns the first "
         "job, whatever its state; give a new key (e.g. a lap number) to run the same region again",
     )
+
+    @field_validator("since")
+    @classmethod
+    def _utc(cls, v: datetime | None) -> datetime | None:
+        # 0001-01-01T00:00:00+01:00 is a valid RFC 3339 time with no UTC datetime: 422 here, not a 500 later.
+        try:
+            return None if v is None else v.astimezone(UTC)
+        except OverflowError:
+            raise ValueError("since is out of range in UTC") from None
 
 
 class JobTimings(BaseModel):
