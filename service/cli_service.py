@@ -24,6 +24,17 @@ def _db(url: str | None) -> str:
     return url or os.environ.get("PRIORDRIVE_DB") or DEFAULT_DB_URL
 
 
+def _runner_lock() -> str:
+    """A lock file of this server's own (removed at exit): its workers' runner threads take turns on it."""
+    import atexit
+    import tempfile
+
+    fd, path = tempfile.mkstemp(prefix="priordrive-jobs-", suffix=".lock")
+    os.close(fd)
+    atexit.register(lambda: os.path.exists(path) and os.unlink(path))
+    return path
+
+
 def serve(
     db: str | None = DbOpt,
     host: str | None = typer.Option(None, help="bind address (default: $PRIORDRIVE_HOST or 127.0.0.1)"),
@@ -41,7 +52,9 @@ def serve(
         "default (default: $PRIORDRIVE_MODELS or priordrive)",
     ),
     jobs_runner: bool = typer.Option(
-        True, "--jobs-runner/--no-jobs-runner", help="run submitted jobs (POST /v1/jobs) in a thread of each worker"
+        True,
+        "--jobs-runner/--no-jobs-runner",
+        help="run submitted jobs (POST /v1/jobs) in a thread of one worker at a time",
     ),
 ) -> None:
     """Run the HTTP API (uvicorn); one log line per request on stderr; Prometheus metrics (docs/api.md)."""
@@ -67,6 +80,8 @@ def serve(
     if settings.db_read and is_sqlite(url):
         fail("PRIORDRIVE_DB_READ (hot standbys) needs a PostgreSQL --db / PRIORDRIVE_DB")
     os.environ["PRIORDRIVE_JOBS_RUNNER"] = "true" if jobs_runner else "false"
+    if jobs_runner and not settings.jobs_runner_lock:  # one runner (and at most one local Ray) for all workers
+        os.environ["PRIORDRIVE_JOBS_RUNNER_LOCK"] = _runner_lock()
     if model:
         settings = settings.model_copy(update={"models": list(model)})
         os.environ["PRIORDRIVE_MODELS"] = json.dumps(list(model))

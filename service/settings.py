@@ -136,8 +136,13 @@ class Settings(BaseSettings):
     jobs_poll_s: float = Field(default=2.0, gt=0)
     jobs_stale_s: float = Field(default=120.0, ge=0)
     jobs_chunk: int = Field(default=4, ge=1)
-    # Ray: a cluster's address (else a local one is started: ray.init), the CPUs a local one may use (this box
-    # has 2), re-encoding actors per job (one model load each).
+    # A lock file: of the runner threads configured with the same file (on one host), only the one holding its lock
+    # runs jobs -- `priordrive serve` gives its workers one, so N workers make one runner and at most one local
+    # Ray, not N. Unset: every runner thread polls (claims stay atomic either way).
+    jobs_runner_lock: str | None = None
+    # Ray: a cluster's address (`auto`: the one `ray start` made on this host; unset: a private local one is
+    # started, lazily, when the first reencode job runs), the CPUs a local one may use (this box has 2),
+    # re-encoding actors per job (one model load each).
     ray_address: str | None = None
     ray_num_cpus: int | None = Field(default=2, ge=1)
     ray_workers: int = Field(default=1, ge=1)

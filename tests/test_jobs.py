@@ -395,3 +395,71 @@ def test_reencode_since_takes_only_frames_from_then_on(live_committed: Live) -> 
         mapped = c.execute(text("SELECT u.upload_id FROM upload_maps m JOIN uploads u ON u.id = m.upload_pk "
                                 "WHERE m.job_id = :j ORDER BY u.upload_id"), {"j": later.json()["id"]}).scalars().all()  # fmt: skip
     assert mapped == ["s1", "s2"]  # s0 (10:00) is older than since (10:01): not re-encoded
+
+
+def _runners_of(live: Live) -> dict[int, str]:
+    with unit_of_work(live.backend.engine) as c:
+        return {int(r.id): str(r.runner) for r in c.execute(text("SELECT id, runner FROM jobs ORDER BY id"))}
+
+
+def _consolidate_and_wait(ops: httpx.Client, n: int) -> int:
+    job = ops.post("/v1/jobs", json={"kind": "consolidate", "bbox": [9.5, 47.1, 9.51, 47.11], "key": f"k{n}"}).json()
+    deadline = time.monotonic() + 60
+    while (state := ops.get(f"/v1/jobs/{job['id']}").json())["state"] != "done":
+        assert state["state"] in ("pending", "running") and time.monotonic() < deadline, state
+        time.sleep(0.1)
+    return int(job["id"])
+
+
+def test_runner_threads_sharing_a_lock_file_run_one_at_a_time(live_committed: Live, tmp_path: Path) -> None:
+    """``jobs_runner_lock``: of two runner threads (as two workers of one server have), only the holder runs jobs;
+    when it stops, the other takes over."""
+    from service.jobs.runner import RunnerThread
+
+    live = live_committed
+    settings = Settings(db=live.backend.url, jobs_poll_s=0.1, jobs_runner_lock=str(tmp_path / "jobs.lock"))
+    first, second = RunnerThread(live.backend.engine, settings), RunnerThread(live.backend.engine, settings)
+    first.start()
+    second.start()
+    try:
+        with live.client("ops") as ops:
+            ids = [_consolidate_and_wait(ops, n) for n in range(3)]
+            assert first.holds_lock and not second.holds_lock
+            assert {_runners_of(live)[i] for i in ids} == {first.runner.name}
+            first.stop()
+            later = _consolidate_and_wait(ops, 3)
+        assert second.holds_lock and _runners_of(live)[later] == second.runner.name
+    finally:
+        first.stop()
+        second.stop()
+
+
+def test_serve_with_two_workers_runs_jobs_in_one_of_them(live_committed: Live, tmp_path: Path) -> None:
+    """``priordrive serve --workers 2``: each worker has a runner thread polling every 0.1 s, but one holds the
+    server's lock, so every job is run by the same process (the one local Ray a reencode job would start)."""
+    from clients.local_server import serving
+
+    live = live_committed
+    env = {**os.environ, "PRIORDRIVE_JOBS_POLL_S": "0.1"}
+    env.pop("PRIORDRIVE_JOBS_RUNNER_LOCK", None)
+    auth = {"Authorization": f"Bearer {live.keys['ops']}"}
+    with (
+        serving(["--db", live.backend.url, "--workers", "2"], env=env, log=tmp_path / "serve.err") as server,
+        httpx.Client(base_url=server.base, timeout=30, headers=auth) as ops,
+    ):
+        ids = [_consolidate_and_wait(ops, n) for n in range(4)]
+    runners = _runners_of(live)
+    assert len({runners[i].split(":")[1] for i in ids}) == 1, runners  # host:pid:id -- one process
+    assert int(runners[ids[0]].split(":")[1]) != server.proc.pid  # a worker, not the supervisor
+
+
+def test_a_local_ray_is_started_whatever_ray_address_says() -> None:
+    """Without PRIORDRIVE_RAY_ADDRESS the runner starts its own local Ray (address "local"), even where RAY_ADDRESS
+    names another cluster (Ray would try to join it, and refuse ``num_cpus``)."""
+    code = ("import ray; from service.jobs.runner import ensure_ray; from service.settings import Settings; "
+            "ensure_ray(Settings(ray_num_cpus=1)); print(ray.cluster_resources().get('CPU'))")  # fmt: skip
+    env = {**os.environ, "RAY_ADDRESS": "127.0.0.1:9"}  # nothing listens there
+    env.pop("PRIORDRIVE_RAY_ADDRESS", None)
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip().splitlines()[-1] == "1.0"

@@ -7,12 +7,17 @@ of ``ray_workers`` ``ReencodeWorker`` actors (one model load each, kept for late
 item's result and its done mark together, so a resumed job redoes nothing written. Between results the runner
 beats the job's heartbeat and stops handing out work when the job was cancelled.
 
-``ray.init()`` starts a local Ray (``ray_num_cpus`` CPUs, no dashboard) unless ``ray_address`` names a cluster;
-``use_ray=False`` runs the same workers in this process (``priordrive jobs run --no-ray``).
+Ray is joined lazily, when a process first runs a reencode job (``workers_for``; consolidate needs none):
+``ray.init(address="local")`` starts a private local Ray (``ray_num_cpus`` CPUs, no dashboard) -- never a
+cluster found by chance (``RAY_ADDRESS``, the last ``ray start``), which would refuse ``num_cpus`` -- unless
+``ray_address`` names one (``auto``: this host's ``ray start`` cluster). ``use_ray=False`` runs the same workers
+in this process (``priordrive jobs run --no-ray``). In a server, ``RunnerThread`` polls only while it holds
+``jobs_runner_lock``: ``priordrive serve --workers N`` runs one runner, so at most one local Ray.
 """
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import os
 import socket
@@ -54,8 +59,8 @@ def ensure_ray(settings: Settings) -> None:
     os.environ.setdefault("RAY_worker_niceness", "0")
     if settings.ray_address:
         ray.init(address=settings.ray_address, ignore_reinit_error=True, log_to_driver=False)
-    else:
-        ray.init(num_cpus=settings.ray_num_cpus, include_dashboard=False, ignore_reinit_error=True,
+    else:  # "local": a new instance of our own, whatever RAY_ADDRESS or an earlier `ray start` says
+        ray.init(address="local", num_cpus=settings.ray_num_cpus, include_dashboard=False, ignore_reinit_error=True,
                  log_to_driver=False)  # fmt: skip
 
 
@@ -189,12 +194,15 @@ class Runner:
 
 
 class RunnerThread:
-    """The server's runner: a daemon thread that looks for runnable jobs every ``jobs_poll_s``."""
+    """The server's runner: a daemon thread that looks for runnable jobs every ``jobs_poll_s`` -- with
+    ``jobs_runner_lock``, only while it holds that file's lock (one runner among a server's workers; when the
+    holder exits, the kernel releases the lock and another worker's next poll takes it)."""
 
     def __init__(self, engine: Engine, settings: Settings) -> None:
         self.runner = Runner(engine, settings)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="priordrive-jobs", daemon=True)
+        self._lock_fd: int | None = None
 
     def start(self) -> None:
         self._thread.start()
@@ -203,11 +211,34 @@ class RunnerThread:
         self._stop.set()
         self._thread.join(timeout=10)
         self.runner.close()
+        if self._lock_fd is not None:
+            os.close(self._lock_fd)  # releases the lock: another worker's runner takes over
+            self._lock_fd = None
+
+    @property
+    def holds_lock(self) -> bool:
+        return self._lock_fd is not None
+
+    def may_run(self) -> bool:
+        """True when this runner runs jobs: no lock file is set, or it holds (or now takes) the file's lock."""
+        path = self.runner.settings.jobs_runner_lock
+        if path is None or self._lock_fd is not None:
+            return True
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o600)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            return False
+        self._lock_fd = fd
+        log.info("job runner %s holds %s: it runs the jobs", self.runner.name, path)
+        return True
 
     def _loop(self) -> None:
         while not self._stop.is_set():
             try:
-                self.runner.run_pending()
+                if self.may_run():
+                    self.runner.run_pending()
             except SQLAlchemyError as exc:  # a database outage: one line (as the API logs it), retried next poll
                 log.warning("job runner: database unavailable: %s", str(exc).strip().splitlines()[:1])
             except Exception:  # noqa: BLE001 - the thread must outlive one bad poll
