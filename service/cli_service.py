@@ -31,7 +31,7 @@ def _runner_lock() -> str:
 
     fd, path = tempfile.mkstemp(prefix="priordrive-jobs-", suffix=".lock")
     os.close(fd)
-    atexit.register(lambda: os.path.exists(path) and os.unlink(path))
+    atexit.register(Path(path).unlink, missing_ok=True)
     return path
 
 
