@@ -424,11 +424,12 @@ def test_runner_threads_sharing_a_lock_file_run_one_at_a_time(live_committed: Li
     try:
         with live.client("ops") as ops:
             ids = [_consolidate_and_wait(ops, n) for n in range(3)]
-            assert first.holds_lock and not second.holds_lock
-            assert {_runners_of(live)[i] for i in ids} == {first.runner.name}
-            first.stop()
+            assert first.holds_lock != second.holds_lock  # exactly one: whichever polled first
+            holder, other = (first, second) if first.holds_lock else (second, first)
+            assert {_runners_of(live)[i] for i in ids} == {holder.runner.name}
+            holder.stop()
             later = _consolidate_and_wait(ops, 3)
-        assert second.holds_lock and _runners_of(live)[later] == second.runner.name
+        assert other.holds_lock and _runners_of(live)[later] == other.runner.name
     finally:
         first.stop()
         second.stop()
