@@ -113,6 +113,12 @@ def test_reencode_lifecycle_and_optimized_maps_served(live_committed: Live, smal
         local = res["layers"]["local"]
         assert local and all(m["version"] == 1 and m["producer"] == model for m in local), local
         assert all(m["model"] == model for m in local)  # the raw upload's model stays
+        # and GET /v1/elements lists those maps (map=newest): version 1 of every upload, by the job's model
+        box = ",".join(map(str, body["bbox"]))
+        feats = ops.get("/v1/elements", params={"bbox": box, "layer": "local", "map": "newest", "limit": 10000}).json()
+        assert {f["properties"]["upload_id"] for f in feats["features"]} == {f"u{n}" for n in range(FRAMES)}
+        assert all(f["properties"]["version"] == 1 and f["properties"]["producer"] == model
+                   and f["properties"]["job_id"] == job["id"] and "@1/" in f["id"] for f in feats["features"])  # fmt: skip
         # a second run (another key) writes version 2 beside it; the raw map stays version 0 underneath
         rerun = ops.post("/v1/jobs", json={**body, "key": "lap-2"}).json()
         assert rerun["id"] != job["id"]
