@@ -394,10 +394,11 @@ def test_pillarize_lag_channel_and_the_six_feature_config() -> None:
     assert build(cfg).bev.stem[0].in_channels == 7
 
 
-@pytest.mark.parametrize("name", ["baseline", "priordrive"])
-def test_shipped_weights_load_and_run_on_accumulated_sweeps(name: str) -> None:
+# priordrive was trained on one 32-beam sweep per frame, before the lag channel; the baseline on accumulated sweeps
+@pytest.mark.parametrize(("name", "features"), [("baseline", 7), ("priordrive", 6)])
+def test_shipped_weights_load_and_run_on_accumulated_sweeps(name: str, features: int) -> None:
     model, _ = load_mapper(name)
-    assert model.cfg.pillar_features == 6  # trained on one 32-beam sweep per frame, before the lag channel
+    assert model.cfg.pillar_features == features
     priors = priors_for(model.cfg, 1, [3]) if model.cfg.uses_priors else None
     with torch.no_grad():
         out = model([sweep(model.cfg, 2000, 0)], priors)

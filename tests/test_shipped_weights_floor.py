@@ -1,22 +1,20 @@
 """The shipped mappers against a floor on the small PriorBench build's test split (places unseen in training),
 so that weights that load and give finite outputs but map nothing (random, truncated, mis-keyed) are red.
 
-Measured 2026-12-16 on the small build (seed 0; 245 test frames of Karlsruhe east and AV2 Pittsburgh), with
-stand-in local priors (no --local-priors):
+Measured on the small build (seed 0; 245 test frames of Karlsruhe east and AV2 Pittsburgh), with stand-in
+local priors (no --local-priors); priordrive 2026-12-16, baseline (baseline-v2-prop) 2026-12-17:
 
     priordrive bench build --out S --size small --seed 0
     priordrive bench export-gt --data S --split test --out G
     priordrive predict --weights NAME --data S --split test --out P --threads 1 --standin-local
     priordrive eval --gt G --pred P --workers 1
 
-    baseline    mAP  0.65   (ped_crossing 0.00, divider 0.97, boundary 0.99)
+    baseline    mAP  9.90   (ped_crossing 13.78, divider 6.45, boundary 9.46)
     priordrive  mAP 40.59   (ped_crossing 9.44, divider 55.37, boundary 56.96)
-    random init mAP  0.00   (the baseline's configuration, torch seed 0)
+    random init mAP  0.00   (the baseline's configuration, torch seed 0, every fifth frame)
 
-The test scores every fifth test frame (49 frames, one torch thread: ~12 s of CPU) the same way, in process:
-there the baseline scores 0.78 and priordrive 41.79 (docs/results.md, "Shipped weights on the small build").
-The baseline barely transfers to the test places (its model card: 0.99 on the full build), so its floor sits
-between random init (0.00) and its measured value rather than a few points under it.
+The test scores every fifth test frame (49 frames, one torch thread) the same way, in process: there the
+baseline scores 10.11 and priordrive 41.79 (docs/results.md, "Shipped weights on the small build").
 """
 
 from __future__ import annotations
@@ -38,8 +36,8 @@ from model.priorbench.torch_data import PriorBenchDataset
 from model.priors.vectors import PRIOR_ORDER
 
 STRIDE = 5  # every fifth test frame
-# mAP as a fraction; measured on that subset: 0.0078 and 0.4179 (docstring)
-FLOORS = {"baseline": 0.004, "priordrive": 0.38}
+# mAP as a fraction; measured on that subset: 0.1011 and 0.4179 (docstring)
+FLOORS = {"baseline": 0.08, "priordrive": 0.38}
 
 
 @pytest.fixture(scope="module")
