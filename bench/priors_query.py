@@ -305,7 +305,10 @@ def main() -> None:
     db = args.db or f"sqlite:///{tmp}/bench.db"
     rng = np.random.default_rng(args.seed)
 
-    upgrade_schema(db)
+    try:
+        upgrade_schema(db)
+    except Exception as e:  # an unreachable server or a missing database: one line, not a traceback
+        ap.error(f"--db: cannot open {db}: {str(e).splitlines()[0]}")
     engine = make_engine(db)
     store = Store(engine.dialect.name)
     tag = f"b{int(time.time())}"
