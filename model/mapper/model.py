@@ -26,7 +26,7 @@ from torch import Tensor, nn
 
 from model.mapper.bev import BEVEncoder, pillarize
 from model.mapper.config import MapperConfig
-from model.mapper.vectorize import VectorizeConfig, vectorize
+from model.mapper.vectorize import Element, VectorizeConfig, vectorize
 from model.uve.config import HPQueryConfig, source_id
 from model.uve.hpquery import HPQuery
 from model.uve.model import UVE, UVEOutput
@@ -285,13 +285,10 @@ class Mapper(nn.Module):
         differentiable: the segmentation learns from its own loss, the rows from the set loss."""
         cfg, c = self.cfg, self.cfg.dim
         b, m, p = seg.shape[0], cfg.proposals, cfg.num_points
-        prob = seg.detach().float().sigmoid().cpu().numpy()
-        vc = VectorizeConfig(threshold=cfg.proposal_threshold)
         pts = torch.zeros(b, m, p, 2)
         labels = torch.zeros(b, m, dtype=torch.long)
         mask = torch.zeros(b, m, dtype=torch.bool)
-        for i in range(b):
-            found = sorted(vectorize(prob[i], cfg.range_x, cfg.range_y, p, vc), key=lambda e: -e.score)[:m]
+        for i, found in enumerate(vectorized(seg, cfg, m)):
             for j, el in enumerate(found):
                 pts[i, j], labels[i, j], mask[i, j] = torch.from_numpy(el.points), el.label, True
         ref = to_unit(pts, cfg).clamp(0.0, 1.0).to(seg.device)  # (B, M, P, 2)
@@ -337,6 +334,14 @@ def postprocess(out: MapperOutput, cfg: MapperConfig) -> list[Detections]:
     return result
 
 
+def vectorized(seg: Tensor, cfg: MapperConfig, limit: int) -> list[list[Element]]:
+    """Per sample of ``seg`` (B, K, h, w) logits, its vectorized elements, highest score first, at most ``limit``."""
+    prob = seg.detach().float().sigmoid().cpu().numpy()
+    vc = VectorizeConfig(threshold=cfg.proposal_threshold)
+    return [sorted(vectorize(pr, cfg.range_x, cfg.range_y, cfg.num_points, vc), key=lambda e: -e.score)[:limit]
+            for pr in prob]  # fmt: skip
+
+
 DECODES: tuple[str, ...] = ("queries", "segmentation")  # what a prediction reads: the decoder or the raster
 
 
@@ -347,12 +352,8 @@ def segmentation_detections(model: Mapper, sweeps: list[Tensor]) -> list[Detecti
     if model.seg_head is None:
         raise ValueError(f"model {cfg.name} has no segmentation head (w_seg = 0): decode it with its queries")
     seg = model.seg_head(model.bev(pillarize(sweeps, cfg).to(model.q_ins.device)))  # (B, K, h, w)
-    prob = seg.float().sigmoid().cpu().numpy()
-    vc = VectorizeConfig(threshold=cfg.proposal_threshold)
     result = []
-    for i in range(len(sweeps)):
-        found = sorted(vectorize(prob[i], cfg.range_x, cfg.range_y, cfg.num_points, vc), key=lambda e: -e.score)
-        found = found[: cfg.topk]
+    for found in vectorized(seg, cfg, cfg.topk):
         pts = torch.tensor(np.array([e.points for e in found]), dtype=torch.float32).reshape(-1, cfg.num_points, 2)
         result.append(Detections(torch.tensor([e.label for e in found], dtype=torch.long),
                                  torch.tensor([e.score for e in found], dtype=torch.float32), pts))  # fmt: skip
