@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from model.mapper.checkpoint import load_mapper  # noqa: E402
 from model.mapper.data import priors_of, sweeps_of  # noqa: E402
 from model.mapper.experiments import get  # noqa: E402
-from model.mapper.model import Mapper, build, postprocess  # noqa: E402
+from model.mapper.model import Mapper, build_mapper, postprocess  # noqa: E402
 from model.mapper.train import dataset_for  # noqa: E402
 from model.priorbench.torch_data import Batch, collate  # noqa: E402
 
@@ -42,7 +42,7 @@ def model_for(name: str) -> tuple[Mapper, str]:
         return model, f"shipped weights/{name}"
     except FileNotFoundError:
         cfg = get(name).model
-        return build(cfg).eval(), f"random init of experiment {name!r} (no shipped weights)"
+        return build_mapper(cfg).eval(), f"random init of experiment {name!r} (no shipped weights)"
 
 
 @torch.no_grad()

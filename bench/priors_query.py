@@ -39,13 +39,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from clients.local_server import LocalServer, free_port, start_serve  # noqa: E402
 from model.conventions import DEFAULT_WINDOW, HD_CLASSES, NUM_POINTS  # noqa: E402
-from model.geometry import Pose, ego_to_wgs84  # noqa: E402
+from model.geometry import GeoPose, ego_to_wgs84  # noqa: E402
 from service.auth.keys import Role, create_key  # noqa: E402
 from service.repositories import Store  # noqa: E402
 from service.store import NewElement, make_engine, unit_of_work, upgrade_schema  # noqa: E402
 from service.store.engine import is_sqlite  # noqa: E402
 
-ORIGIN = Pose(47.0, 9.0, 0.0)
+ORIGIN = GeoPose(47.0, 9.0, 0.0)
 DENSITY_PER_M2 = 40 / (67.0 * 67.0)  # elements whose bbox meets the window's lon/lat box
 
 

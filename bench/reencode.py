@@ -30,7 +30,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from model.conventions import HD_CLASSES  # noqa: E402
-from model.geometry import Pose, ego_to_wgs84  # noqa: E402
+from model.geometry import GeoPose, ego_to_wgs84  # noqa: E402
 from model.priorbench.loader import BenchReader  # noqa: E402
 from service.jobs import consolidate  # noqa: E402
 from service.jobs.runner import Runner, ensure_ray  # noqa: E402
@@ -97,7 +97,7 @@ def _synthetic_uploads(url: str, n: int, bbox: list[float]) -> list[float]:
     store = Store(engine.dialect.name)
     rng = np.random.default_rng(0)
     lon0, lat0 = bbox[2] + 0.01, bbox[1]
-    places = [Pose(lat0 + 0.0008 * (i // 10), lon0 + 0.0012 * (i % 10), float(rng.uniform(-3, 3)))
+    places = [GeoPose(lat0 + 0.0008 * (i // 10), lon0 + 0.0012 * (i % 10), float(rng.uniform(-3, 3)))
               for i in range(PLACES)]  # fmt: skip
     x = np.linspace(-25, 25, 20)
     lines = [(HD_CLASSES[1], np.stack([x, np.full(20, y)], 1)) for y in (-1.75, 1.75)]

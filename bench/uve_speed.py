@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from model.uve.config import UVEConfig
-from model.uve.model import UVEOutput, build
+from model.uve.model import UVEOutput, build_uve
 from model.uve.packing import PriorBatch, PriorVector, pack_maps
 from model.uve.reference import dense_forward, matmul_flops
 
@@ -115,7 +115,7 @@ def main() -> None:
     torch.set_num_threads(THREADS)
     torch.manual_seed(0)
     cfg = UVEConfig()
-    model = build(cfg).eval()
+    model = build_uve(cfg).eval()
     rows: list[tuple[str, int, float, int]] = []
     res: dict[str, object] = {}
     tokens = NUM_VECTORS * (cfg.num_points + 1)

@@ -10,7 +10,7 @@ import httpx
 import numpy as np
 
 from model.conventions import SERVED_LAYERS
-from model.geometry import Pose
+from model.geometry import GeoPose
 from service.auth.keys import Role
 from service.maps.importers import run_import
 from service.store import NewElement
@@ -25,7 +25,7 @@ def _import_hd(live: Live, version: str, elements: list[NewElement], source: str
         run_import(conn, live.backend.store, source, "hd", version, elements)
 
 
-def _wgs(pose: Pose, pts: Sequence[Sequence[float]]) -> np.ndarray:
+def _wgs(pose: GeoPose, pts: Sequence[Sequence[float]]) -> np.ndarray:
     """Ego points -> (N, 2) lon, lat by geodesics (tests/geodesy.py), not by the frames under test."""
     return lonlat_line(pose.lat, pose.lon, pose.yaw, pts)
 
@@ -59,7 +59,7 @@ def test_concurrent_duplicates_store_exactly_once(live_committed: Live) -> None:
 
 
 def test_hd_line_due_north_seen_facing_north_is_on_plus_x(live: Live) -> None:
-    pose = Pose(47.14, 9.52, math.pi / 2)
+    pose = GeoPose(47.14, 9.52, math.pi / 2)
     lat = 47.14 + np.linspace(-0.001, 0.001, 5)
     _import_hd(live, "v1", [NewElement("divider", np.stack([np.full(5, 9.52), lat], axis=1))])
     with live.client("researcher") as c:
@@ -75,7 +75,7 @@ def test_hd_line_due_north_seen_facing_north_is_on_plus_x(live: Live) -> None:
 
 
 def test_only_latest_hd_version_is_served(live: Live) -> None:
-    pose = Pose(47.14, 9.52, 0.0)
+    pose = GeoPose(47.14, 9.52, 0.0)
     _import_hd(live, "2024", [NewElement("divider", _wgs(pose, [[-5, 1], [5, 1]]))])
     _import_hd(live, "2025", [NewElement("boundary", _wgs(pose, [[-5, 7], [5, 7]]))])
     with live.client() as c:
@@ -86,7 +86,7 @@ def test_only_latest_hd_version_is_served(live: Live) -> None:
 
 
 def test_ped_crossing_clipped_stays_a_closed_ring(live: Live) -> None:
-    pose = Pose(47.14, 9.52, 0.0)
+    pose = GeoPose(47.14, 9.52, 0.0)
     ring = [[25, -4], [40, -4], [40, 4], [25, 4], [25, -4]]  # crosses the window's front edge x = 30
     _import_hd(live, "v1", [NewElement("ped_crossing", _wgs(pose, ring))])
     with live.client() as c:
@@ -97,9 +97,9 @@ def test_ped_crossing_clipped_stays_a_closed_ring(live: Live) -> None:
 
 
 def test_local_priors_transformed_into_the_query_frame(live: Live) -> None:
-    a = Pose(47.14, 9.52, 0.0)
+    a = GeoPose(47.14, 9.52, 0.0)
     lon_b, lat_b = ego_to_lonlat(a.lat, a.lon, a.yaw, 1.0, 2.0)
-    b = Pose(float(lat_b), float(lon_b), 0.2)
+    b = GeoPose(float(lat_b), float(lon_b), 0.2)
     pts = [[10.0, 2.0], [20.0, 2.0]]
     with live.client() as c:
         body = upload_body(
@@ -119,7 +119,7 @@ def test_local_priors_transformed_into_the_query_frame(live: Live) -> None:
 def test_local_prior_order_other_trips_nearest_then_same_trip_latest(live: Live) -> None:
     """Other trips (here: other vehicles, one map each) nearest first, then the caller's own trip latest first.
     Other vehicles' ids are opaque to a vehicle key, so the maps are told apart by their distances."""
-    q = Pose(47.14, 9.52, 0.0)
+    q = GeoPose(47.14, 9.52, 0.0)
     plan = [  # (upload id, vehicle, trip, metres east of the query, seconds)
         ("o-far", "vA1", "A", 4.0, 0), ("o-near", "vB", "B", 1.0, 0), ("o-mid", "vA2", "A", 2.5, 0),
         ("o-out", "vC", "C", 7.0, 0), ("s-old", "veh42", "me", 0.5, 0), ("s-new", "veh42", "me", 0.7, 30),
@@ -151,7 +151,7 @@ def test_local_prior_order_other_trips_nearest_then_same_trip_latest(live: Live)
 def test_a_vehicle_at_the_same_poses_again_is_served_its_newest_map(live: Live) -> None:
     """One map per vehicle, and a vehicle that drives the same poses again (a fleet lap) ties with itself on
     distance: the newer upload wins, so the next vehicle gets the latest map, not the first one ever."""
-    q = Pose(47.14, 9.52, 0.0)
+    q = GeoPose(47.14, 9.52, 0.0)
     key = live.new_key(Role.VEHICLE, "vLap")
     lon, lat = ego_to_lonlat(q.lat, q.lon, q.yaw, 1.0, 0.0)
     for lap, score in ((1, 0.5), (2, 0.9)):
@@ -167,7 +167,7 @@ def test_a_vehicle_at_the_same_poses_again_is_served_its_newest_map(live: Live) 
 
 
 def test_elements_geojson_pages_with_cursor(live: Live) -> None:
-    pose = Pose(47.14, 9.52, 0.0)
+    pose = GeoPose(47.14, 9.52, 0.0)
     _import_hd(live, "v1", [NewElement("divider", _wgs(pose, [[i, 0], [i, 3]])) for i in range(5)]
                + [NewElement("ped_crossing", _wgs(pose, [[0, 0], [2, 0], [2, 2], [0, 2], [0, 0]]))])  # fmt: skip
     ring = [[1.0, 1.0], [4.0, 1.0], [4.0, 3.0], [1.0, 3.0], [1.0, 1.0]]

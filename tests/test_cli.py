@@ -104,7 +104,7 @@ def test_import_hd_worlds_and_serve_them_as_priors(backend: Backend) -> None:
     require_data(str(AV2_LOG.relative_to(DATA_DIR)))
     require_data(str(LANELET2.relative_to(DATA_DIR)))
     from model.conventions import Window
-    from model.geometry import Pose
+    from model.geometry import GeoPose
     from model.worlds import load_world
     from service.priors.service import PriorQuery, fused_priors
 
@@ -114,7 +114,7 @@ def test_import_hd_worlds_and_serve_them_as_priors(backend: Backend) -> None:
     assert r.returncode == 0 and "hd elements of lanelet2-mapping_example-hd" in r.stderr, r.stderr
     traj = load_world(AV2_LOG).trajectory
     assert traj is not None
-    pose = Pose(float(traj.lat[0]), float(traj.lon[0]), float(traj.yaw[0]))
+    pose = GeoPose(float(traj.lat[0]), float(traj.lon[0]), float(traj.yaw[0]))
     q = PriorQuery(pose, Window(), frozenset({"hd"}), 20, 5.0, 5, None, None)
     with unit_of_work(backend.engine) as c:
         out = fused_priors(c, backend.store, q)

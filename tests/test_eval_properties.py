@@ -169,12 +169,12 @@ def test_shapes_geos_buffers_oddly_are_kept_out_of_fast_proofs():
         [[0, 0], [3, 0]],
         zigzag,
     ]
-    trusted = Elements.build(np.stack([resample_polyline(s, NUM_EVAL_POINTS) for s in shapes])).trusted
+    trusted = Elements.from_points(np.stack([resample_polyline(s, NUM_EVAL_POINTS) for s in shapes])).trusted
     assert trusted.tolist() == [False, False, False, True, True, True]
     # The reversal case: two collinear out-and-back lines whose tips face each other 0.3 m apart. Their
     # buffers end flat at the tips and do not meet; a proof that ignored the bevel would claim they do.
-    p = Elements.build(resample_polyline([[-10.0, 0.0], [0.0, 0.0], [-5.0, 0.0]], NUM_EVAL_POINTS)[None])
-    g = Elements.build(resample_polyline([[10.3, 0.0], [0.3, 0.0], [5.3, 0.0]], NUM_EVAL_POINTS)[None])
+    p = Elements.from_points(resample_polyline([[-10.0, 0.0], [0.0, 0.0], [-5.0, 0.0]], NUM_EVAL_POINTS)[None])
+    g = Elements.from_points(resample_polyline([[10.3, 0.0], [0.3, 0.0], [5.3, 0.0]], NUM_EVAL_POINTS)[None])
     one = np.arange(1)
     assert not buffers_intersect(p, g, one, one)[0]
     assert not chamfer_pairs(p, g, one, one, np.inf)[1][0]
@@ -190,7 +190,7 @@ def test_fast_buffer_proof_never_contradicts_shapely():
     for i in range(n):
         anchor, target = a[i][rng.choice([0, -1, int(rng.integers(100))])], b[i][rng.choice([0, -1, 50])]
         b[i] += anchor - target + rng.normal(size=2) * rng.choice([0.05, 0.5, 2.0, 4.0])
-    pa, pb = Elements.build(a), Elements.build(b)
+    pa, pb = Elements.from_points(a), Elements.from_points(b)
     idx = np.arange(n)
     _, proven = chamfer_pairs(pa, pb, idx, idx, np.inf)
     truth = buffers_intersect(pa, pb, idx, idx)

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from sqlalchemy import text
 
-from model.geometry import Pose, ego_to_wgs84
+from model.geometry import GeoPose, ego_to_wgs84
 from model.priorbench.loader import BenchReader
 from service.auth.keys import Role
 from service.inference.schemas import sweep_to_arrow
@@ -52,12 +52,12 @@ def _frames(bench: Path) -> tuple[BenchReader, list[int]]:
     return r, [int(i) for i in r.frame_ids("test")[:FRAMES]]
 
 
-def _bbox_around(poses: list[Pose], pad: float = 0.002) -> list[float]:
+def _bbox_around(poses: list[GeoPose], pad: float = 0.002) -> list[float]:
     return [min(p.lon for p in poses) - pad, min(p.lat for p in poses) - pad,
             max(p.lon for p in poses) + pad, max(p.lat for p in poses) + pad]  # fmt: skip
 
 
-def _store_frames(live: Live, bench: Path) -> tuple[list[Pose], str]:
+def _store_frames(live: Live, bench: Path) -> tuple[list[GeoPose], str]:
     """FRAMES test frames predicted and stored (upload + sweep) by three vehicles, each on its own trip."""
     r, ids = _frames(bench)
     keys = {v: live.new_key(Role.VEHICLE, f"fleet{v}") for v in range(3)}
@@ -221,7 +221,7 @@ def _crowd(live: Live, poison: bool) -> list[dict[str, Any]]:
                 body = upload_body(upload_id=f"{v}-{n}", vehicle_id=v, trip_id=f"{v}-t{n}", elements=els,
                                    timestamp=(t0 + timedelta(minutes=n)).isoformat(), **PLACE)  # fmt: skip
                 assert c.post("/v1/uploads", json=body).status_code == 201
-    lon, lat = ego_to_wgs84(Pose(PLACE["lat"], PLACE["lon"], PLACE["yaw"]), [0.0], [0.0])
+    lon, lat = ego_to_wgs84(GeoPose(PLACE["lat"], PLACE["lon"], PLACE["yaw"]), [0.0], [0.0])
     box = [float(lon[0]) - 0.001, float(lat[0]) - 0.001, float(lon[0]) + 0.001, float(lat[0]) + 0.001]
     with live.client("ops") as ops:
         job = ops.post("/v1/jobs", json={"kind": "consolidate", "bbox": box}).json()
@@ -300,7 +300,7 @@ def _elements(c: httpx.Client, **params: Any) -> list[dict[str, Any]]:
 def test_elements_list_raw_newest_and_every_optimized_map(live: Live) -> None:
     """GET /v1/elements ``map=``: raw (the default: as uploaded, each saying its newest version), newest (what
     GET /v1/priors serves) and optimized (every version a job wrote, with producer and job)."""
-    pose = Pose(PLACE["lat"], PLACE["lon"], PLACE["yaw"])
+    pose = GeoPose(PLACE["lat"], PLACE["lon"], PLACE["yaw"])
     # three vehicles at one place (GET /v1/priors serves one map per vehicle): A one divider, B no optimized
     # map, E an empty raw map
     owners = {"A": "veh42", "B": "veh7", "E": "veh9"}
@@ -378,7 +378,7 @@ def test_reencode_since_takes_only_frames_from_then_on(live_committed: Live) -> 
             assert veh.post("/v1/uploads", json=body).status_code == 201
             put = veh.put(f"/v1/uploads/s{n}/sweep", content=sweep_to_arrow(sweep, {}), headers=ARROW)
             assert put.status_code == 201, put.text
-    box = _bbox_around([Pose(PLACE["lat"], PLACE["lon"], PLACE["yaw"])])
+    box = _bbox_around([GeoPose(PLACE["lat"], PLACE["lon"], PLACE["yaw"])])
     with live.client("ops") as ops:
         for since in ("2026-12-12", "soon", 1765533600, "2026-12-12T10:01:00", "0001-01-01T00:00:00+01:00"):
             r = ops.post("/v1/jobs", json={"kind": "reencode", "bbox": box, "since": since})

@@ -15,7 +15,7 @@ from model.mapper.checkpoint import load_mapper, save_mapper
 from model.mapper.config import MapperConfig
 from model.mapper.criterion import Targets, best_orders, criterion, match, order_distance, seg_targets, targets_from_gt
 from model.mapper.data import augment, draw_augmentation
-from model.mapper.model import build, postprocess, to_metres, to_unit
+from model.mapper.model import build_mapper, postprocess, to_metres, to_unit
 from model.priorbench.torch_data import Batch
 from model.priors.packing import PaddedPriors
 from model.uve.config import UVEConfig
@@ -80,7 +80,7 @@ MODES = [
 def test_forward_backward_every_parameter(kw: dict[str, object]) -> None:
     torch.manual_seed(0)
     cfg = tiny(**kw)
-    model = build(cfg)
+    model = build_mapper(cfg)
     priors = priors_for(cfg, 2, [4, 0]) if cfg.uses_priors else None  # one sample without any prior
     out = model([sweep(cfg, 500, 0), sweep(cfg, 300, 1)], priors)  # type: ignore[arg-type]
     q = cfg.num_queries + (4 if cfg.uses_priors and cfg.hpquery == "concat" else 0)
@@ -99,7 +99,7 @@ def test_forward_backward_every_parameter(kw: dict[str, object]) -> None:
 def test_one_to_many_group_trains_only() -> None:
     torch.manual_seed(0)
     cfg = tiny(aux_queries=8, aux_repeat=2)
-    model = build(cfg)
+    model = build_mapper(cfg)
     out = model([sweep(cfg, 300, 0)])
     assert out.aux is not None and out.aux.logits[-1].shape == (1, 8, cfg.num_classes) and out.aux.seg is None
     tg = [line_targets(cfg, [straight(cfg, 1.0), straight(cfg, -2.0), straight(cfg, 3.0)], [1, 2, 1])]
@@ -115,7 +115,7 @@ def test_one_to_many_group_trains_only() -> None:
 
 def test_points_stay_in_window_and_postprocess_in_metres() -> None:
     cfg = tiny()
-    model = build(cfg).eval()
+    model = build_mapper(cfg).eval()
     with torch.no_grad():
         out = model([sweep(cfg, 400, 2)])
     assert float(out.points[-1].min()) >= 0 and float(out.points[-1].max()) <= 1
@@ -129,7 +129,7 @@ def test_points_stay_in_window_and_postprocess_in_metres() -> None:
 
 def test_precomputed_bev_and_missing_priors() -> None:
     cfg = tiny()
-    model = build(cfg)
+    model = build_mapper(cfg)
     h, w = cfg.bev_hw
     out = model(bev=torch.randn(3, cfg.dim, h, w))
     assert out.logits[-1].shape[0] == 3
@@ -137,7 +137,7 @@ def test_precomputed_bev_and_missing_priors() -> None:
         model()
     pcfg = tiny(priors=("hd",))
     with pytest.raises(ValueError, match="PriorBatch"):
-        build(pcfg)([sweep(pcfg, 10, 0)])
+        build_mapper(pcfg)([sweep(pcfg, 10, 0)])
 
 
 def test_matcher_edge_cases() -> None:
@@ -166,7 +166,7 @@ def test_matcher_edge_cases() -> None:
 def test_loss_decreases_on_overfit_batch() -> None:
     torch.manual_seed(0)
     cfg = tiny(priors=("hd",), w_seg=0.5)
-    model = build(cfg)
+    model = build_mapper(cfg)
     sweeps = [sweep(cfg, 400, 3), sweep(cfg, 400, 4)]
     priors = priors_for(cfg, 2, [3, 2])
     tg = [line_targets(cfg, [straight(cfg, 1.0), straight(cfg, -2.5)], [1, 2]),
@@ -186,7 +186,7 @@ def test_loss_decreases_on_overfit_batch() -> None:
 def test_checkpoint_round_trip(tmp_path: Path) -> None:
     torch.manual_seed(1)
     cfg = tiny(priors=("sd", "hd"), hpquery="concat")
-    model = build(cfg).eval()
+    model = build_mapper(cfg).eval()
     priors = priors_for(cfg, 1, [5])
     sw = [sweep(cfg, 300, 5)]
     with torch.no_grad():
@@ -205,7 +205,7 @@ def test_checkpoint_round_trip(tmp_path: Path) -> None:
 def test_hpquery_modes_train_without_nan(mode: str) -> None:
     torch.manual_seed(2)
     cfg = tiny(priors=("sd", "hd", "local"), hpquery=mode)
-    model = build(cfg)
+    model = build_mapper(cfg)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-3)
     priors = priors_for(cfg, 2, [9, 1])
     tg = [line_targets(cfg, [straight(cfg, 1.0)], [1]), line_targets(cfg, [straight(cfg, -1.0)], [2])]
@@ -239,7 +239,7 @@ def test_config_rejects_bad_values() -> None:
 def test_prior_rows_start_at_their_priors(mode: str) -> None:
     torch.manual_seed(0)
     cfg = tiny(priors=("sd", "hd", "local"), hpquery=mode, num_points=TINY_UVE.num_points)
-    model = build(cfg).eval()
+    model = build_mapper(cfg).eval()
     priors = priors_for(cfg, 2, [4, 0])
     sweeps = [sweep(cfg, 500, 0), sweep(cfg, 300, 1)]
     out = model(sweeps, priors)  # type: ignore[arg-type]
@@ -251,7 +251,7 @@ def test_prior_rows_start_at_their_priors(mode: str) -> None:
     assert torch.allclose(metres, expect.clamp(-lim, lim), atol=1e-3)
     # the rows without a prior (the second sample has none) keep the learned head's reference points
     assert not torch.allclose(out.points[0][1, first : first + 1], out.points[0][0, first : first + 1])
-    off = build(cfg.__class__(**{**cfg.to_dict(), "uve": cfg.uve, "prior_reference": False}))
+    off = build_mapper(cfg.__class__(**{**cfg.to_dict(), "uve": cfg.uve, "prior_reference": False}))
     off.load_state_dict(model.state_dict())
     metres_off = to_metres(off.eval()(sweeps, priors).points[0][0, first : first + 4], cfg)  # type: ignore[arg-type]
     assert not torch.allclose(metres_off, expect.clamp(-lim, lim), atol=1e-1)
@@ -320,7 +320,7 @@ def test_large_window_experiments_build_with_the_pretrained_uve() -> None:
     for name in ("baseline-large-short", "priordrive-large-short"):
         cfg = get(name).model
         assert (cfg.range_x, cfg.range_y, cfg.cell_m) == (60.0, 30.0, 0.5) and cfg.bev_hw == (120, 60)
-        model = build(cfg)  # priordrive-large loads weights/uve, pre-trained on 60 x 30 m patches
+        model = build_mapper(cfg)  # priordrive-large loads weights/uve, pre-trained on 60 x 30 m patches
         out = model([sweep(cfg, 500, 1)], priors_for(cfg, 1, [4]) if cfg.uses_priors else None)
         assert out.logits[-1].shape[1] >= cfg.num_queries and torch.isfinite(out.points[-1]).all()
 
@@ -390,8 +390,8 @@ def test_pillarize_lag_channel_and_the_six_feature_config() -> None:
     # A config saved before the lag channel existed loads with six features (and the encoder stem to match).
     saved = {k: v for k, v in old.to_dict().items() if k != "lag_feature"}
     assert MapperConfig.from_dict(saved).pillar_features == 6
-    assert build(MapperConfig.from_dict(saved)).bev.stem[0].in_channels == 6
-    assert build(cfg).bev.stem[0].in_channels == 7
+    assert build_mapper(MapperConfig.from_dict(saved)).bev.stem[0].in_channels == 6
+    assert build_mapper(cfg).bev.stem[0].in_channels == 7
 
 
 # priordrive was trained on one 32-beam sweep per frame, before the lag channel; the baseline on accumulated sweeps

@@ -19,7 +19,7 @@ from model.mapper.checkpoint import load_mapper, save_mapper
 from model.mapper.config import MapperConfig
 from model.mapper.data import priors_of, sweeps_of, targets_of
 from model.mapper.experiments import Experiment, TrainConfig
-from model.mapper.model import build
+from model.mapper.model import build_mapper
 from model.mapper.train import dataset_for, epoch_order, pick_threads, predict, train, val_subset
 from model.priorbench.torch_data import collate
 from model.uve.config import UVEConfig
@@ -178,7 +178,7 @@ def test_model_and_dataset_windows_must_agree(small_bench: Path, tmp_path: Path)
     big = dataclasses.replace(TINY, range_x=60.0, range_y=30.0)
     with pytest.raises(ValueError, match="window"):
         train(Experiment("big", big, SCHEDULE), small_bench, tmp_path / "t", seed=0, progress=False)
-    save_mapper(tmp_path / "big", build(big), {"seed": 0})
+    save_mapper(tmp_path / "big", build_mapper(big), {"seed": 0})
     r = CliRunner().invoke(app, ["predict", "--weights", str(tmp_path / "big"), "--data", str(small_bench),
                                  "--split", "val", "--out", str(tmp_path / "p.json")])  # fmt: skip
     assert r.exit_code == 2 and "120 x 60 m" in r.output and "Traceback" not in r.output, r.output

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from model.conventions import BOUNDARY, DIVIDER, LABEL_IDS, LAYER_HD
-from model.geometry.frames import Pose
+from model.geometry.frames import GeoPose
 from model.priorbench.common import Vectors
 from model.priorbench.predictor import FrameInput, Predictor
 from model.priorbench.standin import StandInConfig, StandInPredictor, hidden_fraction
@@ -104,4 +104,4 @@ def test_vectors_to_evaluator_sample() -> None:
     s = v.to_sample("k")
     assert s.token == "k" and len(s.points) == len(v)
     assert Vectors.from_gt(GT).labels.tolist() == [LABEL_IDS[DIVIDER]] * len(GT)
-    assert LABEL_IDS[BOUNDARY] == 2 and Pose(0, 0).yaw == 0
+    assert LABEL_IDS[BOUNDARY] == 2 and GeoPose(0, 0).yaw == 0

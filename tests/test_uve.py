@@ -8,7 +8,7 @@ import torch
 
 from model.conventions import CLASS_IDS, LAYER_HD, LAYER_LOCAL, LAYER_SD
 from model.uve.config import UVEConfig, source_id
-from model.uve.model import UVE, build
+from model.uve.model import UVE, build_uve
 from model.uve.packing import PriorBatch, PriorVector, collate_maps, pack_map, pack_maps
 from model.uve.reference import dense_forward, matmul_flops
 
@@ -44,7 +44,7 @@ def batch_of(cfg: UVEConfig, counts: list[int], seed: int = 0, pad_to: int | Non
 
 def model_of(cfg: UVEConfig, seed: int = 0, train: bool = False) -> UVE:
     torch.manual_seed(seed)
-    return build(cfg).train(train)
+    return build_uve(cfg).train(train)
 
 
 # ---------------------------------------------------------------------------------------------------- packing

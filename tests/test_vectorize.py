@@ -13,7 +13,7 @@ from shapely import LineString
 from model.conventions import LABEL_IDS
 from model.mapper.config import MapperConfig
 from model.mapper.criterion import criterion, seg_targets, targets_from_gt
-from model.mapper.model import Mapper, build, to_metres
+from model.mapper.model import Mapper, build_mapper, to_metres
 from model.mapper.predictor import FrameInput, Predictor
 from model.mapper.vectorize import VectorizeConfig, vectorize
 
@@ -94,7 +94,7 @@ def proposal_model() -> Mapper:
     """A mapper whose segmentation says "divider" everywhere: its skeleton is the window's centre line."""
     torch.manual_seed(0)
     cfg = dataclasses.replace(CFG, proposals=3)
-    model = build(cfg)
+    model = build_mapper(cfg)
     last = model.seg_head[-1] if isinstance(model.seg_head, torch.nn.Sequential) else model.seg_head
     assert isinstance(last, torch.nn.Conv2d) and last.bias is not None
     with torch.no_grad():
@@ -141,6 +141,6 @@ def test_segmentation_decode_is_the_vectorized_raster() -> None:
     assert float(np.abs(pred.points[0, :, 1]).max()) < 1.0  # the window's centre line
     with pytest.raises(ValueError, match="decode"):
         Predictor(model, {}, "seg", decode="raster")
-    plain = build(dataclasses.replace(CFG, w_seg=0.0)).eval()
+    plain = build_mapper(dataclasses.replace(CFG, w_seg=0.0)).eval()
     with pytest.raises(ValueError, match="no segmentation head"):
         Predictor(plain, {}, "plain", decode="segmentation").predict([FrameInput(sweep().numpy())])

@@ -53,7 +53,7 @@ class Elements:
     trusted: B
 
     @classmethod
-    def build(cls, points: F64) -> Elements:
+    def from_points(cls, points: F64) -> Elements:
         """``points``: (N, P, 2)."""
         seg = np.diff(points, axis=1)
         a, b = seg[:, :-1], seg[:, 1:]

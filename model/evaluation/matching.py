@@ -110,7 +110,7 @@ def match_chunk(
     label = p_key % NUM_CLASSES
     if n_pred == 0 or len(g_key) == 0:
         return Matched(label, p_score, tp, num_gt)
-    gt, pred = Elements.build(gp), Elements.build(pp)
+    gt, pred = Elements.from_points(gp), Elements.from_points(pp)
     limit = max(thresholds)
     pi, gi = _all_pairs(g_key, p_key)
 

@@ -35,7 +35,10 @@ def _ecef_to_geodetic() -> Transformer:
 
 
 @dataclass(frozen=True)
-class Pose:
+class GeoPose:
+    """A WGS84 pose (degrees; yaw in ENU radians), the origin and heading of an ego frame. The wire form the
+    service validates is ``service.wire.Pose``; this is the value the geometry computes with."""
+
     lat: float
     lon: float
     yaw: float = 0.0
@@ -77,7 +80,7 @@ def wgs84_to_ecef(lon: ArrayLike, lat: ArrayLike) -> F64:
     return np.stack([np.asarray(ex), np.asarray(ey), np.asarray(ez)], axis=-1)
 
 
-def wgs84_to_ego(pose: Pose, lon: ArrayLike, lat: ArrayLike) -> tuple[F64, F64]:
+def wgs84_to_ego(pose: GeoPose, lon: ArrayLike, lat: ArrayLike) -> tuple[F64, F64]:
     """Longitudes/latitudes (degrees, any shape) -> ego x, y (metres, same shape)."""
     lon_a, lat_a = _as_arrays(lon, lat)
     origin, rot = _enu_basis(pose.lat, pose.lon)
@@ -89,7 +92,7 @@ def wgs84_to_ego(pose: Pose, lon: ArrayLike, lat: ArrayLike) -> tuple[F64, F64]:
     return east * c + north * s, -east * s + north * c
 
 
-def ego_to_wgs84(pose: Pose, x: ArrayLike, y: ArrayLike, max_iterations: int = 4) -> tuple[F64, F64]:
+def ego_to_wgs84(pose: GeoPose, x: ArrayLike, y: ArrayLike, max_iterations: int = 4) -> tuple[F64, F64]:
     """Ego x, y (metres) -> longitudes, latitudes (degrees) of the height-0 points."""
     x_a, y_a = _as_arrays(x, y)
     origin, rot = _enu_basis(pose.lat, pose.lon)
@@ -111,19 +114,19 @@ def ego_to_wgs84(pose: Pose, x: ArrayLike, y: ArrayLike, max_iterations: int = 4
     return np.asarray(lon_out, dtype=np.float64), np.asarray(lat_out, dtype=np.float64)
 
 
-def ego_to_ego(src: Pose, dst: Pose, x: ArrayLike, y: ArrayLike) -> tuple[F64, F64]:
+def ego_to_ego(src: GeoPose, dst: GeoPose, x: ArrayLike, y: ArrayLike) -> tuple[F64, F64]:
     """Points in the ego frame of ``src`` -> the ego frame of ``dst`` (through WGS84)."""
     lon, lat = ego_to_wgs84(src, x, y)
     return wgs84_to_ego(dst, lon, lat)
 
 
 def lonlat_bbox_of_window(
-    pose: Pose, window: Window = DEFAULT_WINDOW, margin_m: float = 0.0
+    pose: GeoPose, window: Window = DEFAULT_WINDOW, margin_m: float = 0.0
 ) -> tuple[float, float, float, float]:
     """(minlon, minlat, maxlon, maxlat) covering the window at any yaw, grown by ``margin_m``."""
     r = window.half_diagonal + margin_m
     xs, ys = np.array([r, -r, 0.0, 0.0]), np.array([0.0, 0.0, r, -r])
-    lon, lat = ego_to_wgs84(Pose(pose.lat, pose.lon, 0.0), xs, ys)
+    lon, lat = ego_to_wgs84(GeoPose(pose.lat, pose.lon, 0.0), xs, ys)
     return float(lon.min()), float(lat.min()), float(lon.max()), float(lat.max())
 
 

@@ -29,8 +29,7 @@ from model.mapper.config import MapperConfig
 from model.mapper.vectorize import Element, VectorizeConfig, vectorize
 from model.uve.config import HPQueryConfig, source_id
 from model.uve.hpquery import HPQuery
-from model.uve.model import UVE, UVEOutput
-from model.uve.model import build as build_uve
+from model.uve.model import UVE, UVEOutput, build_uve
 from model.uve.packing import PriorBatch
 from model.weights import shipped_path
 
@@ -360,7 +359,7 @@ def segmentation_detections(model: Mapper, sweeps: list[Tensor]) -> list[Detecti
     return result
 
 
-def build(cfg: MapperConfig | None = None) -> Mapper:
+def build_mapper(cfg: MapperConfig | None = None) -> Mapper:
     """The mapper for ``cfg``; a pre-trained UVE is loaded when ``cfg.uve_weights`` names a checkpoint."""
     cfg = cfg or MapperConfig()
     model = Mapper(cfg)

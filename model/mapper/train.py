@@ -32,7 +32,7 @@ from model.mapper.config import MapperConfig
 from model.mapper.criterion import criterion
 from model.mapper.data import augment, draw_augmentation, priors_of, sweeps_of, targets_of
 from model.mapper.experiments import Experiment
-from model.mapper.model import Mapper, build
+from model.mapper.model import Mapper, build_mapper
 from model.mapper.predictor import Predictor
 from model.priorbench.loader import BenchReader
 from model.priorbench.torch_data import Batch, PriorBenchDataset, collate
@@ -193,7 +193,7 @@ def train(
     out = Path(out)
     tc = exp.train
     torch.manual_seed(seed)
-    model = build(exp.model)
+    model = build_mapper(exp.model)
     opt = model.configure_optimizer(tc.lr, tc.weight_decay)
     local = [str(p) for p in local_predictions]
     train_ds = dataset_for(exp, data, "train", local)

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from model.conventions import CENTERLINE, CLASS_IDS, DEFAULT_WINDOW, LAYER_HD, LAYER_SD, NUM_POINTS, Window
 from model.evaluation.samples import Sample
-from model.geometry.frames import Pose
+from model.geometry.frames import GeoPose
 from model.geometry.resample import resample_polylines
 from model.worlds.gt import FrameGT, frame_lines
 from model.worlds.world import MapElement, MapWorld
@@ -88,7 +88,7 @@ class Vectors:
         return Sample(token, self.labels[keep], list(self.points[keep]), self.scores[keep])
 
 
-def frame_sd(world: MapWorld, pose: Pose, window: Window = DEFAULT_WINDOW, num_points: int = NUM_POINTS) -> Vectors:
+def frame_sd(world: MapWorld, pose: GeoPose, window: Window = DEFAULT_WINDOW, num_points: int = NUM_POINTS) -> Vectors:
     """The world's SD centerlines around ``pose``: clipped to the window and resampled, as GT dividers are."""
     lines = frame_lines(world, pose, LAYER_SD, CENTERLINE, window)
     if not lines:

@@ -15,7 +15,7 @@ API (everything in the ego frame of the frame's pose: x forward, y left, z up fr
     pts = simulate_sweep(world, pose, occ, LidarConfig(weather="rain"), rng)   # one sweep, (N, 4)
     sweep = simulate(world, pose, occ, cfg, seed)       # the same points plus surface / beam / column / lag
 
-``pose`` is a WGS84 ``Pose`` or a world-frame ``(x, y, yaw)``; occluders are world-frame boxes; ``rng`` is
+``pose`` is a WGS84 ``GeoPose`` or a world-frame ``(x, y, yaw)``; occluders are world-frame boxes; ``rng`` is
 a ``numpy.random.Generator`` (its state advances) or an int seed; equal inputs give identical arrays.
 
 One ray per (sweep, unit, beam, azimuth step), directions fixed per config and turned / shifted per sweep
@@ -39,7 +39,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
-from model.geometry.frames import Pose
+from model.geometry.frames import GeoPose
 from model.priorbench.ground import FrameGround, WorldPose
 from model.priorbench.lidar_config import LidarConfig
 from model.priorbench.occluders import KINDS, Occluders
@@ -245,8 +245,8 @@ def _reflectivity(cfg: LidarConfig) -> F64:
     return np.array([getattr(cfg, f"reflectivity_{name}") for name in SURFACES])
 
 
-def _frame(world: MapWorld, pose: Pose | WorldPose) -> WorldPose:
-    if isinstance(pose, Pose):
+def _frame(world: MapWorld, pose: GeoPose | WorldPose) -> WorldPose:
+    if isinstance(pose, GeoPose):
         return world.pose_to_world(pose)
     x, y, yaw = pose
     return float(x), float(y), float(yaw)
@@ -254,12 +254,12 @@ def _frame(world: MapWorld, pose: Pose | WorldPose) -> WorldPose:
 
 def simulate(
     world: MapWorld,
-    pose: Pose | WorldPose,
+    pose: GeoPose | WorldPose,
     occluders: Occluders | None = None,
     cfg: LidarConfig | None = None,
     rng: np.random.Generator | int | None = None,
 ) -> Sweep:
-    """One sweep at ``pose`` (WGS84 ``Pose`` or world-frame ``(x, y, yaw)``) with world-frame ``occluders``
+    """One sweep at ``pose`` (WGS84 ``GeoPose`` or world-frame ``(x, y, yaw)``) with world-frame ``occluders``
     (no accumulation, whatever ``cfg.sweeps``; ``cfg.voxel_m`` still applies).
 
     ``rng``: a Generator (used and advanced) or a seed; None is seed 0. Same inputs, same points."""
@@ -387,7 +387,7 @@ def accumulation_poses(
 
 def simulate_sweep(
     world: MapWorld,
-    pose: Pose | WorldPose,
+    pose: GeoPose | WorldPose,
     occluders: Occluders | None = None,
     cfg: LidarConfig | None = None,
     rng: np.random.Generator | int | None = None,

@@ -35,7 +35,7 @@ from model.conventions import (
     SECONDS_PER_DAY,
     Window,
 )
-from model.geometry.frames import Pose
+from model.geometry.frames import GeoPose
 from model.priorbench.config import FORMAT, HDEX_OUTDATED, HDEX_PAPER, MANIFEST, READABLE_FORMAT_VERSIONS
 from model.priorbench.retrieval import retrieval_keys_wgs84
 from model.priorbench.shards import decode_sweep, frame_key
@@ -67,7 +67,7 @@ class BenchFrame:
     world: str
     seq: int
     t_ns: int
-    pose: Pose
+    pose: GeoPose
     sweep: NDArray[np.float32]  # (N, 5) x, y, z, intensity, time lag (s; 0 in format-1 builds)
     gt_points: NDArray[np.float32]  # (K, P, 2)
     gt_labels: NDArray[np.int64]
@@ -162,13 +162,13 @@ class BenchReader:
             self._meta[s] = {k: self._open[s][k] for k in ("frame_id", "trip", "seq", "t_ns", "pose", "local_keys")}
         return self._open[s]
 
-    def meta(self, frame_id: int) -> tuple[Pose, int, int]:
-        """Pose, time (ns) and trip index of a frame, without reading its arrays."""
+    def meta(self, frame_id: int) -> tuple[GeoPose, int, int]:
+        """The pose, time (ns) and trip index of a frame, without reading its arrays."""
         s, row = self.locate(frame_id)
         self._shard(s)
         m = self._meta[s]
         lat, lon, yaw = (float(v) for v in m["pose"][row])
-        return Pose(lat, lon, yaw), int(m["t_ns"][row]), int(m["trip"][row])
+        return GeoPose(lat, lon, yaw), int(m["t_ns"][row]), int(m["trip"][row])
 
     def predicted(self, frame_id: int) -> tuple[NDArray[np.float32], NDArray[np.int64], NDArray[np.float32]]:
         if self._override is not None:
@@ -206,7 +206,7 @@ class BenchReader:
             world=trip["world"],
             seq=int(m["seq"][row]),
             t_ns=int(m["t_ns"][row]),
-            pose=Pose(lat, lon, yaw),
+            pose=GeoPose(lat, lon, yaw),
             sweep=decode_sweep(get("sweep_xyz"), get("sweep_i"), get("sweep_lag") if self._lag else None),
             gt_points=get("gt_pts"),
             gt_labels=get("gt_lab").astype(np.int64),

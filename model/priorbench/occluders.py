@@ -19,7 +19,7 @@ import shapely
 from numpy.typing import NDArray
 
 from model.conventions import CENTERLINE, LAYER_HD, LAYER_SD
-from model.geometry.frames import Pose
+from model.geometry.frames import GeoPose
 from model.priorbench.ground import WorldPose, is_road_lane
 from model.worlds.world import MapWorld
 
@@ -189,12 +189,12 @@ class OccluderConfig:
 
 
 def sample_occluders(
-    world: MapWorld, pose: Pose | WorldPose, rng: np.random.Generator, cfg: OccluderConfig | None = None
+    world: MapWorld, pose: GeoPose | WorldPose, rng: np.random.Generator, cfg: OccluderConfig | None = None
 ) -> Occluders:
     """Vehicles and buses on lane centerlines (SD centerlines where there are none), pedestrians beside them,
     within ``cfg.radius_m`` of the pose, not overlapping each other or the ego; world frame."""
     cfg = cfg or OccluderConfig()
-    x0, y0, _ = world.pose_to_world(pose) if isinstance(pose, Pose) else pose
+    x0, y0, _ = world.pose_to_world(pose) if isinstance(pose, GeoPose) else pose
     r = cfg.radius_m
     box = (x0 - r, y0 - r, x0 + r, y0 + r)
     hd = world.query_chunks(box, [f"{LAYER_HD}/{CENTERLINE}"])
@@ -252,7 +252,7 @@ def sample_occluders(
 
 def frame_occluders(
     world: MapWorld,
-    pose: Pose | WorldPose,
+    pose: GeoPose | WorldPose,
     rng: np.random.Generator,
     tracks: OccluderTracks | None = None,
     timestamp_ns: int | None = None,

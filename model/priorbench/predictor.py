@@ -14,7 +14,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from model.geometry.frames import Pose
+from model.geometry.frames import GeoPose
 from model.priorbench.common import F64, Vectors
 from model.worlds.gt import FrameGT
 
@@ -30,7 +30,7 @@ class FrameInput:
     """
 
     key: str
-    pose: Pose
+    pose: GeoPose
     gt: FrameGT | None = None
     occluders: F64 | None = None
     sweep: NDArray[np.float32] | None = None

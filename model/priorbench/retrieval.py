@@ -8,7 +8,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from model.geometry.frames import Pose, wgs84_to_ecef, wgs84_to_ego
+from model.geometry.frames import GeoPose, wgs84_to_ecef, wgs84_to_ego
 from model.priors.retrieval import RetrievalConfig, rank_local
 
 F64 = NDArray[np.float64]
@@ -59,7 +59,7 @@ def retrieval_keys_wgs84(
             keys.append(c)
             dists.append(np.zeros(0))
             continue
-        x, y = wgs84_to_ego(Pose(float(la[q]), float(lo[q])), lo[c], la[c])
+        x, y = wgs84_to_ego(GeoPose(float(la[q]), float(lo[q])), lo[c], la[c])
         r = rank_local((0.0, 0.0), str(tr[q]), np.stack([x, y], axis=1), tr[c], t[c], query_time=float(t[q]),
                        radius_m=cfg.radius_m, max_maps=cfg.max_maps, causal=cfg.causal)  # fmt: skip
         keys.append(c[r.index])

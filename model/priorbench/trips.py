@@ -9,7 +9,7 @@
   Each trip has its own ``seed`` (for occluders and anything else drawn per trip).
 - An AV2 world's real ego poses are replayed as a trip of their own, downsampled to ``replay_rate_hz``.
 
-Poses are given both ways: WGS84 (lat, lon, ENU yaw at the pose, ``model.geometry.frames.Pose``) and the world
+Poses are given both ways: WGS84 (lat, lon, ENU yaw at the pose, ``model.geometry.frames.GeoPose``) and the world
 frame (x, y, yaw in ``MapWorld``'s tangent plane).
 """
 
@@ -24,7 +24,7 @@ from pyproj import Geod
 from scipy.spatial import cKDTree
 
 from model.conventions import CENTERLINE, LAYER_SD
-from model.geometry.frames import Pose, ego_to_wgs84, wgs84_to_ego
+from model.geometry.frames import GeoPose, ego_to_wgs84, wgs84_to_ego
 from model.geometry.resample import polyline_length, resample_polyline
 from model.priorbench.common import F64, car_lanes, rng_for
 from model.worlds.world import MapWorld
@@ -80,8 +80,8 @@ class Trip:
     def __len__(self) -> int:
         return len(self.timestamps_ns)
 
-    def pose(self, i: int) -> Pose:
-        return Pose(float(self.lat[i]), float(self.lon[i]), float(self.yaw[i]))
+    def pose(self, i: int) -> GeoPose:
+        return GeoPose(float(self.lat[i]), float(self.lon[i]), float(self.yaw[i]))
 
     def world_pose(self, i: int) -> tuple[float, float, float]:
         return float(self.x[i]), float(self.y[i]), float(self.yaw_world[i])

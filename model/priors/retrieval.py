@@ -26,7 +26,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from model.conventions import LOCAL_MAX_MAPS, LOCAL_SEARCH_RADIUS_M
-from model.geometry.frames import Pose, ego_to_ego
+from model.geometry.frames import GeoPose, ego_to_ego
 
 F64 = NDArray[np.float64]
 
@@ -99,7 +99,7 @@ def to_query_frame(points: ArrayLike, src: tuple[float, float, float], dst: tupl
     return np.stack([cd * ex + sd * ey, -sd * ex + cd * ey], axis=-1)
 
 
-def to_query_frame_wgs84(points: ArrayLike, src: Pose, dst: Pose) -> F64:
+def to_query_frame_wgs84(points: ArrayLike, src: GeoPose, dst: GeoPose) -> F64:
     """The same for WGS84 poses, through ``model.geometry.frames.ego_to_ego`` (what the service does)."""
     p = np.asarray(points, dtype=np.float64)
     x, y = ego_to_ego(src, dst, p[..., 0], p[..., 1])

@@ -218,6 +218,6 @@ def _init_weights(m: nn.Module) -> None:
         nn.init.normal_(m.mask_token, std=0.02)
 
 
-def build(cfg: UVEConfig | None = None) -> UVE:
-    """Factory: ``build(UVEConfig(...))``."""
+def build_uve(cfg: UVEConfig | None = None) -> UVE:
+    """Factory: ``build_uve(UVEConfig(...))``."""
     return UVE(cfg or UVEConfig())

@@ -40,7 +40,7 @@ from model.training import (
 )
 from model.uve.config import PretrainConfig, UVEConfig
 from model.uve.data import PatchSource
-from model.uve.model import UVE, build
+from model.uve.model import UVE, build_uve
 from model.uve.packing import PackedMap, PriorBatch, collate_maps, pack_map
 
 RMSE_EPS = 1e-8  # keeps the sqrt differentiable at a perfect fit
@@ -96,7 +96,7 @@ class UVEPretrainer(nn.Module):
     def __init__(self, cfg: UVEConfig) -> None:
         super().__init__()
         self.cfg = cfg
-        self.encoder = build(cfg)
+        self.encoder = build_uve(cfg)
         self.head = nn.Sequential(nn.Linear(cfg.dim, cfg.dim), nn.GELU(), nn.Linear(cfg.dim, 2))
 
     def forward(self, batch: PriorBatch) -> Tensor:

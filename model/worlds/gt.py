@@ -36,7 +36,7 @@ from model.conventions import (
     Window,
 )
 from model.geometry.clip import clip_elements
-from model.geometry.frames import Pose
+from model.geometry.frames import GeoPose
 from model.geometry.resample import resample_polylines
 from model.worlds.world import MapWorld
 
@@ -183,14 +183,14 @@ def _window_chunks(world: MapWorld, frame: tuple[float, float, float], window: W
     return world.query_chunks((x0 - ex, y0 - ey, x0 + ex, y0 + ey), keys)
 
 
-def frame_lines(world: MapWorld, pose: Pose, layer: str, cls: str, window: Window = DEFAULT_WINDOW) -> list[F64]:
+def frame_lines(world: MapWorld, pose: GeoPose, layer: str, cls: str, window: Window = DEFAULT_WINDOW) -> list[F64]:
     """Ego-frame pieces of one open-line class of any layer (e.g. SD centerlines) inside the window, before
     resampling: the same clip and chunk merge as the GT dividers."""
     frame = world.pose_to_world(pose)
     return _lines(world, _window_chunks(world, frame, window, [f"{layer}/{cls}"]), frame, window)
 
 
-def frame_gt(world: MapWorld, pose: Pose, window: Window = DEFAULT_WINDOW, num_points: int = NUM_POINTS) -> FrameGT:
+def frame_gt(world: MapWorld, pose: GeoPose, window: Window = DEFAULT_WINDOW, num_points: int = NUM_POINTS) -> FrameGT:
     """MapTR-style ground truth of the HD layer around ``pose`` (see the module docstring)."""
     frame = world.pose_to_world(pose)
     hits = _window_chunks(world, frame, window, [f"{LAYER_HD}/{cls}" for cls in HD_CLASSES])

@@ -195,11 +195,11 @@ def _write_with_coords(path: Path, raw: _Raw, dest: Path) -> None:
 
 # ------------------------------------------------------------------------------------------ classes
 def _metric(data: _L2) -> dict[int, tuple[float, float]]:
-    from model.geometry.frames import Pose, wgs84_to_ego
+    from model.geometry.frames import GeoPose, wgs84_to_ego
 
     ids = list(data.points)
     ll = np.array([data.points[i] for i in ids])
-    x, y = wgs84_to_ego(Pose(float(ll[0, 1]), float(ll[0, 0]), 0.0), ll[:, 0], ll[:, 1])
+    x, y = wgs84_to_ego(GeoPose(float(ll[0, 1]), float(ll[0, 0]), 0.0), ll[:, 0], ll[:, 1])
     return {i: (float(a), float(b)) for i, a, b in zip(ids, x, y, strict=True)}
 
 
@@ -345,7 +345,7 @@ def lanelet2_records(path: Path, use_lanelet2: bool | None = None) -> list[MapEl
 
 def _zebras(data: _L2) -> list[MapElementRecord]:
     """Zebra markings as bands around their linestring, built in a local metric frame and mapped back."""
-    from model.geometry.frames import Pose, ego_to_wgs84, wgs84_to_ego
+    from model.geometry.frames import GeoPose, ego_to_wgs84, wgs84_to_ego
 
     out: list[MapElementRecord] = []
     for lid in sorted(data.lines):
@@ -353,7 +353,7 @@ def _zebras(data: _L2) -> list[MapElementRecord]:
         if tags.get("type") != ZEBRA_TYPE or len(ids) < 2:
             continue
         lonlat = np.array([data.points[i] for i in ids])
-        local = Pose(float(lonlat[0, 1]), float(lonlat[0, 0]), 0.0)
+        local = GeoPose(float(lonlat[0, 1]), float(lonlat[0, 0]), 0.0)
         x, y = wgs84_to_ego(local, lonlat[:, 0], lonlat[:, 1])
         band = shapely.LineString(np.stack([x, y], 1)).buffer(ZEBRA_WIDTH_M / 2, cap_style="flat")
         ring = orient_ring(np.asarray(band.exterior.coords))

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from model.conventions import CENTERLINE, DRIVABLE_HIGHWAYS, LAYER_SD
-from model.geometry.frames import Pose, wgs84_to_ego
+from model.geometry.frames import GeoPose, wgs84_to_ego
 from model.worlds.errors import WorldSourceError
 from model.worlds.records import MapElementRecord
 from model.worlds.world import (
@@ -114,7 +114,7 @@ def read_osm(path: Path) -> OsmData:
     allll = np.concatenate([w.lonlat for w in roads])
     lo, hi = allll.min(axis=0), allll.max(axis=0)
     data.origin = (float(lo[1] + hi[1]) / 2.0, float(lo[0] + hi[0]) / 2.0)
-    opose = Pose(data.origin[0], data.origin[1], 0.0)
+    opose = GeoPose(data.origin[0], data.origin[1], 0.0)
     for w in roads + cways:
         x, y = wgs84_to_ego(opose, w.lonlat[:, 0], w.lonlat[:, 1])
         w.xy = np.stack([x, y], axis=1)

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 
 from model.conventions import CENTERLINE, LAYER_HD, LAYER_SD
-from model.geometry.frames import Pose
+from model.geometry.frames import GeoPose
 from model.worlds.world import MapWorld
 
 
-def sample_poses(world: MapWorld, n: int, seed: int = 0) -> list[Pose]:
+def sample_poses(world: MapWorld, n: int, seed: int = 0) -> list[GeoPose]:
     """``n`` poses at random arc positions of the HD lane centerlines (SD centerlines if there are none),
     length-weighted, heading along the line (a recorded trajectory, where the world has one, is better)."""
     lines = [e.xy for e in world.of(LAYER_HD, CENTERLINE)] or [e.xy for e in world.of(LAYER_SD, CENTERLINE)]

@@ -1,7 +1,7 @@
 """MapWorld: the HD and SD elements of one map in one metric frame with a WGS84 georeference.
 
 The metric frame is the East-North-Up tangent plane at the world origin, i.e. the ego frame of
-``Pose(origin_lat, origin_lon, yaw=0)`` in ``model.geometry.frames`` (x true east, y true north, metres), so
+``GeoPose(origin_lat, origin_lon, yaw=0)`` in ``model.geometry.frames`` (x true east, y true north, metres), so
 lon/lat <-> world metres go through exactly the same conversion as everything else in the project.
 Each element keeps its lon/lat as read (the canonical form, written to the store) and its world metres.
 """
@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from pyproj import Geod
 
 from model.conventions import LAYER_HD, LAYER_SD, RING_CLASSES
-from model.geometry.frames import Pose, ego_to_wgs84, wgs84_to_ego
+from model.geometry.frames import GeoPose, ego_to_wgs84, wgs84_to_ego
 from model.geometry.resample import polyline_length
 from model.worlds.records import MapElementRecord
 
@@ -63,8 +63,8 @@ class Trajectory:
     def __len__(self) -> int:
         return len(self.timestamps_ns)
 
-    def pose(self, i: int) -> Pose:
-        return Pose(float(self.lat[i]), float(self.lon[i]), float(self.yaw[i]))
+    def pose(self, i: int) -> GeoPose:
+        return GeoPose(float(self.lat[i]), float(self.lon[i]), float(self.yaw[i]))
 
 
 @dataclass
@@ -119,7 +119,7 @@ class MapElement:
         return polyline_length(self.xy)
 
 
-def _lonlat_to_xy(origin: Pose, arrays: Sequence[F64]) -> list[F64]:
+def _lonlat_to_xy(origin: GeoPose, arrays: Sequence[F64]) -> list[F64]:
     if not arrays:
         return []
     allp = np.concatenate(arrays, axis=0)
@@ -127,7 +127,7 @@ def _lonlat_to_xy(origin: Pose, arrays: Sequence[F64]) -> list[F64]:
     return np.split(np.stack([x, y], axis=1), np.cumsum([len(a) for a in arrays])[:-1])
 
 
-def _xy_to_lonlat(origin: Pose, arrays: Sequence[F64]) -> list[F64]:
+def _xy_to_lonlat(origin: GeoPose, arrays: Sequence[F64]) -> list[F64]:
     if not arrays:
         return []
     allp = np.concatenate(arrays, axis=0)
@@ -140,7 +140,7 @@ def _close(points: F64) -> F64:
 
 
 def elements_from_records(origin: tuple[float, float], records: Sequence[MapElementRecord]) -> list[MapElement]:
-    xys = _lonlat_to_xy(Pose(origin[0], origin[1], 0.0), [r.lonlat for r in records])
+    xys = _lonlat_to_xy(GeoPose(origin[0], origin[1], 0.0), [r.lonlat for r in records])
     return [MapElement(r.layer, r.cls, r.lonlat, xy, dict(r.attributes)) for r, xy in zip(records, xys, strict=True)]
 
 
@@ -150,7 +150,7 @@ def elements_from_xy(
     its = list(items)
     xys = [np.asarray(xy, dtype=np.float64) for _, _, xy, _ in its]
     xys = [_close(xy) if c in RING_CLASSES else xy for (_, c, _, _), xy in zip(its, xys, strict=True)]
-    lonlats = _xy_to_lonlat(Pose(origin[0], origin[1], 0.0), xys)
+    lonlats = _xy_to_lonlat(GeoPose(origin[0], origin[1], 0.0), xys)
     return [
         MapElement(layer, c, ll, xy, dict(attrs))
         for (layer, c, _, attrs), ll, xy in zip(its, lonlats, xys, strict=True)
@@ -188,7 +188,7 @@ class MapWorld:
     ) -> None:
         self.meta = meta
         self.origin = (float(origin[0]), float(origin[1]))  # (lat, lon)
-        self.origin_pose = Pose(self.origin[0], self.origin[1], 0.0)
+        self.origin_pose = GeoPose(self.origin[0], self.origin[1], 0.0)
         self.elements = elements
         self.trajectory = trajectory
         self.agents = agents  # other road users, where the source records them (AV2 forecasting)
@@ -247,7 +247,7 @@ class MapWorld:
         self.tree = shapely.STRtree(self.chunk_geoms)
 
     # ------------------------------------------------------------------------------------------ frames
-    def pose_to_world(self, pose: Pose) -> tuple[float, float, float]:
+    def pose_to_world(self, pose: GeoPose) -> tuple[float, float, float]:
         """(x, y, yaw) of a pose in world metres; the yaw is carried across tangent planes by a probe."""
         x, y = wgs84_to_ego(self.origin_pose, pose.lon, pose.lat)
         plon, plat = ego_to_wgs84(pose, np.array([_HEADING_PROBE_M]), np.array([0.0]))
@@ -262,15 +262,15 @@ class MapWorld:
         px, py = wgs84_to_ego(self.origin_pose, np.asarray(plon), np.asarray(plat))
         return x, y, np.arctan2(py - y, px - x)
 
-    def world_to_pose(self, x: float, y: float, yaw: float) -> Pose:
+    def world_to_pose(self, x: float, y: float, yaw: float) -> GeoPose:
         """The WGS84 pose (yaw ENU at the pose itself) of a world-frame position and heading."""
         lon, lat = ego_to_wgs84(self.origin_pose, np.array([x]), np.array([y]))
         px = x + _HEADING_PROBE_M * math.cos(yaw)
         py = y + _HEADING_PROBE_M * math.sin(yaw)
         plon, plat = ego_to_wgs84(self.origin_pose, np.array([px]), np.array([py]))
-        at = Pose(float(lat[0]), float(lon[0]), 0.0)
+        at = GeoPose(float(lat[0]), float(lon[0]), 0.0)
         ex, ey = wgs84_to_ego(at, plon, plat)
-        return Pose(at.lat, at.lon, math.atan2(float(ey[0]), float(ex[0])))
+        return GeoPose(at.lat, at.lon, math.atan2(float(ey[0]), float(ex[0])))
 
     # ----------------------------------------------------------------------------------------- queries
     def query_chunks(self, bounds: tuple[float, float, float, float], keys: Sequence[str] | None = None) -> NDArray:
@@ -281,7 +281,9 @@ class MapWorld:
             hits = hits[np.isin(self.chunk_key[hits], list(keys))]
         return np.sort(hits)
 
-    def near(self, pose: Pose, radius_m: float, layer: str | None = None, cls: str | None = None) -> list[MapElement]:
+    def near(
+        self, pose: GeoPose, radius_m: float, layer: str | None = None, cls: str | None = None
+    ) -> list[MapElement]:
         """Elements with any part within ``radius_m`` of the pose, in element order."""
         x, y, _ = self.pose_to_world(pose)
         hits = self.tree.query(shapely.Point(x, y), predicate="dwithin", distance=radius_m)

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from sqlalchemy import Connection
 
 from model.conventions import CLASS_IDS, HD_CLASSES, LAYER_HD, LAYER_LOCAL, LOCAL_MAX_MAPS, NUM_POINTS
-from model.geometry import Pose, resample_polyline
+from model.geometry import GeoPose, resample_polyline
 from model.mapper.predictor import FrameInput, Predictor
 from model.priors.vectors import PRIOR_ORDER, FramePriors
 from service.errors import InvalidInput
@@ -45,7 +45,7 @@ def _layers(predictor: Predictor, asked: list[str] | None, hd_mode: str, field: 
 
 
 def _query(
-    predictor: Predictor, limits: Limits, pose: Pose, layers: frozenset[str], trip_id: str | None, viewer: Viewer
+    predictor: Predictor, limits: Limits, pose: GeoPose, layers: frozenset[str], trip_id: str | None, viewer: Viewer
 ) -> PriorQuery:
     """The priors the model was trained with: its window, its local-map count and radius (else the defaults)."""
     radius = predictor.search_radius_m or limits.default_search_radius_m
@@ -78,7 +78,7 @@ def predict(
 ) -> dict[str, Any]:  # fmt: skip
     t0 = time.perf_counter()
     now = opts.timestamp.astimezone(UTC) if opts.timestamp else datetime.now(UTC)
-    pose = Pose(opts.pose.lat, opts.pose.lon, opts.pose.yaw)
+    pose = GeoPose(opts.pose.lat, opts.pose.lon, opts.pose.yaw)
     if opts.store:
         if viewer.vehicle_id is None:
             raise InvalidInput("store: only a vehicle key keeps its answers as uploads", field="/store")
@@ -153,7 +153,7 @@ def encode(
         priors, index = _vectors_priors(body)
     else:
         assert body.pose is not None
-        pose = Pose(body.pose.lat, body.pose.lon, body.pose.yaw)
+        pose = GeoPose(body.pose.lat, body.pose.lon, body.pose.yaw)
         q = _query(predictor, limits, pose, _layers(predictor, body.layers, "latest"), body.trip_id, viewer)
         fetched, _ = fetch_priors(tx, store, q, datetime.now(UTC))
         priors = fetched if fetched is not None else FramePriors.empty()

@@ -18,7 +18,7 @@ import shapely
 from sqlalchemy import Connection
 
 from model.conventions import LAYER_CROWD, RING_CLASSES
-from model.geometry import Pose, ego_to_wgs84, wgs84_to_ego
+from model.geometry import GeoPose, ego_to_wgs84, wgs84_to_ego
 from model.priors.consensus import ConsensusConfig, Observation, consensus
 from service.jobs.repository import JobRepository
 from service.jobs.service import regions
@@ -43,7 +43,7 @@ def config(settings: Settings) -> ConsensusConfig:
                            half_life_days=settings.crowd_half_life_days)  # fmt: skip
 
 
-def observations(conn: Connection, store: Store, jobs: JobRepository, box: BBox, origin: Pose) -> list[Observation]:
+def observations(conn: Connection, store: Store, jobs: JobRepository, box: BBox, origin: GeoPose) -> list[Observation]:
     """The newest map of every upload posed in ``box``, as observations in ``origin``'s ego frame (metres)."""
     ups = jobs.uploads_in(conn, box, None, with_sweep=False)
     meta = {u.pk: u for u in ups}
@@ -68,7 +68,7 @@ def consensus_elements(
     conn: Connection, store: Store, jobs: JobRepository, box: BBox, cfg: ConsensusConfig
 ) -> list[NewElement]:
     """The region's consensus elements (lon/lat) with provenance attributes."""
-    origin = Pose((box.minlat + box.maxlat) / 2, (box.minlon + box.maxlon) / 2, 0.0)
+    origin = GeoPose((box.minlat + box.maxlat) / 2, (box.minlon + box.maxlon) / 2, 0.0)
     fused = consensus(observations(conn, store, jobs, box, origin), cfg, now=datetime.now(UTC).timestamp())
     out = []
     for el in fused:

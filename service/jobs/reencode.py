@@ -21,7 +21,7 @@ from sqlalchemy import Connection
 from sqlalchemy.exc import IntegrityError
 
 from model.conventions import HD_CLASSES
-from model.geometry import Pose, ego_to_wgs84
+from model.geometry import GeoPose, ego_to_wgs84
 from model.mapper.predictor import FrameInput, Predictor
 from service.inference.service import _layers, _query
 from service.jobs.repository import JobRepository
@@ -102,7 +102,7 @@ class ReencodeWorker:
             raise ValueError(f"sweep codec {codec!r} is unknown here")
         points = np.frombuffer(zlib.decompress(data), dtype="<f4").reshape(n, c).astype(np.float32)
         p = self.predictor
-        pose = Pose(row.lat, row.lon, row.yaw)
+        pose = GeoPose(row.lat, row.lon, row.yaw)
         q = _query(p, self.limits, pose, _layers(p, None, "latest"), row.trip_id, _OPS)
         priors = None
         if q.layers:

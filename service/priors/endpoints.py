@@ -6,7 +6,7 @@ from fastapi import APIRouter, Query, Request, Response
 from sqlalchemy import Connection
 
 from model.conventions import LAYERS, SERVED_LAYERS, Window
-from model.geometry import Pose
+from model.geometry import GeoPose
 from service.auth.keys import Role
 from service.deps import Principal, ReadConn, require, state
 from service.priors.schemas import PriorsOut
@@ -52,7 +52,7 @@ def build_query(
     if max_age_s is not None:
         _bounded("max_age_s", max_age_s, 0.0, 1e10)
     return PriorQuery(
-        Pose(lat, lon, yaw), Window(range_x, range_y), _parse_layers(layers), points, search_radius, max_local,
+        GeoPose(lat, lon, yaw), Window(range_x, range_y), _parse_layers(layers), points, search_radius, max_local,
         trip_id, max_age_s,
     )  # fmt: skip
 

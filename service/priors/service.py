@@ -23,7 +23,7 @@ from model.conventions import (
     SECONDS_PER_DAY,
     Window,
 )
-from model.geometry import Pose, clip_elements, lonlat_bbox_of_window, wgs84_to_ego
+from model.geometry import GeoPose, clip_elements, lonlat_bbox_of_window, wgs84_to_ego
 from model.geometry.frames import metres_to_degrees_lat, metres_to_degrees_lon
 from model.geometry.resample import resample_polylines
 from model.priors import retrieval
@@ -39,7 +39,7 @@ _DECIMALS = 3
 
 @dataclass(frozen=True)
 class PriorQuery:
-    pose: Pose
+    pose: GeoPose
     window: Window
     layers: frozenset[str]
     points: int
@@ -71,7 +71,7 @@ class Viewer:
         return f"{kind}-{hmac.new(self.secret, msg, hashlib.sha256).hexdigest()[:16]}"
 
 
-def _to_ego(pose: Pose, lonlats: list[np.ndarray]) -> list[np.ndarray]:
+def _to_ego(pose: GeoPose, lonlats: list[np.ndarray]) -> list[np.ndarray]:
     if not lonlats:
         return []
     flat = np.concatenate(lonlats)
@@ -80,7 +80,7 @@ def _to_ego(pose: Pose, lonlats: list[np.ndarray]) -> list[np.ndarray]:
 
 
 def rank_uploads(
-    pose: Pose,
+    pose: GeoPose,
     others: list[UploadRow],
     same: list[UploadRow],
     radius_m: float,

@@ -12,7 +12,7 @@ import orjson
 from sqlalchemy import Connection
 
 from model.conventions import NUM_POINTS
-from model.geometry import Pose, ego_to_wgs84
+from model.geometry import GeoPose, ego_to_wgs84
 from service.errors import Conflict, InvalidInput, NotFound, StoreFull
 from service.repositories import Store
 from service.settings import Limits
@@ -97,7 +97,7 @@ def body_hash(body: UploadIn, flat: np.ndarray, counts: np.ndarray) -> str:
 
 
 def to_new_upload(body: UploadIn, flat: np.ndarray, counts: np.ndarray) -> NewUpload:
-    pose = Pose(body.pose.lat, body.pose.lon, body.pose.yaw)
+    pose = GeoPose(body.pose.lat, body.pose.lon, body.pose.yaw)
     elements: list[NewElement] = []
     if len(flat):
         lon, lat = ego_to_wgs84(pose, flat[:, 0], flat[:, 1])

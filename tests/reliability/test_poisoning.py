@@ -10,12 +10,12 @@ from typing import Any
 
 import httpx
 
-from model.geometry import Pose, ego_to_wgs84
+from model.geometry import GeoPose, ego_to_wgs84
 from service.auth.keys import Role
 from tests.conftest import Live
 from tests.helpers import upload_body
 
-Q = Pose(47.14, 9.52, 0.0)
+Q = GeoPose(47.14, 9.52, 0.0)
 N_ATTACK = 30
 HONEST = [("h1", 2.0), ("h2", 2.6), ("h3", 3.1), ("h4", 3.7), ("h5", 4.2)]  # vehicle, metres east of the query
 

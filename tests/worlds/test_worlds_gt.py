@@ -11,7 +11,7 @@ import shapely
 from worlds_helpers import line, make_world, rect
 
 from model.conventions import BOUNDARY, DIVIDER, LABEL_IDS, LAYER_HD, NUM_POINTS, PED_CROSSING, Window
-from model.geometry.frames import Pose, wgs84_to_ego
+from model.geometry.frames import GeoPose, wgs84_to_ego
 from model.worlds.geom import union_contours
 from model.worlds.gt import BOUNDARY_SHRINK_M, PAD_VALUE, frame_gt, num_orders, target_orders
 
@@ -28,7 +28,7 @@ def two_lane_road(length: float = 200.0) -> list[tuple[str, str, Any, dict[str, 
     return items
 
 
-def at(world, x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> Pose:
+def at(world, x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> GeoPose:
     return world.world_to_pose(x, y, yaw)
 
 
