@@ -90,7 +90,7 @@ V2_PROP: dict[str, Any] = dict(**V2_SEG, proposals=60)
 V2_PRIORS = DataConfig(hd_mode=HDEX_OUTDATED, other_trips_only=True)
 
 
-def _exp(name: str, train: TrainConfig, data: DataConfig | None = None, **model: Any) -> Experiment:
+def _exp(name: str, train: TrainConfig, data: DataConfig | None = None, /, **model: Any) -> Experiment:
     return Experiment(name, MapperConfig(name=name, **model), train, data or DataConfig())
 
 
