@@ -4,7 +4,7 @@ Each cluster lives in its own temporary folder on free loopback ports, apart fro
 ``initdb`` / ``pg_ctl`` refuse to run as root, so as root they run as the ``postgres`` user (``runuser``) on a
 folder it owns, as scripts/test.sh does. Every step has a deadline: a hung server fails the caller, never hangs it.
 
-    with Primary.start() as primary, primary.standby() as standby:
+    with Primary.create() as primary, primary.create_standby() as standby:
         standby.pause_replay(); ...; standby.stop()
 
 As a command (for bench/priors_query.py --read-replica, docs/scaling.md):
@@ -21,10 +21,10 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager, suppress
+from contextlib import suppress
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Self
 
 import psycopg
 
@@ -135,6 +135,13 @@ class Cluster:
             self.stop("immediate")
         shutil.rmtree(self.folder, ignore_errors=True)
 
+    # A with-block owns the cluster: it is destroyed when the block ends, however it ends.
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.destroy()
+
 
 @dataclass
 class Standby(Cluster):
@@ -173,15 +180,6 @@ class Primary(Cluster):
             raise
         return primary
 
-    @classmethod
-    @contextmanager
-    def start(cls) -> Iterator[Primary]:
-        primary = cls.create()
-        try:
-            yield primary
-        finally:
-            primary.destroy()
-
     def create_standby(self, folder: Path | None = None) -> Standby:
         """pg_basebackup -R (streaming, standby.signal + primary_conninfo written) + start + wait for streaming."""
         folder = folder or _own_folder("pd-standby-")
@@ -200,14 +198,6 @@ class Primary(Cluster):
                 raise RuntimeError(f"standby did not start; its log:\n{log}") from sys.exc_info()[1]
             raise
         return standby
-
-    @contextmanager
-    def standby(self) -> Iterator[Standby]:
-        standby = self.create_standby()
-        try:
-            yield standby
-        finally:
-            standby.destroy()
 
 
 def main(argv: list[str]) -> int:

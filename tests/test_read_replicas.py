@@ -49,7 +49,7 @@ def pair() -> Iterator[Pair]:
         if os.environ.get("CI"):
             pytest.fail(reason)
         pytest.skip(reason)
-    with Primary.start() as primary, primary.standby() as standby:
+    with Primary.create() as primary, primary.create_standby() as standby:
         upgrade_schema(primary.url())
         yield Pair(primary, standby)
 
