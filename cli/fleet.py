@@ -28,8 +28,12 @@ from model.cli_common import fail
 from model.cli_common import stderr as _stderr
 
 if TYPE_CHECKING:
+    from sqlalchemy import Connection
+
     from clients.fleet import LapResult
+    from model.priorbench.build import PriorWorlds
     from model.priorbench.loader import BenchReader
+    from service.repositories import Store
 
 fleet_app = typer.Typer(help="The fleet simulator: vehicles drive PriorBench trips through a server, lap by lap.",
                         no_args_is_help=True)  # fmt: skip
@@ -46,28 +50,32 @@ def _source_name(world: str) -> str:
 
 def import_priors(db_url: str, reader: BenchReader, split: str) -> list[str]:
     """The split's SD and HD-EX outdated maps into the store at ``db_url``; a line per imported layer."""
-    from model.conventions import HD_CLASSES
     from model.priorbench.build import rebuild_prior_worlds
     from model.priorbench.config import HDEX_OUTDATED
-    from model.worlds.world import MapWorld
-    from service.maps.importers import run_world_import, world_imports
     from service.repositories import Store
     from service.store import make_engine, unit_of_work, upgrade_schema
 
     upgrade_schema(db_url)
     engine = make_engine(db_url)
-    lines = []
     try:
         with unit_of_work(engine, write=True) as conn:
-            for pw in rebuild_prior_worlds(reader.manifest, split, HDEX_OUTDATED):
-                # PriorBench's HD prior holds the three map classes (its frames clip them like GT), not the lanes'
-                # centerlines: the store gets what the frames get.
-                hd = MapWorld(pw.hd.meta, pw.hd.origin, [e for e in pw.hd.elements if e.cls in HD_CLASSES])
-                imports = [*world_imports(pw.sd, _source_name(pw.name)), *world_imports(hd, _source_name(pw.name))]
-                for r in run_world_import(conn, Store(engine.dialect.name), imports):
-                    lines.append(f"{r.status}: {r.elements} {r.layer} elements of {r.source}@{r.version}")
+            worlds = rebuild_prior_worlds(reader.manifest, split, HDEX_OUTDATED)
+            return import_prior_worlds(conn, Store(engine.dialect.name), worlds)
     finally:
         engine.dispose()
+
+
+def import_prior_worlds(conn: Connection, store: Store, worlds: list[PriorWorlds]) -> list[str]:
+    """Rebuilt prior worlds' SD and HD layers in the caller's transaction; a line per imported layer."""
+    from model.priorbench.hdex import prior_map
+    from service.maps.importers import run_world_import, world_imports
+
+    lines = []
+    for pw in worlds:
+        hd = prior_map(pw.hd)  # what PriorBench's frames are cut from (``model.priorbench.build.prior_layer``)
+        imports = [*world_imports(pw.sd, _source_name(pw.name)), *world_imports(hd, _source_name(pw.name))]
+        for r in run_world_import(conn, store, imports):
+            lines.append(f"{r.status}: {r.elements} {r.layer} elements of {r.source}@{r.version}")
     return lines
 
 

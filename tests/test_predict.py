@@ -22,17 +22,20 @@ import pytest
 import torch
 from sqlalchemy import Connection
 
+from cli.fleet import import_prior_worlds
 from clients.bench import frame_time
-from model.conventions import HD_CLASSES, NUM_POINTS
+from model.conventions import HD_CLASSES, LAYER_HD, LAYER_IDS, LAYER_LOCAL, LAYER_SD, NUM_POINTS
 from model.mapper.predictor import FrameInput, Predictor, WeightsError
-from model.priorbench.loader import BenchReader, frame_priors
+from model.priorbench.build import PriorWorlds, rebuild_prior_worlds
+from model.priorbench.config import HDEX_OUTDATED
+from model.priorbench.loader import BenchFrame, BenchReader, frame_priors
 from model.priors.packing import pack_priors
 from service.errors import Busy
 from service.inference.pool import InferencePool
 from service.inference.schemas import sweep_to_arrow
 from service.inference.service import elements_of
 from service.priors.service import PriorQuery, gather, model_priors
-from service.settings import Settings
+from service.settings import Limits, Settings
 from service.uploads.schemas import UploadIn
 from service.uploads.service import store_upload
 from tests.conftest import REPO, Backend, Live
@@ -48,8 +51,11 @@ def _trip(trip_id: str) -> str:
     return trip_id.replace("/", ":")  # PriorBench's trip ids as wire ids
 
 
-def _upload_key_maps(conn: Connection, backend: Backend, r: BenchReader, keys: np.ndarray) -> None:
-    """The maps retrieved for a frame, uploaded as their vehicles would have: at their own pose, trip, time."""
+def _upload_key_maps(
+    conn: Connection, backend: Backend, r: BenchReader, keys: np.ndarray, now: datetime | None = None
+) -> None:
+    """The maps retrieved for a frame, uploaded as their vehicles would have: at their own pose, trip, time
+    (``now``: the clock they are checked against, the newest of them for a replay)."""
     limits = Settings(db=backend.url).limits
     for k in keys:
         pts, lab, sc = r.predicted(int(k))
@@ -63,37 +69,66 @@ def _upload_key_maps(conn: Connection, backend: Backend, r: BenchReader, keys: n
             "model": "standin", "elements": [{"class": HD_CLASSES[int(c)], "points": p.astype(np.float64).tolist(),
                                               "score": float(s)} for p, c, s in zip(pts, lab, sc, strict=True)],
         }))  # fmt: skip
-        store_upload(conn, backend.store, body, limits)
+        store_upload(conn, backend.store, body, limits, now)
+
+
+@pytest.fixture(scope="module")
+def test_prior_worlds(small_bench: Path) -> list[PriorWorlds]:
+    return rebuild_prior_worlds(BenchReader(small_bench).manifest, "test", HDEX_OUTDATED)
+
+
+def _world_frames(r: BenchReader, world: str, split: str = "test") -> list[int]:
+    trips = r.manifest["trips"]
+    return [int(i) for i in r.frame_ids(split) if trips[r.meta(int(i))[2]]["world"] == world]
+
+
+def _times(r: BenchReader, f: BenchFrame) -> np.ndarray:
+    return np.array([f.t_ns, *(r.meta(int(k))[1] for k in f.local_keys)], dtype=np.int64)
+
+
+def _storable(r: BenchReader, f: BenchFrame) -> bool:
+    """At least two retrieved maps, all within the store's timestamp age of each other: PriorBench's retrieval
+    ranks maps of every trip of a place, and some replayed logs keep GPS-epoch clocks (1980) beside others'."""
+    t = _times(r, f)
+    return len(f.local_keys) >= 2 and (t.max() - t.min()) / 1e9 < Limits().max_timestamp_age_s
 
 
 def test_store_and_priorbench_give_the_model_the_same_bytes(
-    conn: Connection, backend: Backend, small_bench: Path
+    conn: Connection, backend: Backend, small_bench: Path, test_prior_worlds: list[PriorWorlds]
 ) -> None:
-    """Local priors: the frame's retrieved maps uploaded to the store, fetched through the service's code for the
-    frame's pose, packed -> every PriorBatch tensor equal to PriorBench's, bit for bit."""
+    """Every layer of a frame: its world's SD and HD-EX ``outdated`` maps imported as ``priordrive fleet`` imports
+    them, the frame's retrieved maps uploaded to the store, all fetched through the service's code for the frame's
+    pose, packed -> every PriorBatch tensor equal to PriorBench's, bit for bit; and so the model's answers."""
     predictor = Predictor.load("priordrive")
     cfg = predictor.cfg
     r = BenchReader(small_bench)
-    frames = [int(i) for i in r.frame_ids("test") if len(r.frame(int(i)).local_keys) >= 2][:4]
-    assert frames
-    for fid in frames:
-        f = r.frame(fid)
-        sp = conn.begin_nested()
-        _upload_key_maps(conn, backend, r, f.local_keys)
-        q = PriorQuery(f.pose, r.window, frozenset({"local"}), NUM_POINTS, 5.0, 5, _trip(f.trip_id), None)
-        g = gather(conn, backend.store, q, now=_ts(f.t_ns))
-        sp.rollback()
-        svc, bench = model_priors(g, q.layers), frame_priors(r, f, ("local",))
-        assert [u.upload_id for u, _ in g.picked] == [f"u{int(k)}" for k in f.local_keys]  # the same ranking
-        a = pack_priors([bench], cfg.uve, cfg.max_prior_vectors)
-        b = pack_priors([svc], cfg.uve, cfg.max_prior_vectors)
-        for name, t in vars(a).items():
-            other = getattr(b, name)
-            assert t.dtype == other.dtype and t.shape == other.shape and torch.equal(t, other), (fid, name)
-        # and so the model's answers: the same vectors from either path
-        pa = predictor.predict([FrameInput(f.sweep, bench)])[0]
-        pb = predictor.predict([FrameInput(f.sweep, svc)])[0]
-        assert np.array_equal(pa.points, pb.points) and np.array_equal(pa.scores, pb.scores)
+    layers = (LAYER_SD, LAYER_HD, LAYER_LOCAL)
+    checked = {name: 0 for name in layers}
+    for pw in test_prior_worlds:
+        ids = _world_frames(r, pw.name)
+        frames = [f for f in (r.frame(i) for i in ids[:: max(len(ids) // 8, 1)]) if _storable(r, f)][:3]
+        assert frames, pw.name
+        for f in frames:
+            sp = conn.begin_nested()
+            import_prior_worlds(conn, backend.store, [pw])
+            _upload_key_maps(conn, backend, r, f.local_keys, _ts(int(_times(r, f).max())))
+            q = PriorQuery(f.pose, r.window, frozenset(layers), NUM_POINTS, 5.0, 5, _trip(f.trip_id), None)
+            g = gather(conn, backend.store, q, now=_ts(f.t_ns))
+            sp.rollback()
+            assert not g.truncated
+            svc, bench = model_priors(g, q.layers), frame_priors(r, f, layers, HDEX_OUTDATED)
+            assert [u.upload_id for u, _ in g.picked] == [f"u{int(k)}" for k in f.local_keys]  # the same ranking
+            for name in layers:
+                checked[name] += int(np.sum(bench.layer == LAYER_IDS[name]))
+            a = pack_priors([bench], cfg.uve, cfg.max_prior_vectors)
+            b = pack_priors([svc], cfg.uve, cfg.max_prior_vectors)
+            for name, t in vars(a).items():
+                other = getattr(b, name)
+                assert t.dtype == other.dtype and t.shape == other.shape and torch.equal(t, other), (f.frame_id, name)
+            pa = predictor.predict([FrameInput(f.sweep, bench)])[0]
+            pb = predictor.predict([FrameInput(f.sweep, svc)])[0]
+            assert np.array_equal(pa.points, pb.points) and np.array_equal(pa.scores, pb.scores)
+    assert all(n > 0 for n in checked.values()), checked  # each layer took part
 
 
 def _pose(f: Any) -> dict[str, float]:

@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 import shapely
 
-from model.conventions import DIVIDER, LABEL_IDS, LAYER_HD, LAYER_SD, PED_CROSSING
-from model.priorbench.common import Vectors, car_lanes, frame_sd
+from model.conventions import DEFAULT_WINDOW, DIVIDER, LABEL_IDS, LAYER_HD, LAYER_SD, PED_CROSSING
+from model.priorbench.build import frame_prior, prior_layer
+from model.priorbench.common import Vectors, car_lanes
 from model.priorbench.hdex import (
     GHOST,
     RESTRIPED,
@@ -160,7 +161,7 @@ def test_sd_drops_minor_roads_seeded() -> None:
 
 def test_frame_sd_clips_and_resamples() -> None:
     prior = sd_prior(TOWN, SdConfig(offset_rms_m=0.0))
-    v = frame_sd(prior.world, TOWN.world_to_pose(100.0, 0.0, 0.0))
+    v = frame_prior(prior_layer(prior.world, LAYER_SD), TOWN.world_to_pose(100.0, 0.0, 0.0), DEFAULT_WINDOW)
     assert isinstance(v, Vectors) and len(v) >= 1
     assert v.points.shape[1:] == (20, 2)
     assert np.all(np.abs(v.points[..., 0]) <= 30.0 + 1e-6) and np.all(np.abs(v.points[..., 1]) <= 15.0 + 1e-6)

@@ -10,6 +10,7 @@ trip is exact to the solver's tolerance (well below 1 mm).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -85,9 +86,11 @@ def wgs84_to_ego(pose: GeoPose, lon: ArrayLike, lat: ArrayLike) -> tuple[F64, F6
     lon_a, lat_a = _as_arrays(lon, lat)
     origin, rot = _enu_basis(pose.lat, pose.lon)
     ex, ey, ez = _geodetic_to_ecef().transform(lon_a, lat_a, np.zeros_like(lon_a))
-    d = np.stack([np.asarray(ex) - origin[0], np.asarray(ey) - origin[1], np.asarray(ez) - origin[2]], axis=-1)
-    east = d @ rot[0]
-    north = d @ rot[1]
+    dx, dy, dz = np.asarray(ex) - origin[0], np.asarray(ey) - origin[1], np.asarray(ez) - origin[2]
+    # Element-wise, not a BLAS product: a point's result must not depend on which other points share the call
+    # (the store converts a layer at once, PriorBench an element's records; both must give the same bits).
+    east = dx * rot[0, 0] + dy * rot[0, 1] + dz * rot[0, 2]
+    north = dx * rot[1, 0] + dy * rot[1, 1] + dz * rot[1, 2]
     c, s = math.cos(pose.yaw), math.sin(pose.yaw)
     return east * c + north * s, -east * s + north * c
 
@@ -118,6 +121,27 @@ def ego_to_ego(src: GeoPose, dst: GeoPose, x: ArrayLike, y: ArrayLike) -> tuple[
     """Points in the ego frame of ``src`` -> the ego frame of ``dst`` (through WGS84)."""
     lon, lat = ego_to_wgs84(src, x, y)
     return wgs84_to_ego(dst, lon, lat)
+
+
+def lines_to_ego(pose: GeoPose, lonlat_lines: Sequence[F64]) -> list[F64]:
+    """WGS84 polylines ((N_i, 2) lon, lat each) -> (N_i, 2) ego x, y each, in one transform of all their points."""
+    return _each_line(wgs84_to_ego, pose, lonlat_lines)
+
+
+def lines_to_wgs84(pose: GeoPose, xy_lines: Sequence[F64]) -> list[F64]:
+    """Ego polylines ((N_i, 2) x, y each) -> (N_i, 2) lon, lat each, in one transform of all their points."""
+    return _each_line(ego_to_wgs84, pose, xy_lines)
+
+
+def _each_line(
+    transform: Callable[[GeoPose, ArrayLike, ArrayLike], tuple[F64, F64]], pose: GeoPose, lines: Sequence[F64]
+) -> list[F64]:
+    # One pyproj call for every point of every line: per-line calls cost more than the transform itself.
+    if not lines:
+        return []
+    flat = np.concatenate(lines, axis=0)
+    a, b = transform(pose, flat[:, 0], flat[:, 1])
+    return np.split(np.stack([a, b], axis=1), np.cumsum([len(line) for line in lines])[:-1])
 
 
 def lonlat_bbox_of_window(

@@ -1,7 +1,8 @@
 """Build a PriorBench dataset: trips through real maps, one frame per pose, shards + manifest (docs/priorbench.md).
 
 Per frame: the simulated LiDAR sweep, the pose, trip and time, the ground truth (resampled targets and the
-clipped lines the evaluator resamples), the SD prior, the HD-EX prior in both modes, the frame's own online
+clipped lines the evaluator resamples), the SD prior and the HD-EX prior in both modes (cut from the layers' WGS84
+records the way the service cuts a stored layer: ``model.priors.window.MapLayer``), the frame's own online
 map from the predictor (the STAND-IN predictor until the mapper exists) and the local-prior retrieval keys:
 the frames whose maps a vehicle at this frame retrieves (the paper's rules, ``model.priorbench.retrieval``).
 The loader (``model.priorbench.loader``) assembles the packed priors from these.
@@ -22,9 +23,19 @@ from typing import Any
 
 import numpy as np
 
-from model.conventions import CLASS_IDS, HD_CLASSES, LOCAL_MAX_MAPS, NUM_POINTS
+from model.conventions import (
+    CLASS_IDS,
+    HD_CLASSES,
+    LAYER_HD,
+    LAYER_SD,
+    LOCAL_MAX_MAPS,
+    NUM_POINTS,
+    PED_CROSSING,
+    Window,
+)
 from model.data_paths import data_dir
-from model.priorbench.common import Vectors, frame_sd, rng_for
+from model.geometry.frames import GeoPose
+from model.priorbench.common import Vectors, rng_for
 from model.priorbench.config import (
     FORMAT,
     FORMAT_VERSION,
@@ -35,7 +46,7 @@ from model.priorbench.config import (
     BuildConfig,
     WorldSpec,
 )
-from model.priorbench.hdex import HdExConfig, hdex_world
+from model.priorbench.hdex import HdExConfig, hdex_world, prior_map
 from model.priorbench.lidar import SweepAt, accumulation_poses, simulate_frame
 from model.priorbench.lidar_config import WEATHER_MODES, LidarConfig
 from model.priorbench.occluders import Occluders, OccluderTracks, load_av2_tracks, sample_occluders
@@ -56,6 +67,7 @@ from model.priorbench.shards import (
 from model.priorbench.splits import SPLITS, TEST, assign_splits
 from model.priorbench.standin import StandInPredictor
 from model.priorbench.trips import REPLAYED, Trip, make_trips
+from model.priors.window import MapLayer
 from model.worlds.gt import frame_gt
 from model.worlds.loader import load_world
 from model.worlds.world import MapWorld
@@ -72,6 +84,7 @@ class _World:
     sd_derived: bool = False
     sd: MapWorld | None = None
     hdex: dict[str, MapWorld] = field(default_factory=dict)
+    layers: dict[str, MapLayer] = field(default_factory=dict)  # "sd" and the HD-EX modes, as the store holds them
 
 
 def _resolve(path: str) -> Path:
@@ -131,6 +144,21 @@ def rebuild_prior_worlds(manifest: dict[str, Any], split: str, hd_mode: str = HD
         prior, hd = world_priors(world, sd_cfg, {hd_mode: hd_cfg})
         out.append(PriorWorlds(w["name"], prior.world, hd[hd_mode], hd_mode))
     return out
+
+
+def prior_layer(world: MapWorld, layer: str) -> MapLayer:
+    """A prior world's ``layer`` as a store holds it after importing the world (``service.maps.importers.
+    world_imports``, in record order): the SD prior's SD layer, or an HD-EX map as ``hdex.prior_map`` makes it
+    (what ``priordrive fleet`` imports)."""
+    recs = [r for r in (prior_map(world) if layer == LAYER_HD else world).to_records() if r.layer == layer]
+    return MapLayer.of([r.lonlat for r in recs], [r.cls for r in recs])
+
+
+def frame_prior(layer: MapLayer, pose: GeoPose, window: Window) -> Vectors:
+    """A frame's prior from one layer (SD centerlines or HD-EX elements), as the store serves that layer."""
+    parts, owner = layer.cut(pose, window)
+    labels = np.array([CLASS_IDS[layer.classes[i]] for i in owner], dtype=np.int64)
+    return Vectors(parts, labels, np.ones(len(labels)), labels == CLASS_IDS[PED_CROSSING])
 
 
 def replace_name(world: MapWorld, name: str) -> MapWorld:
@@ -206,10 +234,9 @@ def _frame_arrays(w: _World, trip: Trip, i: int, row: int, cfg: BuildConfig, pre
     lines = [np.asarray(p, dtype=np.float32).reshape(-1, 2) for p in gt.polylines]
     out[frame_key(row, "gt_line")] = np.concatenate(lines) if lines else np.zeros((0, 2), np.float32)
     out[frame_key(row, "gt_len")] = np.array([len(p) for p in lines], dtype=np.int32)
-    assert w.sd is not None
-    out[frame_key(row, "sd_pts")] = frame_sd(w.sd, pose, win).points.astype(np.float32)
-    _vectors("hdp", Vectors.from_gt(frame_gt(w.hdex[HDEX_PAPER], pose, win)), row, out)
-    _vectors("hdo", Vectors.from_gt(frame_gt(w.hdex[HDEX_OUTDATED], pose, win)), row, out)
+    out[frame_key(row, "sd_pts")] = frame_prior(w.layers[LAYER_SD], pose, win).points.astype(np.float32)
+    _vectors("hdp", frame_prior(w.layers[HDEX_PAPER], pose, win), row, out)
+    _vectors("hdo", frame_prior(w.layers[HDEX_OUTDATED], pose, win), row, out)
     pred = predictor(FrameInput(f"{trip.trip_id}/{i}", pose, gt, _ego_boxes(occ, frame)))
     _vectors("pred", pred, row, out, scores=True)
 
@@ -274,6 +301,8 @@ def build_bench(
     for w in worlds:
         prior, w.hdex = world_priors(w.world, cfg.sd, {HDEX_PAPER: cfg.hdex_paper, HDEX_OUTDATED: cfg.hdex_outdated})
         w.sd, w.sd_derived = prior.world, prior.derived
+        w.layers = {LAYER_SD: prior_layer(prior.world, LAYER_SD),
+                    **{mode: prior_layer(hd, LAYER_HD) for mode, hd in w.hdex.items()}}  # fmt: skip
     done = 0
     for si, (split, ids) in enumerate(plan):
         arrays = _shard_meta(ids, refs, trips, keys, dists, cfg)

@@ -4,7 +4,6 @@
   from ``model.conventions.CLASS_IDS``, scores), the one form every prior and prediction takes;
 - :func:`rng_for`: a numpy generator keyed by a seed and names, so every random draw is reproducible and does
   not depend on the order in which worlds, trips or frames are processed;
-- :func:`frame_sd`: SD centerlines of a frame, through the same clip + resample path as the ground truth;
 - :func:`car_lanes`: the lane centerlines cars drive on (trips and derived SD roads follow them).
 """
 
@@ -16,11 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from model.conventions import CENTERLINE, CLASS_IDS, DEFAULT_WINDOW, LAYER_HD, LAYER_SD, NUM_POINTS, Window
+from model.conventions import CENTERLINE, CLASS_IDS, LAYER_HD, NUM_POINTS
 from model.evaluation.samples import Sample
-from model.geometry.frames import GeoPose
-from model.geometry.resample import resample_polylines
-from model.worlds.gt import FrameGT, frame_lines
+from model.worlds.gt import FrameGT
 from model.worlds.world import MapElement, MapWorld
 
 F64 = NDArray[np.float64]
@@ -86,16 +83,6 @@ class Vectors:
         """The evaluator's prediction form (HD classes only; centerlines are not evaluated)."""
         keep = self.labels < CLASS_IDS[CENTERLINE]
         return Sample(token, self.labels[keep], list(self.points[keep]), self.scores[keep])
-
-
-def frame_sd(world: MapWorld, pose: GeoPose, window: Window = DEFAULT_WINDOW, num_points: int = NUM_POINTS) -> Vectors:
-    """The world's SD centerlines around ``pose``: clipped to the window and resampled, as GT dividers are."""
-    lines = frame_lines(world, pose, LAYER_SD, CENTERLINE, window)
-    if not lines:
-        return Vectors.empty(num_points)
-    k = len(lines)
-    pts = resample_polylines(lines, num_points)
-    return Vectors(pts, np.full(k, CLASS_IDS[CENTERLINE], np.int64), np.ones(k), np.zeros(k, bool))
 
 
 # Lane kinds a car drives on (AV2 ``lane_type``, Lanelet2 ``subtype``); synthesized lanes carry neither.

@@ -18,8 +18,10 @@ from model.priors.retrieval import RetrievalConfig
 from model.worlds.loader import detect_format
 
 FORMAT = "priordrive-bench"
-FORMAT_VERSION = 2  # 2: accumulated sweeps with a per-point time lag (``sweep_lag``); 1: one sweep, no lag
-READABLE_FORMAT_VERSIONS = (1, 2)
+# 3: SD / HD-EX priors cut from their WGS84 records as the store cuts them; 2: accumulated sweeps with a per-point
+# time lag (``sweep_lag``), priors cut like GT in the world frame; 1: one sweep, no lag
+FORMAT_VERSION = 3
+READABLE_FORMAT_VERSIONS = (1, 2, 3)
 MANIFEST = "manifest.json"
 SOURCE_KINDS = ("av2", "lanelet2", "opendrive", "osm")
 SIZES = ("small", "full")

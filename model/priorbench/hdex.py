@@ -230,3 +230,30 @@ def offset_of(hdex: MapWorld, world: MapWorld) -> F64:
             src = world.elements[int(e.attributes["hdex_source"])]
             rows.append((e.xy - src.xy).mean(axis=0))
     return np.asarray(rows, dtype=np.float64).reshape(-1, 2)
+
+
+def prior_map(hdex: MapWorld) -> MapWorld:
+    """An HD-EX map as a prior layer, what the store imports and PriorBench's frames are cut from: the three map
+    classes (no lane centerlines), and overlapping crossings merged into their union, MapTR's crossing rule
+    (GT applies it after clipping; (A | B) & W = (A & W) | (B & W), so merging first gives the same parts).
+    A merged crossing takes the place and attributes of its first member."""
+    keep = [e for e in hdex.elements if e.layer == LAYER_HD and e.cls in HD_CLASSES]
+    cross = [i for i, e in enumerate(keep) if e.cls == PED_CROSSING]
+    polys = shapely.make_valid(np.array([shapely.Polygon(keep[i].xy) for i in cross], dtype=object))
+    parts = [p for p in shapely.get_parts(shapely.union_all(polys)) if isinstance(p, shapely.Polygon) and p.area > 0]
+    placed: dict[int, list[tuple[shapely.Polygon, int]]] = {}  # first member's index -> (union part, members)
+    if parts:
+        tree = shapely.STRtree(polys)
+        for part in parts:
+            hits = sorted(cross[int(h)] for h in tree.query(part, predicate="intersects"))
+            if hits:
+                placed.setdefault(hits[0], []).append((part, len(hits)))
+    items: list[tuple[str, str, F64, dict[str, Any]]] = []
+    for i, e in enumerate(keep):
+        if e.cls != PED_CROSSING:
+            items.append((e.layer, e.cls, e.xy, e.attributes))
+            continue
+        for part, n in placed.get(i, []):
+            ring = np.asarray(shapely.orient_polygons(part).exterior.coords, dtype=np.float64)
+            items.append((e.layer, e.cls, ring, {**e.attributes, "merged_crossings": n} if n > 1 else e.attributes))
+    return MapWorld.from_xy(hdex.meta, hdex.origin, items)

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from pyproj import Geod
 
 from model.conventions import LAYER_HD, LAYER_SD, RING_CLASSES
-from model.geometry.frames import GeoPose, ego_to_wgs84, wgs84_to_ego
+from model.geometry.frames import GeoPose, ego_to_wgs84, lines_to_ego, lines_to_wgs84, wgs84_to_ego
 from model.geometry.resample import polyline_length
 from model.worlds.records import MapElementRecord
 
@@ -119,28 +119,12 @@ class MapElement:
         return polyline_length(self.xy)
 
 
-def _lonlat_to_xy(origin: GeoPose, arrays: Sequence[F64]) -> list[F64]:
-    if not arrays:
-        return []
-    allp = np.concatenate(arrays, axis=0)
-    x, y = wgs84_to_ego(origin, allp[:, 0], allp[:, 1])
-    return np.split(np.stack([x, y], axis=1), np.cumsum([len(a) for a in arrays])[:-1])
-
-
-def _xy_to_lonlat(origin: GeoPose, arrays: Sequence[F64]) -> list[F64]:
-    if not arrays:
-        return []
-    allp = np.concatenate(arrays, axis=0)
-    lon, lat = ego_to_wgs84(origin, allp[:, 0], allp[:, 1])
-    return np.split(np.stack([lon, lat], axis=1), np.cumsum([len(a) for a in arrays])[:-1])
-
-
 def _close(points: F64) -> F64:
     return points if np.array_equal(points[0], points[-1]) else np.concatenate([points, points[:1]])
 
 
 def elements_from_records(origin: tuple[float, float], records: Sequence[MapElementRecord]) -> list[MapElement]:
-    xys = _lonlat_to_xy(GeoPose(origin[0], origin[1], 0.0), [r.lonlat for r in records])
+    xys = lines_to_ego(GeoPose(origin[0], origin[1], 0.0), [r.lonlat for r in records])
     return [MapElement(r.layer, r.cls, r.lonlat, xy, dict(r.attributes)) for r, xy in zip(records, xys, strict=True)]
 
 
@@ -150,7 +134,7 @@ def elements_from_xy(
     its = list(items)
     xys = [np.asarray(xy, dtype=np.float64) for _, _, xy, _ in its]
     xys = [_close(xy) if c in RING_CLASSES else xy for (_, c, _, _), xy in zip(its, xys, strict=True)]
-    lonlats = _xy_to_lonlat(GeoPose(origin[0], origin[1], 0.0), xys)
+    lonlats = lines_to_wgs84(GeoPose(origin[0], origin[1], 0.0), xys)
     return [
         MapElement(layer, c, ll, xy, dict(attrs))
         for (layer, c, _, attrs), ll, xy in zip(its, lonlats, xys, strict=True)

@@ -18,7 +18,7 @@ import shapely
 from sqlalchemy import Connection
 
 from model.conventions import LAYER_CROWD, RING_CLASSES
-from model.geometry import GeoPose, ego_to_wgs84, wgs84_to_ego
+from model.geometry import GeoPose, ego_to_wgs84, lines_to_ego
 from model.priors.consensus import ConsensusConfig, Observation, consensus
 from service.jobs.repository import JobRepository
 from service.jobs.service import regions
@@ -53,9 +53,7 @@ def observations(conn: Connection, store: Store, jobs: JobRepository, box: BBox,
         lines = decode_lines([e.wkb for e in els])
         if not lines:
             continue
-        flat = np.concatenate(lines)
-        x, y = wgs84_to_ego(origin, flat[:, 0], flat[:, 1])
-        ego = np.split(np.stack([x, y], axis=1), np.cumsum([len(a) for a in lines])[:-1])
+        ego = lines_to_ego(origin, lines)
         for e, pts in zip(els, ego, strict=True):
             assert e.upload_pk is not None
             u = meta[e.upload_pk]

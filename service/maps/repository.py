@@ -14,8 +14,9 @@ from sqlalchemy import Connection, text
 
 from model.conventions import LARGE_WINDOW, LAYER_LOCAL, WINDOW_SLACK_M
 from model.geometry.frames import metres_to_degrees_lat, metres_to_degrees_lon
+from model.geometry.morton import morton_order
 from service.store.dialect import Dialect, aware, box_params, now
-from service.store.geometry import encode_lines, morton_order
+from service.store.geometry import encode_lines
 from service.store.records import (
     MAP_NEWEST,
     MAP_OPTIMIZED,
@@ -146,8 +147,9 @@ class MapRepository:
                 f"SELECT e.id, e.layer, e.cls, {self.dialect.geom_out('e')} AS wkb, e.score, e.attributes, "
                 f"s.name AS source, v.version FROM {frm} JOIN map_versions v ON v.id = e.version_id "
                 f"JOIN map_sources s ON s.latest_version_id = v.id WHERE {where} AND {self.dialect.in_list('e.layer', 'layers')} "
-                # import order: the same elements in the same order on every database and plan, so the same
-                # vectors survive the model's prior cap (PriorBench feeds them in the world's order)
+                # write order (the Z-order of a version's boxes): the same elements in the same order on every
+                # database and plan, so the same vectors survive the model's prior cap (PriorBench's MapLayer
+                # keeps that order)
                 "ORDER BY e.id"
             ),
         )

@@ -23,11 +23,11 @@ from model.conventions import (
     SECONDS_PER_DAY,
     Window,
 )
-from model.geometry import GeoPose, clip_elements, lonlat_bbox_of_window, wgs84_to_ego
+from model.geometry import GeoPose, clip_elements, lines_to_ego, lonlat_bbox_of_window, wgs84_to_ego
 from model.geometry.frames import metres_to_degrees_lat, metres_to_degrees_lon
-from model.geometry.resample import resample_polylines
 from model.priors import retrieval
 from model.priors.vectors import FramePriors, ordered_layers
+from model.priors.window import resample_groups
 from service.repositories import Store
 from service.settings import Limits
 from service.store import BBox, ElementRow, UploadRow
@@ -69,14 +69,6 @@ class Viewer:
     def _opaque(self, kind: str, *parts: str) -> str:
         msg = "\x00".join((str(self.key_id), kind, *parts)).encode()
         return f"{kind}-{hmac.new(self.secret, msg, hashlib.sha256).hexdigest()[:16]}"
-
-
-def _to_ego(pose: GeoPose, lonlats: list[np.ndarray]) -> list[np.ndarray]:
-    if not lonlats:
-        return []
-    flat = np.concatenate(lonlats)
-    x, y = wgs84_to_ego(pose, flat[:, 0], flat[:, 1])
-    return np.split(np.stack([x, y], axis=1), np.cumsum([len(a) for a in lonlats])[:-1])
 
 
 def rank_uploads(
@@ -272,14 +264,15 @@ def gather(
         local_rows, served = store.uploads.served_maps(conn, [u.pk for u, _ in picked])
 
     rows = list(map_rows) + list(local_rows)
-    ego = _to_ego(pose, decode_lines([r.wkb for r in rows]))
+    ego = lines_to_ego(pose, decode_lines([r.wkb for r in rows]))
     truncated = _precut(ego, rows, window, limits, q.points)
     clipped = clip_elements(ego, [r.cls in RING_CLASSES for r in rows], window)
     truncated = _cap_parts(rows, clipped, limits, q.points) or truncated
 
     owners = [row for row, parts in zip(rows, clipped, strict=True) for _ in parts]
     flat = [p for parts in clipped for p in parts]
-    resampled = resample_polylines(flat, q.points).reshape(len(flat), q.points, 2)
+    groups = [(LAYER_LOCAL, r.upload_pk) if r.upload_pk is not None else (r.layer, None) for r in owners]
+    resampled = resample_groups(flat, groups, q.points)  # per layer / local map, as PriorBench resamples them
     return Gathered(now, picked, owners, resampled, truncated, served)
 
 

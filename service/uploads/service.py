@@ -117,8 +117,11 @@ def to_new_upload(body: UploadIn, flat: np.ndarray, counts: np.ndarray) -> NewUp
     )
 
 
-def store_upload(conn: Connection, store: Store, body: UploadIn, limits: Limits) -> UploadOutcome:
-    check_timestamp(body, limits)
+def store_upload(
+    conn: Connection, store: Store, body: UploadIn, limits: Limits, now: datetime | None = None
+) -> UploadOutcome:
+    """``now``: the clock the timestamp is checked against (default the server's; a replay passes its log's)."""
+    check_timestamp(body, limits, now)
     flat, counts = _points(body)
     check_limits(body, limits, flat, counts)
     try:
