@@ -2,7 +2,8 @@
 
 Without ``--server`` it makes a throwaway embedded (SQLite) store, imports the split's realistic priors into it --
 the build's SD prior and its HD-EX ``outdated`` map of every world the split drives (rebuilt from the manifest:
-``model.priorbench.build.rebuild_prior_worlds``; the three HD classes, as PriorBench's frames hold them) -- makes
+``model.priorbench.build.rebuild_prior_worlds``; as prior layers, ``hdex.prior_map``: the three HD classes with
+overlapping crossings merged, what PriorBench's frames are cut from) -- makes
 one vehicle key per vehicle and an ops key, and runs ``priordrive serve`` on a free loopback port as a subprocess.
 The local layer starts empty. Never the stand-in maps, never ground truth.
 
