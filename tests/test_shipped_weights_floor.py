@@ -1,8 +1,9 @@
 """The shipped mappers against a floor on the small PriorBench build's test split (places unseen in training),
 so that weights that load and give finite outputs but map nothing (random, truncated, mis-keyed) are red.
 
-Measured on the small build (seed 0; 245 test frames of Karlsruhe east and AV2 Pittsburgh), with stand-in
-local priors (no --local-priors); priordrive 2026-12-16, baseline (baseline-v2-prop) 2026-12-17:
+Measured on the small build (format 3, seed 0; 245 test frames of Karlsruhe east and AV2 Pittsburgh), with
+stand-in local priors (no --local-priors); priordrive 2026-12-16, baseline (baseline-v2-prop) 2026-12-17,
+both scored 2026-12-23:
 
     priordrive bench build --out S --size small --seed 0
     priordrive bench export-gt --data S --split test --out G
@@ -10,11 +11,11 @@ local priors (no --local-priors); priordrive 2026-12-16, baseline (baseline-v2-p
     priordrive eval --gt G --pred P --workers 1
 
     baseline    mAP  9.90   (ped_crossing 13.78, divider 6.45, boundary 9.46)
-    priordrive  mAP 40.59   (ped_crossing 9.44, divider 55.37, boundary 56.96)
+    priordrive  mAP 42.20   (ped_crossing 10.02, divider 58.62, boundary 57.96)
     random init mAP  0.00   (the baseline's configuration, torch seed 0, every fifth frame)
 
 The test scores every fifth test frame (49 frames, one torch thread) the same way, in process: there the
-baseline scores 10.11 and priordrive 41.79 (docs/results.md, "Shipped weights on the small build").
+baseline scores 10.12 and priordrive 43.41 (docs/results.md, "Shipped weights on the small build").
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from model.priorbench.torch_data import PriorBenchDataset
 from model.priors.vectors import PRIOR_ORDER
 
 STRIDE = 5  # every fifth test frame
-# mAP as a fraction; measured on that subset: 0.1011 and 0.4179 (docstring)
+# mAP as a fraction; measured on that subset: 0.1012 and 0.4341 (docstring)
 FLOORS = {"baseline": 0.08, "priordrive": 0.38}
 
 
