@@ -18,5 +18,5 @@ class Store:
         self.dialect = dialect_for(dialect)
         self.keys = KeyRepository(self.dialect)
         self.uploads = UploadRepository(self.dialect)
-        self.maps = MapRepository(self.dialect)
+        self.maps = MapRepository(self.dialect, self.uploads)
         self.jobs = JobRepository(self.dialect)

@@ -1,6 +1,7 @@
 """The web map viewer in a real browser: Debian's Chromium driven by Playwright for Python (never a downloaded
 browser), against the live server over real imported maps (the Liechtenstein OSM extract: sd; the Karlsruhe
-Lanelet2 map: hd) and vehicle uploads (local).
+Lanelet2 map: hd) and vehicle uploads (local), one of them with a cloud-optimized map (drawn instead of its raw
+map, as GET /v1/priors serves it).
 
 Screenshots go to $PRIORDRIVE_SCREENSHOT_DIR (default: the test's tmp folder).
 """
@@ -19,8 +20,10 @@ import pytest
 
 from model.conventions import SERVED_LAYERS
 from service.auth.keys import Role
+from service.store.geometry import encode_multiline
 from tests.conftest import DATA_DIR, Live
 from tests.data_required import require_data
+from tests.geodesy import lonlat_line, lonlat_to_ego
 from tests.helpers import upload_body
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -87,11 +90,12 @@ def _import_maps(live: Live) -> tuple[float, float, float, float]:
 
 
 def _api_features(live: Live, bbox: str, layer: str) -> list[dict[str, Any]]:
+    """What the page should draw: every feature of the layer, uploads' newest maps (what GET /v1/priors serves)."""
     out: list[dict[str, Any]] = []
     cursor = None
     with live.client("researcher") as c:
         while True:
-            params: dict[str, str | int] = {"bbox": bbox, "layer": layer, "limit": 10000}
+            params: dict[str, str | int] = {"bbox": bbox, "layer": layer, "map": "newest", "limit": 10000}
             if cursor:
                 params["cursor"] = cursor
             doc = c.get("/v1/elements", params=params).raise_for_status().json()
@@ -125,6 +129,15 @@ def _check_counts(page: Any, live: Live) -> dict[str, int]:
     return dict(st["counts"])
 
 
+def _drawn_local(page: Any) -> dict[str, dict[str, Any]]:
+    """Every local feature the page drew on the map (Leaflet's own layers): id -> properties + coordinates."""
+    return dict(page.evaluate(
+        "(() => { const out = {}; window.priordriveMap.eachLayer((l) => { const f = l.feature; "
+        "if (f && f.properties.layer === 'local') out[f.id] = {props: f.properties, coords: f.geometry.coordinates}; "
+        "}); return out; })()"
+    ))  # fmt: skip
+
+
 def _px(page: Any, lon: float, lat: float) -> tuple[float, float]:
     """A WGS84 point's page pixel (the map's container point plus the container's offset)."""
     box = page.locator("#map").bounding_box()
@@ -152,12 +165,34 @@ def test_viewer_draws_layers_shows_properties_and_the_pose_tool(live: Live, page
                            elements=els)  # fmt: skip
         r = httpx.post(live.base_url + "/v1/uploads", json=body, headers={"Authorization": f"Bearer {key}"})
         assert r.status_code == 201, r.text
+    # A reencode job's optimized map (version 1) for the first upload: its divider moved 3 m right, one element.
+    with live.client("ops") as ops:
+        pad = 0.002
+        job = ops.post("/v1/jobs", json={"kind": "reencode", "bbox": [lon - pad, lat - pad, lon + pad, lat + pad],
+                                         "key": "viewer-run"}).raise_for_status().json()["id"]  # fmt: skip
+    wkb, _ = encode_multiline([lonlat_line(lat, lon, yaw, [[-20.0, -3.0], [20.0, -3.0]])])
+    with live.tx() as c:
+        up = live.backend.store.uploads.get_upload(c, "veh42", "veh42-viewer-0")
+        assert up is not None
+        assert live.backend.store.jobs.put_upload_map(c, up.pk, "priordrive@viewer", job, wkb, ["divider"], [0.9]) == 1
 
     key = live.keys["researcher"]
     _open_bbox(page, live, key, VADUZ_BBOX)
     counts = _check_counts(page, live)
-    assert counts["sd"] > 100 and counts["local"] == 6 and counts["hd"] == 0
+    assert counts["sd"] > 100 and counts["local"] == 5 and counts["hd"] == 0  # 1 optimized + 2 x 2 raw
     assert page.evaluate("sessionStorage.getItem('priordrive.key')") == key
+    # The page drew the optimized map of veh42-viewer-0 (not its raw one) and the other two uploads' raw maps,
+    # and says which is which.
+    drawn = _drawn_local(page)
+    assert sorted(drawn) == ["veh42-viewer-0@1/0", "veh42-viewer-1/0", "veh42-viewer-1/1", "veh42-viewer-2/0",
+                             "veh42-viewer-2/1"]  # fmt: skip
+    opt = drawn["veh42-viewer-0@1/0"]
+    assert (opt["props"]["version"], opt["props"]["producer"], opt["props"]["job_id"]) == (1, "priordrive@viewer", job)
+    ego_y = lonlat_to_ego(lat, lon, yaw, *np.array(opt["coords"]).T)[1]
+    assert np.allclose(ego_y, -3.0, atol=1e-3)  # the optimized geometry
+    assert all(d["props"]["version"] == 0 for i, d in drawn.items() if i != "veh42-viewer-0@1/0")
+    assert page.evaluate("window.priordriveViewer.localMaps") == {"raw": 4, "optimized": 1}
+    assert "1 from optimized maps, 4 raw" in page.inner_text("#status")
 
     # Click a local element (drawn on top): its properties, provenance included, show in the side panel.
     page.mouse.click(*_px(page, lon, lat))
@@ -168,8 +203,10 @@ def test_viewer_draws_layers_shows_properties_and_the_pose_tool(live: Live, page
         and sel["vehicle_id"].startswith("veh42")
         and sel["upload_id"].startswith("veh42-viewer")
     )
-    assert sel["score"] in (0.8, 0.7) and isinstance(sel["age_s"], float) and "timestamp" in sel
-    assert "veh42" in page.inner_text("#props")
+    assert sel["score"] in (0.8, 0.7, 0.9) and isinstance(sel["age_s"], float) and "timestamp" in sel
+    props = page.inner_text("#props")
+    assert "veh42" in props
+    assert ("optimized v1 by priordrive@viewer" if sel["version"] else "raw, as uploaded") in props
 
     # The pose tool: press on the road, drag along it; the page shows exactly what GET /v1/priors returns.
     # Zoomed in like a user would (~0.3 m a pixel), so the press lands within the 5 m search radius.
@@ -194,6 +231,8 @@ def test_viewer_draws_layers_shows_properties_and_the_pose_tool(live: Live, page
     layers = expected["layers"]
     n_ego = len(layers["sd"]) + len(layers["hd"]) + sum(len(m["elements"]) for m in layers["local"])
     assert len(layers["sd"]) >= 1 and len(layers["local"]) == 3
+    assert sorted((m["version"], m["producer"]) for m in layers["local"]) == [
+        (0, "priordrive-lidar-v1"), (0, "priordrive-lidar-v1"), (1, "priordrive@viewer")]  # fmt: skip
     assert st["egoDrawn"] == n_ego == page.locator("#ego [data-layer]").count()
     shot1 = _shot(page, tmp_path, f"viewer-vaduz-{live.backend.name}.png")
 

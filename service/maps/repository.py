@@ -6,7 +6,6 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import replace
-from types import SimpleNamespace
 from typing import Any
 
 import orjson
@@ -29,6 +28,7 @@ from service.store.records import (
     StoreConflict,
 )
 from service.store.rows import content_hash, upload_row_elements
+from service.uploads.repository import UploadRepository
 
 _CHUNK = 5000
 # Uploads fetched per round while paging local elements out of a bbox.
@@ -55,8 +55,9 @@ def _attrs(value: Any) -> dict[str, Any] | None:
 
 
 class MapRepository:
-    def __init__(self, dialect: Dialect) -> None:
+    def __init__(self, dialect: Dialect, uploads: UploadRepository) -> None:
         self.dialect = dialect
+        self.uploads = uploads  # its newest_maps: the one rule for which map of an upload is served
 
     def import_map(
         self,
@@ -239,39 +240,36 @@ class MapRepository:
     def _list_served_elements(
         self, conn: Connection, box: BBox, after: ElementKey, limit: int, every_version: bool
     ) -> list[ElementRow]:
-        """Elements of each upload's newest map (optimized if any, else raw: what GET /v1/priors serves), by upload;
-        or (``every_version``) of every optimized map, by its row id. Uploads are found by pose (see
+        """Elements of each upload's newest map (``UploadRepository.newest_maps``, what GET /v1/priors serves), by
+        upload; or (``every_version``) of every optimized map, by its row id. Uploads are found by pose (see
         ``_UPLOAD_REACH_M``); each element is listed when its own bbox meets ``box``."""
         frm, where = self.dialect.bbox_join("uploads", "u")
-        cols = ("u.id, u.upload_id, u.model, u.vehicle_id, u.trip_id, u.ts, m.id AS m_id, m.version AS m_version, "
-                f"m.producer AS m_producer, m.job_id AS m_job, m.geoms AS m_wkb, m.classes AS m_classes, "
-                f"m.scores AS m_scores, {_LATEST} AS latest")  # fmt: skip
+        cols = "u.id, u.upload_id, u.model, u.vehicle_id, u.trip_id, u.ts"
         if every_version:
-            sql = (f"SELECT {cols} FROM {frm} JOIN upload_maps m ON m.upload_pk = u.id "
-                   f"WHERE {where} AND m.id >= :after ORDER BY m.id LIMIT :lim")  # fmt: skip
-        else:
-            sql = (f"SELECT {cols}, {self.dialect.geom_out('u', 'geoms')} AS wkb, u.classes, u.scores FROM {frm} "
-                   f"LEFT JOIN upload_maps m ON m.upload_pk = u.id AND m.version = {_LATEST} "
-                   f"WHERE {where} AND u.id >= :after ORDER BY u.id LIMIT :lim")  # fmt: skip
+            sql = (f"SELECT {cols}, m.id AS m_id, m.version AS m_version, m.producer AS m_producer, m.job_id AS m_job, "
+                   f"m.geoms AS wkb, m.classes, m.scores, {_LATEST} AS latest FROM {frm} "
+                   f"JOIN upload_maps m ON m.upload_pk = u.id WHERE {where} AND m.id >= :after ORDER BY m.id LIMIT :lim")  # fmt: skip
+        else:  # the uploads only: which of their maps is served is newest_maps' rule alone
+            sql = f"SELECT {cols} FROM {frm} WHERE {where} AND u.id >= :after ORDER BY u.id LIMIT :lim"
         stmt = self.dialect.stmt(("list_served", MAP_OPTIMIZED if every_version else MAP_NEWEST), lambda: sql)
         search = box_params(_grown(box, _UPLOAD_REACH_M))
         out: list[ElementRow] = []
         first = after.id
         while len(out) < limit:
             rows = conn.execute(stmt, {**search, "after": first, "lim": _LOCAL_PAGE_UPLOADS}).all()
+            newest = {} if every_version else self.uploads.newest_maps(conn, [int(r.id) for r in rows])
             for r in rows:
-                seen: dict[str, Any] = {"vehicle_id": r.vehicle_id, "trip_id": r.trip_id, "timestamp": aware(r.ts),
-                                        "latest_version": int(r.latest or 0)}  # fmt: skip
-                if r.m_version is None:  # no optimized map: the raw one is the newest
+                seen: dict[str, Any] = {"vehicle_id": r.vehicle_id, "trip_id": r.trip_id, "timestamp": aware(r.ts)}
+                if every_version:
                     els, bounds = upload_row_elements(r)
-                    seen |= {"map_version": 0, "producer": r.model}
-                else:
-                    opt = SimpleNamespace(id=r.id, upload_id=r.upload_id, wkb=r.m_wkb, classes=r.m_classes,
-                                          scores=r.m_scores)  # fmt: skip
-                    els, bounds = upload_row_elements(opt)
-                    seen |= {"map_version": int(r.m_version), "producer": r.m_producer, "job_id": int(r.m_job)}
-                    if every_version:
-                        seen["map_pk"] = int(r.m_id)
+                    seen |= {"map_version": int(r.m_version), "producer": r.m_producer, "job_id": int(r.m_job),
+                             "latest_version": int(r.latest), "map_pk": int(r.m_id)}  # fmt: skip
+                elif (sm := newest.get(int(r.id))) is not None:
+                    els, bounds = sm.elements, sm.bounds
+                    seen |= {"map_version": sm.version, "producer": sm.producer, "job_id": sm.job_id,
+                             "latest_version": sm.version}  # fmt: skip
+                else:  # deleted since the page was read
+                    continue
                 meets = ((bounds[:, 2] >= box.minlon) & (bounds[:, 0] <= box.maxlon)
                          & (bounds[:, 3] >= box.minlat) & (bounds[:, 1] <= box.maxlat))  # fmt: skip
                 out += [e for e, m in zip((replace(e, **seen) for e in els), meets, strict=True) if m and e.key > after]

@@ -55,6 +55,20 @@ MAP_RAW, MAP_NEWEST, MAP_OPTIMIZED = "raw", "newest", "optimized"
 LISTED_MAPS: tuple[str, ...] = (MAP_RAW, MAP_NEWEST, MAP_OPTIMIZED)
 
 
+@dataclass(frozen=True)
+class ServedMap:
+    """The map of an upload that is served (``UploadRepository.newest_maps``): ``version`` 0 the raw map, n >= 1
+    the n-th optimized one; ``producer`` the upload's model or the optimizing model's id; ``job_id`` the reencode
+    job that wrote it (None for the raw map); its elements in order and their bounding boxes (minlon, minlat,
+    maxlon, maxlat rows)."""
+
+    version: int
+    producer: str
+    job_id: int | None
+    elements: list[ElementRow]
+    bounds: NDArray[np.float64]
+
+
 class ElementKey(NamedTuple):
     """Where an element sits in ``MapRepository.list_elements`` order: imported map elements (phase 0) by id, then
     upload elements (phase 1) by (upload row id, position in the upload) -- or, listing every optimized map

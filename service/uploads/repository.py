@@ -13,7 +13,15 @@ from sqlalchemy import Connection, text
 
 from service.store.dialect import Dialect, aware, now
 from service.store.geometry import encode_multiline
-from service.store.records import BBox, ElementRow, NewUpload, StoreConflict, UploadOutcome, UploadRow
+from service.store.records import (
+    BBox,
+    ElementRow,
+    NewUpload,
+    ServedMap,
+    StoreConflict,
+    UploadOutcome,
+    UploadRow,
+)
 from service.store.rows import upload_row_elements
 
 UPLOAD_COLS = "id, upload_id, vehicle_id, trip_id, ts, lat, lon, yaw, model, received_at, body_hash, element_count"
@@ -151,37 +159,44 @@ class UploadRepository:
     def served_maps(
         self, conn: Connection, upload_pks: Sequence[int]
     ) -> tuple[list[ElementRow], dict[int, tuple[int, str]]]:
-        """The newest map of each upload (its newest cloud-optimized version in ``upload_maps``, else the raw
-        map it was uploaded with, version 0): the elements in upload order as given, and per upload pk which
-        map was served, (version, producer: the optimizing model's id, or the upload's own model)."""
+        """The newest map of each upload (``newest_maps``): the elements in upload order as given, and per upload
+        pk which map was served, (version, producer)."""
+        newest = self.newest_maps(conn, upload_pks)
+        out: list[ElementRow] = []
+        for pk in upload_pks:
+            m = newest.get(pk)
+            if m is not None:
+                out += m.elements
+        return out, {pk: (m.version, m.producer) for pk, m in newest.items()}
+
+    def newest_maps(self, conn: Connection, upload_pks: Sequence[int]) -> dict[int, ServedMap]:
+        """THE rule for which map of an upload is served (GET /v1/priors, POST /v1/predict, consolidate, GET
+        /v1/elements ``map=newest``, the viewer): its newest cloud-optimized version in ``upload_maps``, else the
+        raw map it was uploaded with (version 0). Per upload pk found; unknown pks are absent."""
         if not upload_pks:
-            return [], {}
+            return {}
         stmt = self.dialect.stmt(
             ("upload_elements",),
             lambda: (
                 f"SELECT u.id, u.upload_id, u.model, {self.dialect.geom_out('u', 'geoms')} AS wkb, u.classes, u.scores, "
-                "m.version AS m_version, m.producer AS m_producer, m.geoms AS m_wkb, m.classes AS m_classes, "
-                "m.scores AS m_scores FROM uploads u LEFT JOIN upload_maps m ON m.upload_pk = u.id AND m.version = "
+                "m.version AS m_version, m.producer AS m_producer, m.job_id AS m_job, m.geoms AS m_wkb, "
+                "m.classes AS m_classes, m.scores AS m_scores FROM uploads u LEFT JOIN upload_maps m "
+                "ON m.upload_pk = u.id AND m.version = "
                 "(SELECT MAX(m2.version) FROM upload_maps m2 WHERE m2.upload_pk = u.id) "
                 f"WHERE {self.dialect.in_list('u.id', 'pks')}"
             ),
         )
-        rows = {int(r.id): r for r in conn.execute(stmt, {"pks": self.dialect.list_param(upload_pks)}).all()}
-        out: list[ElementRow] = []
-        served: dict[int, tuple[int, str]] = {}
-        for pk in upload_pks:
-            r = rows.get(pk)
-            if r is None:
-                continue
+        out: dict[int, ServedMap] = {}
+        for r in conn.execute(stmt, {"pks": self.dialect.list_param(upload_pks)}).all():
             if r.m_version is None:
-                served[pk] = (0, r.model)
-                out += upload_row_elements(r)[0]
+                els, bounds = upload_row_elements(r)
+                out[int(r.id)] = ServedMap(0, r.model, None, els, bounds)
             else:
-                served[pk] = (int(r.m_version), r.m_producer)
                 opt = SimpleNamespace(id=r.id, upload_id=r.upload_id, wkb=r.m_wkb, classes=r.m_classes,
                                       scores=r.m_scores)  # fmt: skip
-                out += upload_row_elements(opt)[0]
-        return out, served
+                els, bounds = upload_row_elements(opt)
+                out[int(r.id)] = ServedMap(int(r.m_version), r.m_producer, int(r.m_job), els, bounds)
+        return out
 
     # ------------------------------------------------------------------------------------------- sweeps
     def put_sweep(self, conn: Connection, upload_pk: int, points: int, columns: int, codec: str, data: bytes,

@@ -1,5 +1,9 @@
 /* PriorDrive map viewer: the store's layers in a bbox (GET /v1/elements) and the priors at a pose (GET /v1/priors).
  *
+ * The local layer is listed with map=newest: each upload's newest map, what GET /v1/priors serves (its newest
+ * cloud-optimized map where a reencode job made one, else the vehicle's raw map); every local feature says which
+ * (properties version / producer / job_id), the side panel and the status line say it too.
+ *
  * Everything comes from this service with the caller's key (kept in sessionStorage); no tiles, no CDN: the SD
  * roads are the base map. The page's state is window.priordriveViewer (read by tests and handy in a console).
  */
@@ -19,6 +23,7 @@
     counts: {}, // layer -> features received for loadedBbox
     drawn: {}, // layer -> features drawn on the map
     truncated: {}, // layer -> stopped at MAX_PER_LAYER
+    localMaps: { raw: 0, optimized: 0 }, // local features drawn from raw uploads / from optimized maps
     loading: false,
     loadedBbox: null, // [minlon, minlat, maxlon, maxlat] of the last finished load
     selected: null, // properties (+ id) of the clicked element
@@ -109,7 +114,8 @@
       const div = L.DomUtil.create("div", "legend");
       div.innerHTML = Object.entries(state.style.classes)
         .map(([c, col]) => `<div><i style="background:${col}"></i>${c}</div>`)
-        .join("") + "<div>local: dashed</div>";
+        .join("") + "<div>local: dashed, each upload's newest map</div>" +
+        "<div>(optimized where a job made one, else raw)</div>";
       return div;
     };
     legend.addTo(map);
@@ -125,12 +131,18 @@
     return `${(s / 86400).toFixed(1)} d`;
   }
 
+  // Which map of its upload a local feature comes from (GET /v1/elements properties version, producer, job_id).
+  function whichMap(p) {
+    if (!p.upload_id) return "";
+    return p.version ? `optimized v${p.version} by ${p.producer}, job ${p.job_id}` : `raw, as uploaded (${p.producer})`;
+  }
+
   function select(feature, latlng) {
     const p = feature.properties;
     state.selected = Object.assign({ id: feature.id }, p);
     const rows = [
-      ["id", feature.id], ["layer", p.layer], ["class", p["class"]], ["source", p.source], ["version", p.version],
-      ["upload", p.upload_id], ["index", p.index], ["vehicle", p.vehicle_id], ["trip", p.trip_id],
+      ["id", feature.id], ["layer", p.layer], ["class", p["class"]], ["source", p.source],
+      ["version", p.upload_id ? undefined : p.version], ["map", whichMap(p)], ["upload", p.upload_id], ["index", p.index], ["vehicle", p.vehicle_id], ["trip", p.trip_id],
       ["score", p.score], ["timestamp", p.timestamp], ["age", age(p.age_s)],
     ];
     if (p.attributes) rows.push(["attributes", JSON.stringify(p.attributes)]);
@@ -143,7 +155,7 @@
       tr.insertCell().textContent = String(v);
     }
     $("props-hint").textContent = "";
-    const what = p.upload_id ? `${p.upload_id} #${p.index}` : `${p.source}@${p.version}`;
+    const what = p.upload_id ? `${p.upload_id} #${p.index}<br>${whichMap(p)}` : `${p.source}@${p.version}`;
     L.popup().setLatLng(latlng).setContent(`${p.layer} ${p["class"]}<br>${what}`).openOn(map);
   }
 
@@ -170,7 +182,7 @@
     const gen = ++generation;
     state.loading = true;
     $("bbox").value = bbox.map((x) => x.toFixed(6)).join(",");
-    const counts = {}, truncated = {};
+    const counts = {}, truncated = {}, localMaps = { raw: 0, optimized: 0 };
     try {
       for (const name of orderedLayers(state.layers)) {
         groups[name].clearLayers();
@@ -179,12 +191,16 @@
         let cursor = null;
         do {
           setStatus(`loading ${name}: ${counts[name]} ...`);
-          let url = `/v1/elements?layer=${name}&limit=${PAGE_LIMIT}&bbox=${bbox.join(",")}`;
+          // map=newest: the local layer as GET /v1/priors serves it (imported layers list alike in every mode)
+          let url = `/v1/elements?layer=${name}&map=newest&limit=${PAGE_LIMIT}&bbox=${bbox.join(",")}`;
           if (cursor) url += `&cursor=${cursor}`;
           const page = await api(url, true);
           if (gen !== generation) return; // a newer load started
           groups[name].addData(page);
           counts[name] += page.features.length;
+          for (const f of page.features) {
+            if (f.properties.upload_id) localMaps[f.properties.version ? "optimized" : "raw"] += 1;
+          }
           cursor = page.next || null;
           if (cursor && counts[name] >= MAX_PER_LAYER) {
             truncated[name] = true;
@@ -194,11 +210,12 @@
       }
       state.counts = counts;
       state.truncated = truncated;
+      state.localMaps = localMaps;
       state.drawn = Object.fromEntries(Object.entries(groups).map(([n, g]) => [n, g.getLayers().length]));
       state.loadedBbox = bbox;
       const summary = Object.entries(counts)
         .map(([n, c]) => `${n} ${c}${truncated[n] ? "+ (truncated)" : ""}`)
-        .join(", ");
+        .join(", ") + ` (local: ${localMaps.optimized} from optimized maps, ${localMaps.raw} raw)`;
       setStatus(summary);
     } catch (err) {
       setStatus(String(err.message || err), true);
@@ -333,7 +350,7 @@
     $("pose-summary").textContent =
       `lat ${body.pose.lat}, lon ${body.pose.lon}, yaw ${body.pose.yaw} rad: ` +
       Object.entries(counts).map(([l, c]) => `${l} ${c}`).join(", ") +
-      (layers.local ? ` (${layers.local.length} local maps)` : "");
+      (layers.local ? ` (${layers.local.length} local maps, ${layers.local.filter((m) => m.version).length} optimized)` : "");
   }
 
   // --- controls ------------------------------------------------------------------------------------------------
