@@ -24,7 +24,7 @@ from sqlalchemy import Connection
 
 from cli.fleet import import_prior_worlds
 from clients.bench import frame_time
-from model.conventions import HD_CLASSES, LAYER_HD, LAYER_IDS, LAYER_LOCAL, LAYER_SD, NUM_POINTS
+from model.conventions import HD_CLASSES, LARGE_WINDOW, LAYER_HD, LAYER_IDS, LAYER_LOCAL, LAYER_SD, NUM_POINTS
 from model.mapper.predictor import FrameInput, Predictor, WeightsError
 from model.priorbench.build import PriorWorlds, rebuild_prior_worlds
 from model.priorbench.config import HDEX_OUTDATED
@@ -32,6 +32,7 @@ from model.priorbench.loader import BenchFrame, BenchReader, frame_priors
 from model.priors.packing import pack_priors
 from service.errors import Busy
 from service.inference.pool import InferencePool
+from service.inference.registry import ModelRegistry
 from service.inference.schemas import sweep_to_arrow
 from service.inference.service import elements_of
 from service.priors.service import PriorQuery, gather, model_priors
@@ -325,6 +326,35 @@ def test_serve_refuses_missing_or_corrupt_weights(tmp_path: Path) -> None:
     assert r.returncode == 2 and "unreadable mapper checkpoint" in r.stderr and "Traceback" not in r.stderr
     with pytest.raises(WeightsError):
         Predictor.load(bad)
+
+
+def _with_window(tmp_path: Path, name: str, range_x: float, range_y: float) -> Path:
+    """A copy of the shipped priordrive checkpoint whose config says another window (the weights still load: no
+    parameter's shape depends on the window)."""
+    out = tmp_path / name
+    shutil.copytree(REPO / "weights" / "priordrive", out)
+    doc = json.loads((out / "config.json").read_text())
+    doc["config"] |= {"range_x": range_x, "range_y": range_y}
+    (out / "config.json").write_text(json.dumps(doc))
+    return out
+
+
+def test_serve_refuses_a_model_window_over_the_large_window(tmp_path: Path) -> None:
+    """map=newest and the store's window queries reach LARGE_WINDOW from a pose: a model mapping more is refused
+    at start, in one line naming the model and both windows."""
+    wide = _with_window(tmp_path, "wide", LARGE_WINDOW.range_x + 20, LARGE_WINDOW.range_y)
+    r = _serve("--model", "priordrive", "--model", str(wide))
+    errors = [line for line in r.stderr.splitlines() if line.startswith("error:")]
+    assert r.returncode == 2 and "Traceback" not in r.stderr and len(errors) == 1, r.stderr
+    assert errors[0] == (
+        f"error: --model: {wide}: model 'wide' maps a window of x +-80 m, y +-30 m, larger than the large window "
+        "x +-60 m, y +-30 m (model.conventions.LARGE_WINDOW) the store's queries assume"
+    )
+    with pytest.raises(WeightsError, match="y \\+-40 m, larger than the large window"):
+        ModelRegistry.load([str(_with_window(tmp_path, "tall", LARGE_WINDOW.range_x, LARGE_WINDOW.range_y + 10))])
+    # the large window itself is served
+    at = ModelRegistry.load([str(_with_window(tmp_path, "large", LARGE_WINDOW.range_x, LARGE_WINDOW.range_y))])
+    assert at.predictors["large"].window == LARGE_WINDOW
 
 
 def test_sweeps_kept_with_uploads(live: Live) -> None:
