@@ -16,7 +16,6 @@ import pytest
 from fastapi import FastAPI
 from sqlalchemy import Connection
 
-from clients.local_server import ServerStartError, start_serve
 from clients.prior_client import PriorClient
 from service.app import create_app
 from service.auth.keys import Role, create_key
@@ -24,7 +23,7 @@ from service.settings import Settings
 from service.store import unit_of_work
 from tests.conftest import Backend, Live, free_port
 from tests.helpers import table_counts, upload_body
-from tests.servers import START_DEADLINE_S, run_together, serve_in_thread
+from tests.servers import run_together, serve_in_thread, start_serve_checked
 from tests.test_cli import cli
 
 TTL_S = 1.0  # the served key cache's TTL here (PRIORDRIVE_KEY_CACHE_TTL_S); the default is 30 s
@@ -49,11 +48,7 @@ class Deployed:
 def deployed_server(backend: Backend, tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Backend, str]]:
     env = {**os.environ, "PRIORDRIVE_KEY_CACHE_TTL_S": str(TTL_S)}
     log = tmp_path_factory.mktemp("deployed") / "serve.err"
-    try:
-        server = start_serve(["--db", backend.url, "--workers", str(WORKERS)], env=env, log=log,
-                             timeout_s=START_DEADLINE_S)  # fmt: skip
-    except ServerStartError as e:
-        pytest.fail(f"priordrive serve --workers {WORKERS}: {e}")
+    server = start_serve_checked(["--db", backend.url], WORKERS, env, log)
     try:
         yield backend, server.base
     finally:

@@ -13,9 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage
 from shapely import LineString, MultiPoint
-from skimage.morphology import skeletonize
 
 from model.conventions import HD_CLASSES, LABEL_IDS
 
@@ -48,6 +46,8 @@ def _neighbours(p: Pixel, cells: set[Pixel]) -> list[Pixel]:
 def _branches(skel: NDArray[np.bool_]) -> tuple[list[list[Pixel]], dict[Pixel, int]]:
     """The skeleton cut at its nodes (end points and junction cells): pixel chains from node to node, pure cycles
     as chains whose ends coincide; and each junction cell's cluster id (touching junction cells are one)."""
+    from scipy import ndimage  # here, not at the top: scipy + scikit-image cost every server process 0.6 s at start
+
     cells = {(int(r), int(c)) for r, c in zip(*np.nonzero(skel), strict=True)}
     degree = {p: len(_neighbours(p, cells)) for p in cells}
     junction = np.zeros_like(skel)
@@ -161,6 +161,9 @@ def vectorize(
 ) -> list[Element]:
     """``prob`` (K, h, w) class probabilities over the window (rows along x from -range_x, columns along y from
     -range_y) -> elements in ego metres."""
+    from scipy import ndimage
+    from skimage.morphology import skeletonize
+
     cfg = cfg or VectorizeConfig()
     prob = np.asarray(prob, dtype=np.float64)
     if cfg.upsample > 1:
