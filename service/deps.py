@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Hashable, Iterator
+import functools
+import inspect
+from collections.abc import Awaitable, Callable, Hashable
 from contextlib import AbstractContextManager
 from dataclasses import dataclass
+from typing import Any
 
 from fastapi import Depends, Request
+from fastapi.concurrency import contextmanager_in_threadpool
+from fastapi.routing import APIRoute
 from fastapi.security import HTTPBearer
 from sqlalchemy import Connection, Engine
 from starlette.concurrency import run_in_threadpool
@@ -97,13 +102,25 @@ def _find_key(tx: Transactions, store: Store, key_hash: str) -> KeyRow | None:
         return store.keys.find_key(conn, key_hash)
 
 
-def _connection(write: bool) -> Callable[..., Iterator[Connection]]:
+@dataclass(frozen=True)
+class PendingConnection:
+    """A request's unit of work, not begun yet (no I/O): what ``ReadConn`` / ``WriteConn`` hand out, opened by
+    ``UnitOfWorkRoute`` around the endpoint itself."""
+
+    tx: Transactions
+    write: bool
+    reader: Hashable
+
+    def open(self) -> AbstractContextManager[Connection]:
+        return self.tx(write=self.write, reader=self.reader)
+
+
+def _connection(write: bool) -> Callable[..., Awaitable[PendingConnection]]:
     # Depends on the principal (resolved once per request, shared with `require`): its reads see its writes.
-    def connection(
+    async def connection(
         tx: Transactions = Depends(transactions), principal: Principal = Depends(authenticate)
-    ) -> Iterator[Connection]:
-        with tx(write=write, reader=principal.reader) as conn:
-            yield conn
+    ) -> PendingConnection:
+        return PendingConnection(tx, write, principal.reader)
 
     connection.__name__ = "write_connection" if write else "read_connection"
     return connection
@@ -111,10 +128,46 @@ def _connection(write: bool) -> Callable[..., Iterator[Connection]]:
 
 read_connection = _connection(write=False)
 write_connection = _connection(write=True)
-# scope="function": the transaction commits (or rolls back) when the endpoint returns, BEFORE the response is
-# sent, so a client that got 201 finds its upload stored, and a failing commit is answered as an error.
-ReadConn = Depends(read_connection, scope="function")
-WriteConn = Depends(write_connection, scope="function")
+# An endpoint parameter ``conn: Connection = ReadConn`` (or WriteConn) gets a connection in one transaction that
+# commits (or rolls back) when the endpoint returns, BEFORE the response is sent, so a client that got 201 finds
+# its upload stored, and a failing commit is answered as an error. Its router needs ``route_class=UnitOfWorkRoute``.
+ReadConn = Depends(read_connection)
+WriteConn = Depends(write_connection)
+
+
+def _in_unit_of_work(endpoint: Callable[..., Any]) -> Callable[..., Any]:
+    """``endpoint`` with its ReadConn / WriteConn parameter's unit of work begun and ended around it. A sync
+    endpoint does it inside its own worker-thread call: one thread hop a request. (As a sync generator
+    dependency FastAPI runs the begin and the end in two hops more; at 8 connections that measured 8.5 vs 6.8 ms
+    of server CPU a GET /v1/priors and 6.8 vs 5.1 a POST /v1/uploads.) An async endpoint begins and ends it in
+    the threadpool."""
+    params = inspect.signature(endpoint).parameters
+    names = [n for n, p in params.items() if p.default is ReadConn or p.default is WriteConn]
+    if not names:
+        return endpoint
+    (name,) = names
+    if inspect.iscoroutinefunction(endpoint):
+
+        @functools.wraps(endpoint)
+        async def run_async(**kwargs: Any) -> Any:
+            async with contextmanager_in_threadpool(kwargs[name].open()) as conn:
+                return await endpoint(**{**kwargs, name: conn})
+
+        return run_async
+
+    @functools.wraps(endpoint)
+    def run(**kwargs: Any) -> Any:
+        with kwargs[name].open() as conn:
+            return endpoint(**{**kwargs, name: conn})
+
+    return run
+
+
+class UnitOfWorkRoute(APIRoute):
+    """The route class of every router whose endpoints take ``ReadConn`` / ``WriteConn``."""
+
+    def __init__(self, path: str, endpoint: Callable[..., Any], **kwargs: Any) -> None:
+        super().__init__(path, _in_unit_of_work(endpoint), **kwargs)
 
 
 def require(*roles: Role) -> Depends:  # type: ignore[valid-type]

@@ -13,7 +13,7 @@ from sqlalchemy import Connection
 
 from model.conventions import RING_CLASSES, SERVED_LAYERS
 from service.auth.keys import Role
-from service.deps import Principal, ReadConn, require, state
+from service.deps import Principal, ReadConn, UnitOfWorkRoute, require, state
 from service.elements.schemas import FeatureCollection
 from service.problems import Problem
 from service.routing import register_schema
@@ -21,7 +21,7 @@ from service.store import BBox, ElementKey
 from service.store.geometry import decode_lines
 from service.store.records import LISTED_MAPS, MAP_OPTIMIZED, MAP_RAW
 
-router = APIRouter(prefix="/v1", tags=["elements"])
+router = APIRouter(prefix="/v1", tags=["elements"], route_class=UnitOfWorkRoute)
 GEOJSON = "application/geo+json"
 
 

@@ -6,14 +6,14 @@ from fastapi import APIRouter, Depends, Path, Query, Request, Response
 from sqlalchemy import Connection
 
 from service.auth.keys import Role
-from service.deps import ReadConn, WriteConn, require, state
+from service.deps import ReadConn, UnitOfWorkRoute, WriteConn, require, state
 from service.jobs import service
 from service.jobs.schemas import JobIn, JobOut, JobsOut, JobState
 from service.problems import FastJSON
 from service.routing import created_answer, created_or_found, json_body, openapi_body
 
 # Every jobs endpoint is for ops: the role is checked once for the router, before any body or parameter.
-router = APIRouter(prefix="/v1", tags=["jobs"], dependencies=[require(Role.OPS)])
+router = APIRouter(prefix="/v1", tags=["jobs"], dependencies=[require(Role.OPS)], route_class=UnitOfWorkRoute)
 _MAX_LISTED = 100
 JobId = Annotated[int, Path(ge=1, le=2**62)]
 

@@ -6,7 +6,7 @@ from fastapi import APIRouter, Depends, Request, Response
 from sqlalchemy import Connection
 
 from service.auth.keys import Role
-from service.deps import Principal, WriteConn, require, state
+from service.deps import Principal, UnitOfWorkRoute, WriteConn, require, state
 from service.errors import Conflict, InvalidInput
 from service.maps.importers import MapImportError, geojson_records, run_import
 from service.maps.schemas import MapImportIn, MapImportOut
@@ -14,7 +14,7 @@ from service.observability.metrics import observe_import
 from service.routing import created_answer, created_or_found, json_body, openapi_body
 from service.store import StoreConflict
 
-router = APIRouter(prefix="/v1", tags=["maps"])
+router = APIRouter(prefix="/v1", tags=["maps"], route_class=UnitOfWorkRoute)
 
 
 @router.post(

@@ -8,14 +8,14 @@ from sqlalchemy import Connection
 from model.conventions import LAYERS, SERVED_LAYERS, Window
 from model.geometry import GeoPose
 from service.auth.keys import Role
-from service.deps import Principal, ReadConn, require, state
+from service.deps import Principal, ReadConn, UnitOfWorkRoute, require, state
 from service.priors.schemas import PriorsOut
 from service.priors.service import PriorQuery, Viewer, answer_bytes, fused_priors
 from service.problems import Problem
 from service.settings import Limits
 from service.wire import ID_PATTERN
 
-router = APIRouter(prefix="/v1", tags=["priors"])
+router = APIRouter(prefix="/v1", tags=["priors"], route_class=UnitOfWorkRoute)
 # Defaults are settings (PRIORDRIVE_LIMIT_*): the document names them; GET /v1/capabilities has the numbers.
 _DEFAULT = " (default: limits.{} of GET /v1/capabilities)"
 

@@ -9,7 +9,7 @@ from starlette.concurrency import run_in_threadpool
 
 from model.conventions import LAYER_LOCAL
 from service.auth.keys import Role
-from service.deps import Principal, ReadConn, WriteConn, require, state
+from service.deps import Principal, ReadConn, UnitOfWorkRoute, WriteConn, require, state
 from service.inference.schemas import ARROW_STREAM
 from service.inference.sweeps import sweep_from_arrow
 from service.observability.metrics import observe_upload
@@ -20,7 +20,7 @@ from service.uploads.service import get_sweep, put_sweep, store_upload
 
 NPY = "application/x-npy"
 
-router = APIRouter(prefix="/v1", tags=["uploads"])
+router = APIRouter(prefix="/v1", tags=["uploads"], route_class=UnitOfWorkRoute)
 
 
 @router.post(
