@@ -12,10 +12,11 @@ both scored 2026-12-23:
 
     baseline    mAP  9.90   (ped_crossing 13.78, divider 6.45, boundary 9.46)
     priordrive  mAP 42.20   (ped_crossing 10.02, divider 58.62, boundary 57.96)
+    priordrive-nolocal mAP 36.51 (ped_crossing 7.42, divider 48.38, boundary 53.72; 2026-12-23, no --standin-local)
     random init mAP  0.00   (the baseline's configuration, torch seed 0, every fifth frame)
 
 The test scores every fifth test frame (49 frames, one torch thread) the same way, in process: there the
-baseline scores 10.12 and priordrive 43.41 (docs/results.md, "Shipped weights on the small build").
+baseline scores 10.12, priordrive 43.41 and priordrive-nolocal 37.22 (docs/results.md, "Shipped weights on the small build").
 """
 
 from __future__ import annotations
@@ -37,8 +38,8 @@ from model.priorbench.torch_data import PriorBenchDataset
 from model.priors.vectors import PRIOR_ORDER
 
 STRIDE = 5  # every fifth test frame
-# mAP as a fraction; measured on that subset: 0.1012 and 0.4341 (docstring)
-FLOORS = {"baseline": 0.08, "priordrive": 0.38}
+# mAP as a fraction; measured on that subset: 0.1012, 0.4341 and 0.3722 (docstring)
+FLOORS = {"baseline": 0.08, "priordrive": 0.38, "priordrive-nolocal": 0.33}
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +61,7 @@ def one_thread() -> Iterator[None]:
     torch.set_num_threads(before)
 
 
-@pytest.mark.parametrize("name", ["baseline", "priordrive"])
+@pytest.mark.parametrize("name", sorted(FLOORS))
 def test_shipped_weights_score_above_their_floor(name: str, small_bench: Path, test_gt: Path, one_thread: None) -> None:
     model, meta = load_mapper(name)
     dcfg = meta.get("data", {})  # as `priordrive predict` builds it
