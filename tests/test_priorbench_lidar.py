@@ -414,11 +414,12 @@ def test_moving_occluder_moves_between_sweeps_and_parked_stays(road: MapWorld) -
         assert np.diff(near_face) == pytest.approx(np.full(4, -speed * 0.1), abs=0.1)
 
 
-def test_cell_state_shortcut_equals_the_exact_raised_test(data: Path) -> None:
+def test_ground_shortcuts_equal_the_exact_tests(data: Path) -> None:
     from model.priorbench.ground import FrameGround
     from model.worlds.loader import load_world
     from model.worlds.poses import sample_poses
 
+    crossings = 0
     for src in (AV2_TRACKED, "lanelet2/mapping_example.osm"):
         world = load_world(data / src)
         for k, pose in enumerate(sample_poses(world, 3, seed=3)):
@@ -426,4 +427,17 @@ def test_cell_state_shortcut_equals_the_exact_raised_test(data: Path) -> None:
             rng = np.random.default_rng(k)
             x, y = rng.uniform(-g.half, g.half, (2, 100_000))
             assert np.array_equal(g.raised_mask(x, y), g.raised_at(x, y)[0])
-            assert g.nearest is not None and (g.state == 2).mean() < 0.2  # the shortcut answers most cells
+            seen = g.state[g.state >= 0]  # filled lazily: the cells that the look-ups landed in
+            assert g.nearest is not None and len(seen) > 0.5 * len(g.state) and (seen == 2).mean() < 0.2
+            # The crossing look-up's coarse-cell prefilter against every polygon tested on every point, with
+            # points in and around each crossing's box.
+            crossings += len(g.crossings)
+            if not g.crossings:
+                continue
+            lo, hi = np.array([p.bounds[:2] for p in g.crossings]), np.array([p.bounds[2:] for p in g.crossings])
+            pick = rng.integers(0, len(lo), 20_000)
+            px, py = (rng.uniform(lo[pick, a] - 1.0, hi[pick, a] + 1.0) for a in (0, 1))
+            x, y = np.concatenate([x, px]), np.concatenate([y, py])
+            brute = np.logical_or.reduce([shapely.contains_xy(p, x, y) for p in g.crossings])
+            assert brute.sum() > 1000 and np.array_equal(g.crossing_at(x, y), brute)
+    assert crossings > 0

@@ -241,8 +241,17 @@ class FrameGround:
         self._curbs(wg.boundaries, wg.vertices, curbs[wg.boundaries.curb[curbs]], frame, cfg)
         near = chunks[np.isin(chunks, wg.crossing_chunks)]
         self.crossings = [shapely.Polygon(_to_ego(world.chunk_xy[c], frame)) for c in near]
-        for poly in self.crossings:
+        self.crossing_bounds = [poly.bounds for poly in self.crossings]
+        # Curb raster cells touched by a crossing's bounding box (one cell of margin): points elsewhere skip
+        # the per-crossing tests, which otherwise scan every point once per crossing.
+        n, inv = self.curb_n, 1.0 / self.curb_cell
+        cells = np.zeros((n, n), dtype=bool)
+        for poly, (x_lo, y_lo, x_hi, y_hi) in zip(self.crossings, self.crossing_bounds, strict=True):
             shapely.prepare(poly)
+            i0, i1 = (max(0, min(n, math.floor((v + h) * inv) + d)) for v, d in ((x_lo, -1), (x_hi, 2)))
+            j0, j1 = (max(0, min(n, math.floor((v + h) * inv) + d)) for v, d in ((y_lo, -1), (y_hi, 2)))
+            cells[i0:i1, j0:j1] = True
+        self.crossing_cells = cells.ravel()
 
     # ------------------------------------------------------------------------------------------- paint
     def _paint(self, seg: _Segments, idx: NDArray[np.int64], frame: WorldPose, cfg: LidarConfig) -> None:
@@ -290,11 +299,15 @@ class FrameGround:
 
     def crossing_at(self, x: F64, y: F64) -> NDArray[np.bool_]:
         out = np.zeros(len(x), dtype=bool)
-        for poly in self.crossings:
-            x_lo, y_lo, x_hi, y_hi = poly.bounds
-            box = np.flatnonzero((x >= x_lo) & (x <= x_hi) & (y >= y_lo) & (y <= y_hi))
+        if not self.crossings:
+            return out
+        k = self._cells(x, y, self.curb_cell, self.curb_n)
+        near = np.flatnonzero((k < 0) | self.crossing_cells[np.maximum(k, 0)])
+        xn, yn = x[near], y[near]
+        for poly, (x_lo, y_lo, x_hi, y_hi) in zip(self.crossings, self.crossing_bounds, strict=True):
+            box = np.flatnonzero((xn >= x_lo) & (xn <= x_hi) & (yn >= y_lo) & (yn <= y_hi))
             if len(box):
-                out[box] |= shapely.contains_xy(poly, x[box], y[box])
+                out[near[box]] |= shapely.contains_xy(poly, xn[box], yn[box])
         return out
 
     # ------------------------------------------------------------------------------------------- curbs
@@ -334,10 +347,12 @@ class FrameGround:
         grid = ids.reshape(self.curb_n, self.curb_n)
         near = ndimage.distance_transform_edt(grid < 0, return_distances=False, return_indices=True)
         self.nearest = grid[near[0], near[1]].ravel()
-        self.state = self._cell_states()
+        # Filled on first look-up, cell by cell: a frame's rays land in about a third of the cells.
+        self.state = np.full(self.curb_n * self.curb_n, -1, dtype=np.int8)
 
-    def _cell_states(self) -> NDArray[np.int8]:
-        """Per curb cell: 0 nothing raised in it, 1 all of it raised, 2 mixed (points need the exact test).
+    def _cell_states(self, cells: NDArray[np.int64]) -> NDArray[np.int8]:
+        """Per curb cell of ``cells`` (flat indices): 0 nothing raised in it, 1 all of it raised, 2 mixed
+        (points need the exact test).
 
         A point's answer depends only on its cell's segment: on the side sign of its offset from the segment
         (or from a vertex's pseudo-normal beyond an end), whether it lies beyond an open end, and its distance
@@ -347,8 +362,8 @@ class FrameGround:
         n, cell = self.curb_n, self.curb_cell
         assert self.nearest is not None
         c = -self.half + (np.arange(n) + 0.5) * cell
-        x, y = np.repeat(c, n), np.tile(c, n)
-        s = self.nearest
+        x, y = c[cells // n], c[cells % n]
+        s = self.nearest[cells]
         hd = cell * math.sqrt(0.5) + 1e-6
         dx, dy, length = self.curb_dx[s], self.curb_dy[s], np.sqrt(self.curb_len2[s])
         rx, ry = x - self.curb_ax[s], y - self.curb_ay[s]
@@ -379,6 +394,13 @@ class FrameGround:
         if self.nearest is None:
             return np.zeros(len(x), dtype=bool)
         k = self._cells(x, y, self.curb_cell, self.curb_n)
+        inside = k[k >= 0]
+        todo = np.zeros(len(self.state), dtype=bool)
+        todo[inside] = True
+        todo &= self.state < 0
+        fresh = np.flatnonzero(todo)
+        if len(fresh):
+            self.state[fresh] = self._cell_states(fresh)
         st = np.where(k >= 0, self.state[np.maximum(k, 0)], 0)
         out = st == 1
         mixed = np.flatnonzero(st == 2)
