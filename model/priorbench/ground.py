@@ -289,9 +289,18 @@ class FrameGround:
 
     def _cells(self, x: F64, y: F64, cell: float, n: int) -> NDArray[np.int64]:
         """Flat raster index of each point (-1 outside); rows are x, columns y, origin at (-half, -half)."""
-        i = np.floor((x + self.half) * (1.0 / cell)).astype(np.int64)
-        j = np.floor((y + self.half) * (1.0 / cell)).astype(np.int64)
-        return np.where((i >= 0) & (i < n) & (j >= 0) & (j < n), i * n + j, -1)
+        # In place, one temporary per axis: the look-ups run on every ray of every sweep.
+        inv = 1.0 / cell
+        fi, fj = np.add(x, self.half), np.add(y, self.half)
+        fi *= inv
+        fj *= inv
+        i, j = np.floor(fi, out=fi).astype(np.int64), np.floor(fj, out=fj).astype(np.int64)
+        out = i.view(np.uint64) >= n  # negative as unsigned: beyond n too
+        out |= j.view(np.uint64) >= n
+        i *= n
+        i += j
+        i[out] = -1
+        return i
 
     def paint_at(self, x: F64, y: F64) -> NDArray[np.bool_]:
         k = self._cells(x, y, self.paint_cell, self.paint_n)

@@ -185,7 +185,12 @@ def _box_hits(boxes: Occluders, group: NDArray[np.int64], h: F64, n_groups: int,
     ray, t = (group[ob] * nb + beam) * na + col[pq], d_e / rays.cos_e[beam]
     t_best = np.full(n_groups * nb * na, np.inf)
     np.minimum.at(t_best, ray, t)
-    kind_id = _BOX0 + np.array([KINDS.index(str(k)) for k in boxes.kind[use]], dtype=np.int8)
+    kind = boxes.kind[use]
+    kind_id = np.full(len(use), -1, dtype=np.int8)
+    for i, name in enumerate(KINDS):
+        kind_id[kind == name] = _BOX0 + i
+    if (kind_id < 0).any():
+        raise ValueError(f"occluder kind {str(kind[np.argmax(kind_id < 0)])!r} is not one of {KINDS}")
     win = t == t_best[ray]
     return ray[win], t[win], kind_id[ob[win]]
 
@@ -313,32 +318,46 @@ def simulate_frame(
     k_n, n_beams, na = t.shape
     flat = np.flatnonzero((t >= cfg.min_range_m) & (t <= cfg.max_range_m))
     r, s = t.ravel()[flat], surf.ravel()[flat]
+    fade = None  # Beer-Lambert factor exp(-2 alpha r), shared by the survival draw and the intensity
     if wp.dropout > 0 or wp.extinction_per_m > 0:
-        survive = (1.0 - wp.dropout) * np.exp(-2.0 * wp.extinction_per_m * r)
-        keep = rng.random(len(r)) < survive
-        flat, r, s = flat[keep], r[keep], s[keep]
+        fade = np.exp(-2.0 * wp.extinction_per_m * r)
+        keep = rng.random(len(r)) < (1.0 - wp.dropout) * fade
+        flat, r, s, fade = flat[keep], r[keep], s[keep], fade[keep]
     kk, ray = np.divmod(flat, n_beams * na)
-    beam, col = np.divmod(ray, na)
+    beam = ray // na
     n = len(r)
     r_noisy = np.maximum(r + math.hypot(cfg.range_noise_m, wp.range_noise_m) * rng.standard_normal(n), 0.0)
-    intensity = _reflectivity(cfg)[s] * (1.0 + cfg.reflectivity_rel_sd * rng.standard_normal(n))
-    intensity *= (1.0 - cfg.intensity_range_falloff / cfg.max_range_m * r) * wp.intensity_scale
-    if wp.extinction_per_m > 0:
-        intensity *= np.exp(-2.0 * wp.extinction_per_m * r)
-    if wp.intensity_noise > 0:
-        intensity += rng.normal(0.0, wp.intensity_noise, n)
-    ca, sa = rig.cos_a.ravel()[ray], rig.sin_a.ravel()[ray]
+    # Every draw is taken for all n returns (the stream stays that of one draw per return), but only the
+    # points that the voxel grid keeps get an intensity.
+    rel = rng.standard_normal(n)
+    extra = rng.normal(0.0, wp.intensity_noise, n) if wp.intensity_noise > 0 else None
     cd, sd = np.cos(dyaw)[kk], np.sin(dyaw)[kk]
     horiz = r_noisy * rig.cos_e[beam]
     pts = np.empty((n, 4), dtype=np.float32)
-    pts[:, 0] = origin[kk, 0] + horiz * (ca * cd - sa * sd)
-    pts[:, 1] = origin[kk, 1] + horiz * (sa * cd + ca * sd)
+    ca, sa = rig.cos_a.ravel()[ray], rig.sin_a.ravel()[ray]
+    ux, uy = ca * cd, sa * cd  # the ray's direction in the frame's ego frame, in place from here on
+    ux -= sa * sd
+    uy += ca * sd
+    ux *= horiz
+    uy *= horiz
+    ux += origin[kk, 0]
+    uy += origin[kk, 1]
+    pts[:, 0], pts[:, 1] = ux, uy
     pts[:, 2] = rig.height[beam] + r_noisy * rig.sin_e[beam]
-    pts[:, 3] = np.clip(intensity, 0.0, 1.0)
-    lag = np.asarray([sw.lag_s for sw in sweeps], dtype=np.float32)[kk]
+    sel: NDArray[np.int64] | slice = slice(None)
     if cfg.voxel_m > 0 and n:
         sel = _newest_per_voxel(pts, cfg.voxel_m, cfg.max_range_m + reach + max(cfg.unit_heights_m))
-        pts, s, beam, col, lag = pts[sel], s[sel], beam[sel], col[sel], lag[sel]
+        pts, s, ray, kk, r = pts[sel], s[sel], ray[sel], kk[sel], r[sel]
+    intensity = _reflectivity(cfg)[s] * (1.0 + cfg.reflectivity_rel_sd * rel[sel])
+    intensity *= (1.0 - cfg.intensity_range_falloff / cfg.max_range_m * r) * wp.intensity_scale
+    if wp.extinction_per_m > 0:
+        assert fade is not None
+        intensity *= fade[sel]
+    if extra is not None:
+        intensity += extra[sel]
+    pts[:, 3] = np.clip(intensity, 0.0, 1.0)
+    beam, col = np.divmod(ray, na)
+    lag = np.asarray([sw.lag_s for sw in sweeps], dtype=np.float32)[kk]
     return Sweep(pts, s.astype(np.int8), beam.astype(np.int16), col.astype(np.int16), lag)
 
 
@@ -354,14 +373,21 @@ def _newest_per_voxel(pts: NDArray[np.float32], voxel_m: float, reach_m: float) 
     half = int(math.ceil(reach_m / voxel_m)) + 1
     span = 2 * half + 1
     inv = np.float32(1.0 / voxel_m)
-    qx, qy, qz = (np.floor(pts[:, a] * inv).astype(np.int64) + half for a in range(3))
-    vox = (qx * span + qy) * span + qz
+    qx, qy, qz = (np.floor(c, out=c).astype(np.int64) for c in (pts[:, a] * inv for a in range(3)))
+    vox = qx  # (qx * span + qy) * span + qz, each offset by half: in place (exact in int64)
+    vox *= span
+    vox += qy
+    vox *= span
+    vox += qz
+    vox += (half * span + half) * span + half
     n = len(pts)
     if n < (1 << _INDEX_BITS) and span**3 < (1 << (62 - _INDEX_BITS)):
-        word = np.sort((vox << _INDEX_BITS) | np.arange(n))
-        run = word >> _INDEX_BITS
+        word = vox
+        word <<= _INDEX_BITS
+        word |= np.arange(n)
+        word.sort()
         first = np.ones(n, dtype=bool)
-        first[1:] = run[1:] != run[:-1]
+        np.greater_equal(word[1:] ^ word[:-1], 1 << _INDEX_BITS, out=first[1:])  # a new voxel number
         keep = np.zeros(n, dtype=bool)
         keep[word[first] & ((1 << _INDEX_BITS) - 1)] = True
         return np.flatnonzero(keep)
