@@ -245,20 +245,25 @@ class FrameGround:
         # Curb raster cells touched by a crossing's bounding box (one cell of margin): points elsewhere skip
         # the per-crossing tests, which otherwise scan every point once per crossing.
         n, inv = self.curb_n, 1.0 / self.curb_cell
-        cells = np.zeros((n, n), dtype=bool)
+        # One cell more, at index -1: the points outside the raster (cell -1) are always tested.
+        self._crossing_cells = np.zeros(n * n + 1, dtype=bool)
+        self._crossing_cells[-1] = True
+        cells = self._crossing_cells[:-1].reshape(n, n)
         for poly, (x_lo, y_lo, x_hi, y_hi) in zip(self.crossings, self.crossing_bounds, strict=True):
             shapely.prepare(poly)
             i0, i1 = (max(0, min(n, math.floor((v + h) * inv) + d)) for v, d in ((x_lo, -1), (x_hi, 2)))
             j0, j1 = (max(0, min(n, math.floor((v + h) * inv) + d)) for v, d in ((y_lo, -1), (y_hi, 2)))
             cells[i0:i1, j0:j1] = True
-        self.crossing_cells = cells.ravel()
+        self.crossing_cells = self._crossing_cells[:-1]
 
     # ------------------------------------------------------------------------------------------- paint
     def _paint(self, seg: _Segments, idx: NDArray[np.int64], frame: WorldPose, cfg: LidarConfig) -> None:
         cell = cfg.paint_raster_m
         self.paint_cell = cell
         self.paint_n = int(math.ceil(2 * self.half / cell))
-        self.paint = np.zeros(self.paint_n * self.paint_n, dtype=bool)
+        # One cell more, at index -1 (outside, cell -1): never painted, so look-ups need no range mask.
+        self._paint_cells = np.zeros(self.paint_n * self.paint_n + 1, dtype=bool)
+        self.paint = self._paint_cells[:-1]
         if not len(idx):
             return
         a, b = _to_ego(seg.a[idx], frame), _to_ego(seg.b[idx], frame)
@@ -285,7 +290,8 @@ class FrameGround:
                 continue
             for off in centre + across:
                 k = self._cells(px[mask] + off * nx[mask], py[mask] + off * ny[mask], cell, self.paint_n)
-                self.paint[k[k >= 0]] = True
+                self._paint_cells[k] = True  # outside: the extra cell, cleared below
+        self._paint_cells[-1] = False
 
     def _cells(self, x: F64, y: F64, cell: float, n: int) -> NDArray[np.int64]:
         """Flat raster index of each point (-1 outside); rows are x, columns y, origin at (-half, -half)."""
@@ -303,15 +309,21 @@ class FrameGround:
         return i
 
     def paint_at(self, x: F64, y: F64) -> NDArray[np.bool_]:
-        k = self._cells(x, y, self.paint_cell, self.paint_n)
-        return (k >= 0) & self.paint[np.maximum(k, 0)]
+        return self._paint_cells[self._cells(x, y, self.paint_cell, self.paint_n)]
 
-    def crossing_at(self, x: F64, y: F64) -> NDArray[np.bool_]:
+    def curb_cells(self, x: F64, y: F64) -> NDArray[np.int64]:
+        """Flat index of each point's cell of the kerb raster (-1 outside): pass it to ``raised_mask``,
+        ``raised_at`` and ``crossing_at`` of the same points (or a subset, indexed alike) to look it up once."""
+        return self._cells(x, y, self.curb_cell, self.curb_n)
+
+    def crossing_at(self, x: F64, y: F64, k: NDArray[np.int64] | None = None) -> NDArray[np.bool_]:
+        """Per point: inside a crossing. ``k``: the points' ``curb_cells``, when known."""
         out = np.zeros(len(x), dtype=bool)
         if not self.crossings:
             return out
-        k = self._cells(x, y, self.curb_cell, self.curb_n)
-        near = np.flatnonzero((k < 0) | self.crossing_cells[np.maximum(k, 0)])
+        if k is None:
+            k = self.curb_cells(x, y)
+        near = np.flatnonzero(self._crossing_cells[k])
         xn, yn = x[near], y[near]
         for poly, (x_lo, y_lo, x_hi, y_hi) in zip(self.crossings, self.crossing_bounds, strict=True):
             box = np.flatnonzero((xn >= x_lo) & (xn <= x_hi) & (yn >= y_lo) & (yn <= y_hi))
@@ -356,8 +368,11 @@ class FrameGround:
         grid = ids.reshape(self.curb_n, self.curb_n)
         near = ndimage.distance_transform_edt(grid < 0, return_distances=False, return_indices=True)
         self.nearest = grid[near[0], near[1]].ravel()
-        # Filled on first look-up, cell by cell: a frame's rays land in about a third of the cells.
-        self.state = np.full(self.curb_n * self.curb_n, -1, dtype=np.int8)
+        # Filled on first look-up, cell by cell: a frame's rays land in about a third of the cells. One cell
+        # more, at index -1: outside the raster (cell -1) nothing is raised.
+        self._states = np.full(self.curb_n * self.curb_n + 1, -1, dtype=np.int8)
+        self._states[-1] = 0
+        self.state = self._states[:-1]
 
     def _cell_states(self, cells: NDArray[np.int64]) -> NDArray[np.int8]:
         """Per curb cell of ``cells`` (flat indices): 0 nothing raised in it, 1 all of it raised, 2 mixed
@@ -398,33 +413,36 @@ class FrameGround:
         raised = ~off_end & (dist <= self.sidewalk_max) & np.where(self.curb_left[s], side < 0, side > 0)
         return np.where(unsure, 2, raised).astype(np.int8)
 
-    def raised_mask(self, x: F64, y: F64) -> NDArray[np.bool_]:
-        """``raised_at(x, y)[0]``, from the cell states where a cell is all one way (the exact test elsewhere)."""
+    def raised_mask(self, x: F64, y: F64, k: NDArray[np.int64] | None = None) -> NDArray[np.bool_]:
+        """``raised_at(x, y)[0]``, from the cell states where a cell is all one way (the exact test elsewhere).
+        ``k``: the points' ``curb_cells``, when known."""
         if self.nearest is None:
             return np.zeros(len(x), dtype=bool)
-        k = self._cells(x, y, self.curb_cell, self.curb_n)
-        inside = k[k >= 0]
-        todo = np.zeros(len(self.state), dtype=bool)
-        todo[inside] = True
-        todo &= self.state < 0
+        if k is None:
+            k = self.curb_cells(x, y)
+        todo = np.zeros(len(self._states), dtype=bool)
+        todo[k] = True  # outside: the extra cell, whose state is known
+        todo &= self._states < 0
         fresh = np.flatnonzero(todo)
         if len(fresh):
-            self.state[fresh] = self._cell_states(fresh)
-        st = np.where(k >= 0, self.state[np.maximum(k, 0)], 0)
+            self._states[fresh] = self._cell_states(fresh)
+        st = self._states[k]
         out = st == 1
         mixed = np.flatnonzero(st == 2)
         if len(mixed):
-            out[mixed] = self.raised_at(x[mixed], y[mixed])[0]
+            out[mixed] = self.raised_at(x[mixed], y[mixed], k[mixed])[0]
         return out
 
-    def raised_at(self, x: F64, y: F64) -> tuple[NDArray[np.bool_], F64, F64, F64]:
+    def raised_at(self, x: F64, y: F64, k: NDArray[np.int64] | None = None) -> tuple[NDArray[np.bool_], F64, F64, F64]:
         """Per point: on the raised (non-drivable) side of its nearest boundary; the distance to that
         boundary; the unit normal (x, y) there pointing into the raised side. Beyond the open end of a
-        boundary line nothing is raised (a kerb ends where its line ends)."""
+        boundary line nothing is raised (a kerb ends where its line ends). ``k``: the points' ``curb_cells``,
+        when known."""
         m = len(x)
         if self.nearest is None:
             return np.zeros(m, dtype=bool), np.full(m, np.inf), np.zeros(m), np.zeros(m)
-        k = self._cells(x, y, self.curb_cell, self.curb_n)
+        if k is None:
+            k = self.curb_cells(x, y)
         s = self.nearest[np.maximum(k, 0)]
         dx, dy, len2 = self.curb_dx[s], self.curb_dy[s], self.curb_len2[s]
         rx, ry = x - self.curb_ax[s], y - self.curb_ay[s]

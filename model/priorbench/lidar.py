@@ -214,30 +214,44 @@ def _ground_hits(
     r1, r0 = t1 * rig.cos_e[down], t0 * rig.cos_e[down]
     cd, sd = np.cos(yaw)[:, None, None], np.sin(yaw)[:, None, None]
     ca, sa = rig.cos_a[down][None], rig.sin_a[down][None]  # (1, D, A)
-    ux3, uy3 = ca * cd - sa * sd, sa * cd + ca * sd  # (K, D, A) ray directions in the frame's ego frame
+    # (K, D, A) ray directions in the frame's ego frame (ca cd - sa sd, sa cd + ca sd), in place.
+    ux3, tmp = ca * cd, sa * sd
+    ux3 -= tmp
+    uy3 = sa * cd
+    np.multiply(ca, sd, out=tmp)
+    uy3 += tmp
     shape = ux3.shape
     ox3, oy3 = origin[:, 0, None, None], origin[:, 1, None, None]
-    raised1 = ground.raised_mask((ox3 + r1[:, None] * ux3).ravel(), (oy3 + r1[:, None] * uy3).ravel())
-    ux, uy = ux3.ravel(), uy3.ravel()  # flat (sweep, beam among down, column)
-    per_beam = np.broadcast_to(np.arange(len(down))[None, :, None], shape).ravel()
-    t_flat = np.where(raised1, t1[per_beam], np.inf)
-    s_flat = np.where(raised1, SURFACE_IDS["sidewalk"], -1).astype(np.int8)
-    rest = np.flatnonzero(~raised1 & (t0[per_beam] <= cfg.max_range_m))
-    b_r, ux_r, uy_r = per_beam[rest], ux[rest], uy[rest]
-    k_r = rest // (len(down) * na)
-    x0, y0 = origin[k_r, 0] + r0[b_r] * ux_r, origin[k_r, 1] + r0[b_r] * uy_r
-    raised0 = ground.raised_mask(x0, y0)
+    x3, y3 = np.multiply(r1[:, None], ux3, out=tmp), r1[:, None] * uy3  # where each ray meets the raised plane
+    x3 += ox3
+    y3 += oy3
+    raised1 = ground.raised_mask(x3.ravel(), y3.ravel()).reshape(shape)
+    np.multiply(r0[:, None], ux3, out=x3)  # now where it meets the road plane
+    np.multiply(r0[:, None], uy3, out=y3)
+    x3 += ox3
+    y3 += oy3
+    # Raised-plane hits; every other ray first taken as a road-plane hit (where that is in range), the curb
+    # faces among them corrected below.
+    t_flat = np.where(raised1, t1[:, None], np.where(t0 <= cfg.max_range_m, t0, np.inf)[:, None]).ravel()
+    s_flat = np.where(raised1, np.int8(SURFACE_IDS["sidewalk"]), np.int8(-1)).ravel()
+    rest_mask = ~raised1
+    if (t0 > cfg.max_range_m).any():
+        rest_mask &= (t0 <= cfg.max_range_m)[:, None]
+    rest = np.flatnonzero(rest_mask)
+    x0, y0 = x3.ravel()[rest], y3.ravel()[rest]
+    k0 = ground.curb_cells(x0, y0)
+    raised0 = ground.raised_mask(x0, y0, k0)
     # On the road: paint, crossing or asphalt.
-    road, on = rest[~raised0], ~raised0
-    t_flat[road] = t0[b_r[on]]
-    kind = np.where(ground.paint_at(x0[on], y0[on]), SURFACE_IDS["paint"], SURFACE_IDS["asphalt"])
-    s_flat[road] = np.where(ground.crossing_at(x0[on], y0[on]), SURFACE_IDS["crossing"], kind)
+    on = ~raised0
+    road, x_on, y_on = rest[on], x0[on], y0[on]
+    kind = np.where(ground.paint_at(x_on, y_on), np.int8(SURFACE_IDS["paint"]), np.int8(SURFACE_IDS["asphalt"]))
+    s_flat[road] = np.where(ground.crossing_at(x_on, y_on, k0[on]), np.int8(SURFACE_IDS["crossing"]), kind)
     # Road plane point on the raised side: the ray met the curb face where it crossed the boundary.
-    face, up = rest[raised0], raised0
+    face = rest[raised0]
     if len(face):
-        b_f = b_r[up]
-        _, dist0, nx, ny = ground.raised_at(x0[up], y0[up])
-        cos_in = np.maximum(ux_r[up] * nx + uy_r[up] * ny, _MIN_CROSSING_COS)
+        b_f = face // shape[2] % shape[1]
+        _, dist0, nx, ny = ground.raised_at(x0[raised0], y0[raised0], k0[raised0])
+        cos_in = np.maximum(ux3.ravel()[face] * nx + uy3.ravel()[face] * ny, _MIN_CROSSING_COS)
         back = np.minimum(dist0 / cos_in, r0[b_f] - r1[b_f])
         t_flat[face] = (r0[b_f] - back) / rig.cos_e[down[b_f]]
         s_flat[face] = SURFACE_IDS["curb"]
@@ -323,31 +337,47 @@ def simulate_frame(
         fade = np.exp(-2.0 * wp.extinction_per_m * r)
         keep = rng.random(len(r)) < (1.0 - wp.dropout) * fade
         flat, r, s, fade = flat[keep], r[keep], s[keep], fade[keep]
-    kk, ray = np.divmod(flat, n_beams * na)
-    beam = ray // na
     n = len(r)
-    r_noisy = np.maximum(r + math.hypot(cfg.range_noise_m, wp.range_noise_m) * rng.standard_normal(n), 0.0)
+    r_noisy = rng.standard_normal(n)  # r + sd * N(0, 1), at least 0, in place
+    r_noisy *= math.hypot(cfg.range_noise_m, wp.range_noise_m)
+    r_noisy += r
+    np.maximum(r_noisy, 0.0, out=r_noisy)
     # Every draw is taken for all n returns (the stream stays that of one draw per return), but only the
     # points that the voxel grid keeps get an intensity.
     rel = rng.standard_normal(n)
     extra = rng.normal(0.0, wp.intensity_noise, n) if wp.intensity_noise > 0 else None
-    cd, sd = np.cos(dyaw)[kk], np.sin(dyaw)[kk]
-    horiz = r_noisy * rig.cos_e[beam]
+    # The returns come sweep by sweep (flat is ascending): sweep k's are first[k]:first[k + 1]. From here
+    # flat holds the ray within its sweep.
+    first = np.searchsorted(flat, np.arange(k_n + 1) * (n_beams * na))
+    cd, sd = np.cos(dyaw), np.sin(dyaw)
+    for k in range(1, k_n):
+        flat[first[k] : first[k + 1]] -= k * (n_beams * na)
+    ray = flat
+    beam = ray // na
     pts = np.empty((n, 4), dtype=np.float32)
+    horiz = rig.cos_e[beam]
+    horiz *= r_noisy
     ca, sa = rig.cos_a.ravel()[ray], rig.sin_a.ravel()[ray]
-    ux, uy = ca * cd, sa * cd  # the ray's direction in the frame's ego frame, in place from here on
-    ux -= sa * sd
-    uy += ca * sd
-    ux *= horiz
-    uy *= horiz
-    ux += origin[kk, 0]
-    uy += origin[kk, 1]
-    pts[:, 0], pts[:, 1] = ux, uy
-    pts[:, 2] = rig.height[beam] + r_noisy * rig.sin_e[beam]
+    for k in range(k_n):  # the ray's direction in the frame's ego frame, scaled and shifted by its sensor's
+        part = slice(first[k], first[k + 1])
+        c_k, s_k, h_k = ca[part], sa[part], horiz[part]
+        ux, uy = c_k * cd[k], s_k * cd[k]
+        ux -= s_k * sd[k]
+        uy += c_k * sd[k]
+        ux *= h_k
+        uy *= h_k
+        ux += origin[k, 0]
+        uy += origin[k, 1]
+        pts[part, 0], pts[part, 1] = ux, uy
+    z = rig.sin_e[beam]
+    z *= r_noisy
+    z += rig.height[beam]
+    pts[:, 2] = z
     sel: NDArray[np.int64] | slice = slice(None)
     if cfg.voxel_m > 0 and n:
         sel = _newest_per_voxel(pts, cfg.voxel_m, cfg.max_range_m + reach + max(cfg.unit_heights_m))
-        pts, s, ray, kk, r = pts[sel], s[sel], ray[sel], kk[sel], r[sel]
+        pts, s, ray, r = pts[sel], s[sel], ray[sel], r[sel]
+        first = np.searchsorted(sel, first)
     intensity = _reflectivity(cfg)[s] * (1.0 + cfg.reflectivity_rel_sd * rel[sel])
     intensity *= (1.0 - cfg.intensity_range_falloff / cfg.max_range_m * r) * wp.intensity_scale
     if wp.extinction_per_m > 0:
@@ -357,7 +387,7 @@ def simulate_frame(
         intensity += extra[sel]
     pts[:, 3] = np.clip(intensity, 0.0, 1.0)
     beam, col = np.divmod(ray, na)
-    lag = np.asarray([sw.lag_s for sw in sweeps], dtype=np.float32)[kk]
+    lag = np.repeat(np.asarray([sw.lag_s for sw in sweeps], dtype=np.float32), np.diff(first))
     return Sweep(pts, s.astype(np.int8), beam.astype(np.int16), col.astype(np.int16), lag)
 
 
