@@ -124,10 +124,10 @@ def _safe(d: F64) -> F64:
     return np.where(np.abs(d) < 1e-12, np.copysign(1e-12, d), d)
 
 
-def _box_hits(boxes: Occluders, group: NDArray[np.int64], h: F64, n_groups: int, rays: _Rays,
+def _box_hits(boxes: Occluders, group: NDArray[np.int64], h: F64, rays: _Rays,
               cfg: LidarConfig) -> tuple[NDArray[np.int64], F64, NDArray[np.int8]]:  # fmt: skip
-    """The rays that enter a box, as flat indices into (G, B, A), with the range of the nearest box entry
-    and that box's surface id.
+    """Every (box, ray) pair where the ray enters the box: the ray as a flat index into (G, B, A), the range
+    of the entry and that box's surface id (the nearest entry per ray is the caller's to pick).
 
     A group is one (sweep, unit): box b is in the frame of its group's sensor (column 0 along x), which
     stands ``h[b]`` above the ground. Each box is tested only against the rays of its angular window
@@ -183,16 +183,13 @@ def _box_hits(boxes: Occluders, group: NDArray[np.int64], h: F64, n_groups: int,
     hit = np.flatnonzero((d_e <= np.minimum(d_out[pq], z_hi[ob, beam])) & (d_e > 0.0))
     pq, beam, ob, d_e = pq[hit], beam[hit], ob[hit], d_e[hit]
     ray, t = (group[ob] * nb + beam) * na + col[pq], d_e / rays.cos_e[beam]
-    t_best = np.full(n_groups * nb * na, np.inf)
-    np.minimum.at(t_best, ray, t)
     kind = boxes.kind[use]
     kind_id = np.full(len(use), -1, dtype=np.int8)
     for i, name in enumerate(KINDS):
         kind_id[kind == name] = _BOX0 + i
     if (kind_id < 0).any():
         raise ValueError(f"occluder kind {str(kind[np.argmax(kind_id < 0)])!r} is not one of {KINDS}")
-    win = t == t_best[ray]
-    return ray[win], t[win], kind_id[ob[win]]
+    return ray, t, kind_id[ob]
 
 
 def _ground_hits(
@@ -317,12 +314,13 @@ def simulate_frame(
             group.append(np.full(len(sw.occluders), k * cfg.num_units + u))
             height.append(np.full(len(sw.occluders), cfg.unit_heights_m[u]))
     if parts:
-        k_n = len(sweeps)
         ray, t_box, s_box = _box_hits(Occluders.concat(parts), np.concatenate(group), np.concatenate(height),
-                                      k_n * cfg.num_units, rig.unit, cfg)  # fmt: skip
+                                      rig.unit, cfg)  # fmt: skip
         t_flat, s_flat = t.reshape(-1), surf.reshape(-1)  # (K, U * B, A) flat: groups are unit-major beams
-        nearer = t_box < t_flat[ray]
-        t_flat[ray[nearer]], s_flat[ray[nearer]] = t_box[nearer], s_box[nearer]
+        t_ground = t_flat[ray]
+        np.minimum.at(t_flat, ray, t_box)  # the nearest of the ground and every box entry, per ray
+        win = (t_box == t_flat[ray]) & (t_box < t_ground)  # a box entry nearer than the ground, no box nearer
+        s_flat[ray[win]] = s_box[win]
     wp = cfg.weather_params
     if wp.clutter_fraction > 0:
         droplet = rng.random(t.shape) < wp.clutter_fraction
@@ -403,12 +401,14 @@ def _newest_per_voxel(pts: NDArray[np.float32], voxel_m: float, reach_m: float) 
     half = int(math.ceil(reach_m / voxel_m)) + 1
     span = 2 * half + 1
     inv = np.float32(1.0 / voxel_m)
-    qx, qy, qz = (np.floor(c, out=c).astype(np.int64) for c in (pts[:, a] * inv for a in range(3)))
-    vox = qx  # (qx * span + qy) * span + qz, each offset by half: in place (exact in int64)
-    vox *= span
-    vox += qy
-    vox *= span
-    vox += qz
+    # (qx * span + qy) * span + qz, each q = floor(coordinate / voxel) + half, in place in int64 (exact), the
+    # three q through one float32 buffer.
+    q = np.multiply(pts[:, 0], inv)
+    vox = np.floor(q, out=q).astype(np.int64)
+    for a in (1, 2):
+        vox *= span
+        np.multiply(pts[:, a], inv, out=q)
+        vox += np.floor(q, out=q).astype(np.int64)
     vox += (half * span + half) * span + half
     n = len(pts)
     if n < (1 << _INDEX_BITS) and span**3 < (1 << (62 - _INDEX_BITS)):
