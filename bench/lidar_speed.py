@@ -3,15 +3,19 @@
 weather mode.
 
     PYTHONPATH=. python bench/lidar_speed.py [--frames 200] [--warmup 10] [--sources av2,lanelet2] [--sensor av2]
+        [--default-malloc]
 
 ``av2``: the AV2 log with tracked cuboids (adcf7d18), its recorded poses replayed at 10 Hz, frames spread over
 the log, each sweep with the real occluders of its own time. ``lanelet2``: the Karlsruhe map, frames of
 synthesized trips along its lane centerlines, occluders sampled along the lanes and moved along their headings
 between sweeps (their sampling is timed separately, ``occ ms``). ``--sensor hdl32``: the single 32-beam unit,
 one sweep a frame (format version 1). ``cpu ms``: the median process CPU time per frame (on a shared machine
-the wall time also holds the time other work took the core). Pure numpy (no torch), single process. Prints a table, then as the last
-line one JSON object ``{"ms_per_frame": median ms of the first source in clear weather, "points": its mean
-points, "sweeps": sweeps per frame, ...}``. Data come from ``PRIORDRIVE_DATA_DIR`` (default ../shared/data).
+the wall time also holds the time other work took the core). Pure numpy (no torch), single process, with glibc's
+malloc set to keep freed memory as the build sets it (``model.priorbench.common.keep_freed_memory``;
+``--default-malloc``: glibc's defaults, under which the time depends on the heap's layout). Prints a table,
+then as the last line one JSON object ``{"ms_per_frame": median ms of the first source in clear weather,
+"points": its mean points, "sweeps": sweeps per frame, "malloc": "kept" or "default", ...}``. Data come from
+``PRIORDRIVE_DATA_DIR`` (default ../shared/data).
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from model.data_paths import data_dir
+from model.priorbench.common import keep_freed_memory
 from model.priorbench.lidar import SweepAt, accumulation_poses, simulate_frame
 from model.priorbench.lidar_config import WEATHER_MODES, LidarConfig, lidar_preset
 from model.priorbench.occluders import load_av2_tracks, sample_occluders
@@ -75,7 +80,9 @@ def main() -> int:
     ap.add_argument("--warmup", type=int, default=10)
     ap.add_argument("--sources", default="av2,lanelet2")
     ap.add_argument("--sensor", default="av2", help="LiDAR preset: av2 (default) or hdl32")
+    ap.add_argument("--default-malloc", action="store_true", help="glibc's malloc defaults, not the build's setting")
     args = ap.parse_args()
+    malloc = "default" if args.default_malloc or not keep_freed_memory() else "kept"
     root = data_dir()
     if not root.is_dir():
         print(f"no data folder at {root}", file=sys.stderr)
@@ -83,7 +90,7 @@ def main() -> int:
     base = lidar_preset(args.sensor)
     load0 = os.getloadavg()[0]
     print(f"sensor {base.name}: {base.num_units} x {base.beams_per_unit} beams, {base.azimuth_steps} columns, "
-          f"{base.sweeps} sweep(s) a frame at {base.rate_hz:g} Hz, voxel {base.voxel_m:g} m")  # fmt: skip
+          f"{base.sweeps} sweep(s) a frame at {base.rate_hz:g} Hz, voxel {base.voxel_m:g} m, malloc {malloc}")  # fmt: skip
     print(
         f"{'source':10s} {'weather':8s} {'median ms':>10s} {'p90 ms':>8s} {'cpu ms':>7s} {'points':>8s} {'sweeps':>6s} "
         f"{'occ ms':>7s}"
@@ -119,6 +126,7 @@ def main() -> int:
         "p90_ms": first["p90_ms"],
         "cpu_median_ms": first["cpu_median_ms"],
         "sweeps": base.sweeps,
+        "malloc": malloc,
         "sensor": base.manifest(),
         "per_source": rows,
         "load_avg": [round(load0, 2), round(load1, 2)],

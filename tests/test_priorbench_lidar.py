@@ -441,3 +441,14 @@ def test_ground_shortcuts_equal_the_exact_tests(data: Path) -> None:
             brute = np.logical_or.reduce([shapely.contains_xy(p, x, y) for p in g.crossings])
             assert brute.sum() > 1000 and np.array_equal(g.crossing_at(x, y), brute)
     assert crossings > 0
+
+
+def test_keep_freed_memory_is_taken_by_glibc() -> None:
+    """The build's and the speed bench's malloc setting (model.priorbench.common.keep_freed_memory)."""
+    import platform
+
+    from model.priorbench.common import keep_freed_memory
+
+    if platform.libc_ver()[0] != "glibc":
+        pytest.skip("not glibc: nothing to set")
+    assert keep_freed_memory()
