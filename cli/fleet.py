@@ -2,7 +2,7 @@
 
 Without ``--server`` it makes a throwaway embedded (SQLite) store, imports the split's realistic priors into it --
 the build's SD prior and its HD-EX ``outdated`` map of every world the split drives (rebuilt from the manifest:
-``model.priorbench.build.rebuild_prior_worlds``; as prior layers, ``hdex.prior_map``: the three HD classes with
+``model.priorbench.prior_worlds.rebuild_prior_worlds``; as prior layers, ``hdex.prior_map``: the three HD classes with
 overlapping crossings merged, what PriorBench's frames are cut from) -- makes
 one vehicle key per vehicle and an ops key, and runs ``priordrive serve`` on a free loopback port as a subprocess.
 The local layer starts empty. Never the stand-in maps, never ground truth.
@@ -32,8 +32,8 @@ if TYPE_CHECKING:
     from sqlalchemy import Connection
 
     from clients.fleet import LapResult
-    from model.priorbench.build import PriorWorlds
     from model.priorbench.loader import BenchReader
+    from model.priorbench.prior_worlds import PriorWorlds
     from service.repositories import Store
 
 fleet_app = typer.Typer(help="The fleet simulator: vehicles drive PriorBench trips through a server, lap by lap.",
@@ -51,8 +51,8 @@ def _source_name(world: str) -> str:
 
 def import_priors(db_url: str, reader: BenchReader, split: str) -> list[str]:
     """The split's SD and HD-EX outdated maps into the store at ``db_url``; a line per imported layer."""
-    from model.priorbench.build import rebuild_prior_worlds
     from model.priorbench.config import HDEX_OUTDATED
+    from model.priorbench.prior_worlds import rebuild_prior_worlds
     from service.repositories import Store
     from service.store import make_engine, unit_of_work, upgrade_schema
 
@@ -73,7 +73,7 @@ def import_prior_worlds(conn: Connection, store: Store, worlds: list[PriorWorlds
 
     lines = []
     for pw in worlds:
-        hd = prior_map(pw.hd)  # what PriorBench's frames are cut from (``model.priorbench.build.prior_layer``)
+        hd = prior_map(pw.hd)  # what PriorBench's frames are cut from (``model.priorbench.prior_worlds.prior_layer``)
         imports = [*world_imports(pw.sd, _source_name(pw.name)), *world_imports(hd, _source_name(pw.name))]
         for r in run_world_import(conn, store, imports):
             lines.append(f"{r.status}: {r.elements} {r.layer} elements of {r.source}@{r.version}")

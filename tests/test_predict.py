@@ -26,9 +26,9 @@ from cli.fleet import import_prior_worlds
 from clients.bench import frame_time
 from model.conventions import HD_CLASSES, LARGE_WINDOW, LAYER_HD, LAYER_IDS, LAYER_LOCAL, LAYER_SD, NUM_POINTS
 from model.mapper.predictor import FrameInput, Predictor, WeightsError
-from model.priorbench.build import PriorWorlds, rebuild_prior_worlds
 from model.priorbench.config import HDEX_OUTDATED
 from model.priorbench.loader import BenchFrame, BenchReader, frame_priors
+from model.priorbench.prior_worlds import PriorWorlds, rebuild_prior_worlds
 from model.priors.packing import pack_priors
 from service.errors import Busy
 from service.inference.pool import InferencePool

@@ -7,7 +7,6 @@ import pytest
 import shapely
 
 from model.conventions import DEFAULT_WINDOW, DIVIDER, LABEL_IDS, LAYER_HD, LAYER_SD, PED_CROSSING
-from model.priorbench.build import frame_prior, prior_layer
 from model.priorbench.common import Vectors, car_lanes
 from model.priorbench.hdex import (
     GHOST,
@@ -20,6 +19,7 @@ from model.priorbench.hdex import (
     offset_of,
     swap_dash,
 )
+from model.priorbench.prior_worlds import frame_prior, prior_layer
 from model.priorbench.sd import DERIVED, REAL, SdConfig, sd_prior
 from model.worlds.gt import FrameGT, frame_gt
 from model.worlds.world import MapWorld

@@ -30,11 +30,7 @@ from model.conventions import (
     LAYER_SD,
     LOCAL_MAX_MAPS,
     NUM_POINTS,
-    PED_CROSSING,
-    Window,
 )
-from model.data_paths import data_dir
-from model.geometry.frames import GeoPose
 from model.priorbench.common import Vectors, rng_for
 from model.priorbench.config import (
     FORMAT,
@@ -46,13 +42,12 @@ from model.priorbench.config import (
     BuildConfig,
     WorldSpec,
 )
-from model.priorbench.hdex import HdExConfig, hdex_world, prior_map
 from model.priorbench.lidar import SweepAt, accumulation_poses, simulate_frame
 from model.priorbench.lidar_config import WEATHER_MODES, LidarConfig
 from model.priorbench.occluders import Occluders, OccluderTracks, load_av2_tracks, sample_occluders
 from model.priorbench.predictor import FrameInput, Predictor
+from model.priorbench.prior_worlds import frame_prior, prior_layer, replace_name, resolve_source, world_priors
 from model.priorbench.retrieval import retrieval_keys_wgs84
-from model.priorbench.sd import SdConfig, SdPrior, sd_prior
 from model.priorbench.shards import (
     COMPRESS_LEVEL,
     SWEEP_COMPRESS_LEVEL,
@@ -87,13 +82,8 @@ class _World:
     layers: dict[str, MapLayer] = field(default_factory=dict)  # "sd" and the HD-EX modes, as the store holds them
 
 
-def _resolve(path: str) -> Path:
-    p = Path(path)
-    return p if p.is_absolute() else data_dir() / p
-
-
 def _load(spec: WorldSpec, cfg: BuildConfig, taken: set[str]) -> _World:
-    path = _resolve(spec.path)
+    path = resolve_source(spec.path)
     if not path.exists():
         raise BenchBuildError(f"map source not found: {path} (set PRIORDRIVE_DATA_DIR or pass --source)")
     world = load_world(path, synthesize_hd=spec.kind == "osm")
@@ -106,66 +96,6 @@ def _load(spec: WorldSpec, cfg: BuildConfig, taken: set[str]) -> _World:
                    route_length_m=spec.route_length_m)  # fmt: skip
     tracks = load_av2_tracks(path, world) if spec.kind == "av2" else None
     return _World(spec, world, name, make_trips(world, tcfg), tracks)
-
-
-def world_priors(world: MapWorld, sd: SdConfig, hdex: dict[str, HdExConfig]) -> tuple[SdPrior, dict[str, MapWorld]]:
-    """A world's SD prior and its HD-EX map per mode: what every frame of the world clips its priors from."""
-    return sd_prior(world, sd), {mode: hdex_world(world, c) for mode, c in hdex.items()}
-
-
-@dataclass(frozen=True)
-class PriorWorlds:
-    """A built world's SD prior and HD-EX map, rebuilt whole (the frames hold only their clipped windows)."""
-
-    name: str
-    sd: MapWorld
-    hd: MapWorld
-    hd_mode: str
-
-
-def rebuild_prior_worlds(manifest: dict[str, Any], split: str, hd_mode: str = HDEX_OUTDATED) -> list[PriorWorlds]:
-    """The SD and HD-EX ``hd_mode`` maps of every world with frames in ``split``, rebuilt from the build's manifest
-    (its sources, names and prior configs; every draw is keyed by seed and names, so they are the build's own):
-    what a map store holds to serve a split's priors itself (``priordrive fleet run``)."""
-    config = manifest["config"]
-    sd_cfg = SdConfig(**config["sd"])
-    hd_fields: dict[str, Any] = {
-        k: tuple(v) if isinstance(v, list) else v for k, v in config[f"hdex_{hd_mode}"].items()
-    }
-    hd_cfg = HdExConfig(**hd_fields)  # JSON lists back to the config's tuples
-    out = []
-    for w in manifest["worlds"]:
-        if not w["frames"].get(split):
-            continue
-        path = _resolve(w["path"])
-        if not path.exists():
-            raise BenchBuildError(f"map source not found: {path} (set PRIORDRIVE_DATA_DIR)")
-        world = replace_name(load_world(path, synthesize_hd=w["kind"] == "osm"), w["name"])
-        prior, hd = world_priors(world, sd_cfg, {hd_mode: hd_cfg})
-        out.append(PriorWorlds(w["name"], prior.world, hd[hd_mode], hd_mode))
-    return out
-
-
-def prior_layer(world: MapWorld, layer: str) -> MapLayer:
-    """A prior world's ``layer`` as a store holds it after importing the world (``service.maps.importers.
-    world_imports``, in record order): the SD prior's SD layer, or an HD-EX map as ``hdex.prior_map`` makes it
-    (what ``priordrive fleet`` imports)."""
-    recs = [r for r in (prior_map(world) if layer == LAYER_HD else world).to_records() if r.layer == layer]
-    return MapLayer.of([r.lonlat for r in recs], [r.cls for r in recs])
-
-
-def frame_prior(layer: MapLayer, pose: GeoPose, window: Window) -> Vectors:
-    """A frame's prior from one layer (SD centerlines or HD-EX elements), as the store serves that layer."""
-    parts, owner = layer.cut(pose, window)
-    labels = np.array([CLASS_IDS[layer.classes[i]] for i in owner], dtype=np.int64)
-    return Vectors(parts, labels, np.ones(len(labels)), labels == CLASS_IDS[PED_CROSSING])
-
-
-def replace_name(world: MapWorld, name: str) -> MapWorld:
-    if world.meta.name == name:
-        return world
-    world.meta = replace(world.meta, name=name)
-    return world
 
 
 def _weather(cfg: BuildConfig, trip: Trip) -> str:

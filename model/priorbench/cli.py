@@ -80,8 +80,8 @@ def build_command(
     from rich.progress import TextColumn
 
     from model.priorbench.build import build_bench
-    from model.priorbench.common import keep_freed_memory
     from model.priorbench.config import BenchBuildError, parse_window, preset, sources_config
+    from model.priorbench.lidar import keep_freed_memory
     from model.worlds.errors import WorldSourceError
 
     keep_freed_memory()  # the LiDAR frames' numpy temporaries: reused, not faulted in again every frame

@@ -64,7 +64,7 @@ class SdConfig:
 
 @dataclass
 class SdPrior:
-    """An SD-only world (``build.frame_prior(build.prior_layer(prior.world, LAYER_SD), pose, window)`` gives a frame's SD prior) and where it came from."""
+    """An SD-only world (``prior_worlds.frame_prior(prior_worlds.prior_layer(prior.world, LAYER_SD), pose, window)`` gives a frame's SD prior) and where it came from."""
 
     world: MapWorld
     provenance: str  # REAL or DERIVED
