@@ -88,6 +88,15 @@ V2_SEG: dict[str, Any] = dict(w_seg=4.0, seg_hidden=64)
 V2_PROP: dict[str, Any] = dict(**V2_SEG, proposals=60)
 # The realistic prior setting: HD-EX outdated, local maps of other trips only; priors get a rigid error.
 V2_PRIORS = DataConfig(hd_mode=HDEX_OUTDATED, other_trips_only=True)
+V2_REAL = dataclasses.replace(V2_SHORT, prior_shift_m=0.5, prior_rot_deg=1.0)
+V2_ABLATIONS: dict[str, dict[str, Any]] = {
+    "nouve": {"prior_encoder": "mlp", "uve_weights": None},
+    "nopretrain": {"uve_weights": None},
+    "nosd": {"priors": ("hd", "local")},
+    "nohd": {"priors": ("sd", "local")},
+    "replace": {"hpquery": "replace"},
+    "add": {"hpquery": "add"},
+}  # no-local is priordrive-v2-nolocal-short
 
 
 def _exp(name: str, train: TrainConfig, data: DataConfig | None = None, /, **model: Any) -> Experiment:
@@ -97,6 +106,7 @@ def _exp(name: str, train: TrainConfig, data: DataConfig | None = None, /, **mod
 def _registry() -> dict[str, Experiment]:
     full = TrainConfig()
     pd: dict[str, Any] = dict(priors=ALL_PRIORS, hpquery="concat", uve_weights=PRETRAINED_UVE)
+    pdv2: dict[str, Any] = {**pd, **V2_MODEL}
     exps = [
         _exp("baseline-v2", V2, **V2_MODEL),
         _exp("baseline-v2-seg", V2_FINETUNE, **V2_MODEL, **V2_SEG),
@@ -107,24 +117,16 @@ def _registry() -> dict[str, Experiment]:
             V2_PRIORS,
             **{**pd, **V2_MODEL},
         ),  # fmt: skip
+        _exp("priordrive-v2-short", V2_REAL, V2_PRIORS, **pdv2),
         _exp(
-            "priordrive-v2-short",
-            dataclasses.replace(V2_SHORT, prior_shift_m=0.5, prior_rot_deg=1.0),
-            V2_PRIORS,
-            **{**pd, **V2_MODEL},
-        ),
-        _exp(
-            "priordrive-v2-prop-short",
-            dataclasses.replace(V2_SHORT, prior_shift_m=0.5, prior_rot_deg=1.0, warmup_steps=50),
-            V2_PRIORS,
-            **{**pd, **V2_MODEL, **V2_PROP},
+            "priordrive-v2-prop-short", dataclasses.replace(V2_REAL, warmup_steps=50), V2_PRIORS, **{**pdv2, **V2_PROP}
         ),  # the realistic row plus the baseline's proposal rows, fine-tuned (--init) from priordrive-v2-short
-        _exp(
-            "priordrive-v2-nolocal-short",
-            dataclasses.replace(V2_SHORT, prior_shift_m=0.5, prior_rot_deg=1.0),
-            V2_PRIORS,
-            **{**pd, **V2_MODEL, "priors": ("sd", "hd")},
-        ),  # fmt: skip
+        _exp("priordrive-v2-nolocal-short", V2_REAL, V2_PRIORS, **{**pdv2, "priors": ("sd", "hd")}),
+        # ablations (b) and HPQuery (c) in the realistic setting: each a one-change variant of priordrive-v2-short
+        *(
+            _exp(f"priordrive-v2-{suffix}-short", V2_REAL, V2_PRIORS, **{**pdv2, **change})
+            for suffix, change in V2_ABLATIONS.items()
+        ),
         _exp("baseline", full),
         _exp("priordrive", full, **pd),
         # ablations (short schedule, every row the same)
