@@ -181,12 +181,13 @@ local bodies = {}
 for l in io.lines(os.getenv("PD_BODIES")) do bodies[#bodies + 1] = l end
 local i, tid = 0, 0
 local key = os.getenv("PD_KEY")
+local tag = os.getenv("PD_TAG")
 local counter = 1
 setup = function(thread) thread:set("tid", counter); counter = counter + 1 end
 init = function(args) tid = tonumber(wrk.thread:get("tid")) or 0 end
 request = function()
   i = i + 1
-  local body = bodies[(i % #bodies) + 1]:gsub("__ID__", string.format("t%d-%09d", tid, i), 1)
+  local body = bodies[(i % #bodies) + 1]:gsub("__ID__", string.format("%s-t%d-%09d", tag, tid, i), 1)
   return wrk.format("POST", "/v1/uploads", {["Authorization"] = "Bearer " .. key,
                     ["Content-Type"] = "application/json"}, body)
 end
@@ -321,6 +322,8 @@ def main() -> None:
         key, _ = create_key(store, conn, Role.RESEARCHER, None)
         vkey, _ = create_key(store, conn, Role.VEHICLE, "bench")
     load_s = time.perf_counter() - t0
+    with engine.connect() as c:  # earlier runs' uploads near a query would add local maps to its answer
+        uploads_at_start = int(c.exec_driver_sql("SELECT count(*) FROM uploads").scalar_one())
     if not is_sqlite(db):
         with engine.connect() as c:
             c.exec_driver_sql("ANALYZE")
@@ -366,7 +369,13 @@ def main() -> None:
             w1 = run_wrk(base, str(Path(tmp) / "q.lua"), {"PD_QUERIES": str(qfile), "PD_KEY": key}, 1, args.seconds)
             w8 = run_wrk(base, str(Path(tmp) / "q.lua"), {"PD_QUERIES": str(qfile), "PD_KEY": key}, 8, args.seconds)
             cpu0 = (tree_cpu_s(server.proc.pid), postgres_cpu_s())
-            wu = run_wrk(base, str(Path(tmp) / "u.lua"), {"PD_BODIES": str(bfile), "PD_KEY": vkey}, 8, args.seconds)
+            wu = run_wrk(
+                base,
+                str(Path(tmp) / "u.lua"),
+                {"PD_BODIES": str(bfile), "PD_KEY": vkey, "PD_TAG": tag},
+                8,
+                args.seconds,
+            )
             cpu1 = (tree_cpu_s(server.proc.pid), postgres_cpu_s())
             p50_1, p99_1, rps1 = w1["p50_ms"], w1["p99_ms"], w1["rps"]
             lat8_p50, lat8_p99, rps8 = w8["p50_ms"], w8["p99_ms"], w8["rps"]
@@ -404,7 +413,7 @@ def main() -> None:
     backend = "sqlite" if is_sqlite(db) else "postgis"
     figures = {
         "backend": backend, "elements": args.elements, "status": result.status, "load_s": round(load_s, 1),
-        "generate_s": round(gen_s, 1), "hd_elements_per_response": per_resp,
+        "generate_s": round(gen_s, 1), "uploads_at_start": uploads_at_start, "hd_elements_per_response": per_resp,
         "p50_ms": round(p50_1, 2), "p99_ms": round(p99_1, 2), "rps_1": round(rps1, 1),
         "p50_ms_8": round(lat8_p50, 2), "p99_ms_8": round(lat8_p99, 2), "rps_8": round(rps8, 1),
         "ingest_elements_per_s": round(ingest_eps), "ingest_uploads_per_s": round(uploads_per_s, 1),
@@ -420,6 +429,7 @@ def main() -> None:
         ("backend / elements", f"{backend} / {args.elements:,} ({result.status}, load {load_s:.1f} s)"),
         ("load generator", f"{generator} (1-conn sequential check with httpx: {percentile(lat1, 50):.2f} ms p50)"),
         ("hd elements per response", f"{per_resp}"),
+        ("uploads in the store at start", f"{uploads_at_start:,} (each run's upload ids are new)"),
         ("GET /v1/priors 1 conn  p50 / p99", f"{figures['p50_ms']} ms / {figures['p99_ms']} ms"),
         ("GET /v1/priors 1 conn  throughput", f"{figures['rps_1']} req/s"),
         ("GET /v1/priors 8 conns p50 / p99", f"{figures['p50_ms_8']} ms / {figures['p99_ms_8']} ms"),

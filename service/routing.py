@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import re
 from collections.abc import Awaitable, Callable, Iterator, Mapping
+from datetime import datetime
 from typing import Any, TypeVar
 
 import orjson
@@ -100,12 +101,47 @@ def _refuse(field: str, message: str) -> RequestValidationError:
                                     "type": "value_error"}])  # fmt: skip
 
 
-def check_raw_json(raw: bytes) -> None:
+# A key followed by whitespace before its colon: ``raw.count(b'":')`` would not see it.
+_SPACED_KEY = re.compile(rb'"\s+:')
+_LEAVES = (str, int, float, tuple, datetime)  # values that hold no object (tuples: fixed-length point pairs)
+
+
+def _keys_kept(value: Any) -> int:
+    """Object keys a parse kept (each duplicate once), counted on the validated model: its set fields and dict
+    keys. Lists are entered only when they hold objects or lists; what is skipped only lowers the count."""
+    if value is None or isinstance(value, _LEAVES):
+        return 0
+    fields = getattr(value, "__pydantic_fields_set__", None)  # a model (faster than BaseModel's ABC isinstance)
+    if fields is not None:
+        n = len(fields)
+        for f in fields:
+            n += _keys_kept(getattr(value, f))
+        return n
+    if isinstance(value, dict):
+        return len(value) + sum(_keys_kept(v) for v in value.values())
+    if isinstance(value, list) and value and not isinstance(value[0], _LEAVES):
+        return sum(_keys_kept(v) for v in value)
+    return 0
+
+
+def _no_duplicates_fast(raw: bytes, parsed: BaseModel) -> bool:
+    """True only when ``raw`` surely has no duplicate key: without backslashes every quote delimits a string,
+    so each key ends in ``":`` (or a spaced colon, left to the scanner), and keys written = keys kept. Counting
+    can only overcount what was written and undercount what was kept, so equality proves there is none."""
+    if b"\\" in raw or _SPACED_KEY.search(raw) is not None:
+        return False
+    return raw.count(b'":') == _keys_kept(parsed)
+
+
+def check_raw_json(raw: bytes, parsed: BaseModel | None = None) -> None:
     """What a schema cannot say about a body that parsed: no duplicate keys, no NUL characters in strings
-    (PostgreSQL text and jsonb refuse them)."""
+    (PostgreSQL text and jsonb refuse them). ``parsed``: the body's validated model, which lets a count
+    (``_no_duplicates_fast``, ~10x faster for point-heavy uploads) stand in for the scan when it proves enough."""
     if b"\\u0000" in raw:  # only then the (rarer, slower) walk that names the field
         for field in _strings_with_nul(orjson.loads(raw)):
             raise _refuse(field, "strings must not contain NUL characters")
+    if parsed is not None and _no_duplicates_fast(raw, parsed):
+        return
     key = duplicate_key(raw)
     if key is not None:
         raise RequestValidationError([{"loc": ("body",), "msg": f"duplicate object key {key!r}",
@@ -122,7 +158,7 @@ def _validate(model: type[M], raw: bytes) -> M:
         out = model.model_validate_json(raw)
     except ValidationError as exc:
         raise body_errors(exc) from None
-    check_raw_json(raw)
+    check_raw_json(raw, out)
     return out
 
 
