@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cli.app import app
-from model.conventions import LABEL_IDS
+from model.conventions import HD_CLASSES, LABEL_IDS
 from model.evaluation.io import load_samples
 from model.evaluation.samples import Checked
 from model.priorbench.loader import BenchReader
@@ -92,6 +92,10 @@ def test_subsets_command_on_the_small_build(small_bench: Path, tmp_path: Path) -
     assert {k: doc[k]["frames"] for k in worlds} == expected and sum(expected.values()) == n
     assert doc["all"]["frames"] == doc["far"]["frames"] == n
     assert doc["all"]["mAP"] == pytest.approx(100 * overall, abs=0.01)
+    counted = {c: sum(1 for s in load_samples(gt, is_pred=False) for lab in s.labels if HD_CLASSES[lab] == c)
+               for c in HD_CLASSES}  # fmt: skip
+    assert doc["all"]["num_gt"] == counted
+    assert sum(doc[k]["num_gt"]["divider"] for k in worlds) == counted["divider"]
     # Weather subsets: counted independently from the manifest's per-trip split counts (52 rain, 0 fog).
     trips = json.loads((small_bench / "manifest.json").read_text())["trips"]
     for name in ("rain", "fog"):

@@ -232,16 +232,18 @@ def subsets_command(
         results = evaluate_subsets(BenchReader(root), split, load_samples(pred, is_pred=True))
     except (BenchDataError, EvalInputError) as exc:
         fail(str(exc))
-    table = Table("subset", "frames", "mAP", *HD_CLASSES, title=f"{pred} on {split}")
+    # GT elements per class: a class without GT in a subset scores AP 0 (the protocol), which caps its mAP.
+    table = Table("subset", "frames", "mAP", *HD_CLASSES, "GT " + " / ".join(HD_CLASSES), title=f"{pred} on {split}")
     doc: dict[str, dict[str, object]] = {}
     for name, (frames, res) in results.items():
         if res is None:
-            table.add_row(name, "0", "-", *["-"] * len(HD_CLASSES))
+            table.add_row(name, "0", "-", *["-"] * len(HD_CLASSES), "-")
             doc[name] = {"frames": 0}
             continue
         aps = {k: round(100 * v, 2) for k, v in res.ap.items()}
-        table.add_row(name, str(frames), f"{100 * res.map:.2f}", *[f"{aps[c]:.2f}" for c in HD_CLASSES])
-        doc[name] = {"frames": frames, "mAP": round(100 * res.map, 2), "AP": aps}
+        table.add_row(name, str(frames), f"{100 * res.map:.2f}", *[f"{aps[c]:.2f}" for c in HD_CLASSES],
+                      " / ".join(str(res.num_gt[c]) for c in HD_CLASSES))  # fmt: skip
+        doc[name] = {"frames": frames, "mAP": round(100 * res.map, 2), "AP": aps, "num_gt": dict(res.num_gt)}
     _emit(table, doc, out)
 
 
