@@ -7,6 +7,7 @@ import re
 import orjson
 import pytest
 from fastapi.exceptions import RequestValidationError
+from pydantic import BaseModel
 
 from service.maps.schemas import MapImportIn
 from service.routing import _no_duplicates_fast, _validate, duplicate_key
@@ -31,7 +32,7 @@ def _with_duplicate_after(raw: bytes, brace: int) -> bytes:
 
 
 @pytest.mark.parametrize(("model", "raw"), [(UploadIn, _UPLOAD), (MapImportIn, _IMPORT)], ids=["upload", "import"])
-def test_a_duplicate_in_any_object_is_refused_and_a_clean_body_passes_fast(model: type, raw: bytes) -> None:
+def test_a_duplicate_in_any_object_is_refused_and_a_clean_body_passes_fast(model: type[BaseModel], raw: bytes) -> None:
     assert _no_duplicates_fast(raw, _validate(model, raw))
     braces = [i for i, b in enumerate(raw) if b == ord("{")]
     assert len(braces) >= 3
