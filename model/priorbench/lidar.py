@@ -348,11 +348,12 @@ def simulate_frame(
         win = (t_box == t_flat[ray]) & (t_box < t_ground)  # a box entry nearer than the ground, no box nearer
         s_flat[ray[win]] = s_box[win]
     wp = cfg.weather_params
-    if wp.clutter_fraction > 0:
-        droplet = rng.random(t.shape) < wp.clutter_fraction
+    if wp.clutter_fraction > 0:  # in place: t and surf are this frame's own arrays
+        hit = rng.random(t.shape) < wp.clutter_fraction
         t_c = rng.uniform(cfg.min_range_m, max(wp.clutter_max_range_m, cfg.min_range_m), t.shape)
-        hit = droplet & (t_c < t)
-        t, surf = np.where(hit, t_c, t), np.where(hit, SURFACE_IDS["clutter"], surf)
+        hit &= t_c < t
+        np.copyto(t, t_c, where=hit)
+        surf[hit] = SURFACE_IDS["clutter"]
     k_n, n_beams, na = t.shape
     flat = np.flatnonzero((t >= cfg.min_range_m) & (t <= cfg.max_range_m))
     r, s = t.ravel()[flat], surf.ravel()[flat]
@@ -369,7 +370,7 @@ def simulate_frame(
     # Every draw is taken for all n returns (the stream stays that of one draw per return), but only the
     # points that the voxel grid keeps get an intensity.
     rel = rng.standard_normal(n)
-    extra = rng.normal(0.0, wp.intensity_noise, n) if wp.intensity_noise > 0 else None
+    extra = rng.standard_normal(n) if wp.intensity_noise > 0 else None  # the draws of normal(0, sd, n), unscaled
     # The returns come sweep by sweep (flat is ascending): sweep k's are first[k]:first[k + 1]. From here
     # flat holds the ray within its sweep.
     first = np.searchsorted(flat, np.arange(k_n + 1) * (n_beams * na))
@@ -408,7 +409,7 @@ def simulate_frame(
         assert fade is not None
         intensity *= fade[sel]
     if extra is not None:
-        intensity += extra[sel]
+        intensity += wp.intensity_noise * extra[sel]
     pts[:, 3] = np.clip(intensity, 0.0, 1.0)
     beam, col = np.divmod(ray, na)
     lag = np.repeat(np.asarray([sw.lag_s for sw in sweeps], dtype=np.float32), np.diff(first))
