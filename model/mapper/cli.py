@@ -94,10 +94,8 @@ def predict_command(
     from model.conventions import LAYER_LOCAL
     from model.mapper.model import DECODES
     from model.mapper.predictor import Predictor, WeightsError
-    from model.mapper.train import check_window, predict
-    from model.priorbench.config import HDEX_PAPER
+    from model.mapper.train import check_window, predict, weights_dataset
     from model.priorbench.loader import HD_MODES, BenchDataError, BenchReader
-    from model.priorbench.torch_data import PriorBenchDataset
     from model.priors.vectors import ordered_layers
 
     torch.set_num_threads(max(1, threads))
@@ -132,13 +130,7 @@ def predict_command(
         reader = BenchReader(data)
         check_window(reader, cfg)
         splits = reader.splits if split == "all" else [split]
-        dcfg = meta.get("data", {})  # the experiment's HD-EX mode and local-map count
-        mode = hd_mode or dcfg.get("hd_mode", HDEX_PAPER)
-        others = dcfg.get("other_trips_only", False) if other_trips_only is None else other_trips_only
-        datasets = [PriorBenchDataset(data, s, layers=layers, hd_mode=mode,
-                                      max_local_maps=dcfg.get("max_local_maps"), local_predictions=local_priors,
-                                      search_radius_m=dcfg.get("search_radius_m"), other_trips_only=others)
-                    for s in splits]  # fmt: skip
+        datasets = [weights_dataset(data, s, layers, meta, local_priors, hd_mode, other_trips_only) for s in splits]
         samples = [s for ds in datasets for s in predict(predictor.model, ds, batch_size, decode=decode)]
     except (BenchDataError, ValueError) as e:
         fail(f"--data: {e}")

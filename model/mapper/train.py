@@ -34,6 +34,7 @@ from model.mapper.data import augment, draw_augmentation, priors_of, sweeps_of, 
 from model.mapper.experiments import Experiment
 from model.mapper.model import Mapper, build_mapper
 from model.mapper.predictor import Predictor
+from model.priorbench.config import HDEX_PAPER
 from model.priorbench.loader import BenchReader
 from model.priorbench.torch_data import Batch, PriorBenchDataset, collate
 from model.priors.vectors import ordered_layers
@@ -67,6 +68,24 @@ def dataset_for(
                              max_local_maps=exp.data.max_local_maps, local_predictions=local_predictions,
                              search_radius_m=exp.data.search_radius_m,
                              other_trips_only=exp.data.other_trips_only)  # fmt: skip
+
+
+def weights_dataset(
+    data: str | Path,
+    split: str,
+    layers: Sequence[str],
+    meta: dict[str, Any],
+    local_predictions: Sequence[str | Path] = (),
+    hd_mode: str | None = None,
+    other_trips_only: bool | None = None,
+) -> PriorBenchDataset:
+    """A split as saved weights take it: their ``meta["data"]`` (HD-EX mode, local-map count, radius, other
+    trips only), each overridable, as ``priordrive predict`` builds it."""
+    dcfg = meta.get("data", {})
+    others = dcfg.get("other_trips_only", False) if other_trips_only is None else other_trips_only
+    return PriorBenchDataset(data, split, layers=ordered_layers(layers), hd_mode=hd_mode or dcfg.get("hd_mode", HDEX_PAPER),
+                             max_local_maps=dcfg.get("max_local_maps"), local_predictions=local_predictions,
+                             search_radius_m=dcfg.get("search_radius_m"), other_trips_only=others)  # fmt: skip
 
 
 def check_window(reader: BenchReader, cfg: MapperConfig) -> None:
