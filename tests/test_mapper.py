@@ -394,8 +394,8 @@ def test_pillarize_lag_channel_and_the_six_feature_config() -> None:
     assert build_mapper(cfg).bev.stem[0].in_channels == 7
 
 
-# priordrive was trained on one 32-beam sweep per frame, before the lag channel; the baseline on accumulated sweeps
-@pytest.mark.parametrize(("name", "features"), [("baseline", 7), ("priordrive", 6)])
+# both shipped mappers were trained on accumulated sweeps with the lag channel
+@pytest.mark.parametrize(("name", "features"), [("baseline", 7), ("priordrive", 7)])
 def test_shipped_weights_load_and_run_on_accumulated_sweeps(name: str, features: int) -> None:
     model, _ = load_mapper(name)
     assert model.cfg.pillar_features == features

@@ -437,9 +437,10 @@ def test_predict_through_the_server_scores_what_in_process_scores(
     # One frame per forward pass and one torch thread, as the server runs it (a batch of 8, or another thread
     # count, can move a point by a rounding step).
     threads = str(live.settings.torch_threads)
-    a = _cli(
-        *common, "--standin-local", "--batch-size", "1", "--threads", threads, "--out", str(tmp_path / "inprocess.json")
-    )
+    # --any-trip: the store ranks the caller's own trip's maps after the other trips' (the weights' default is
+    # other trips only, as in training)
+    a = _cli(*common, "--standin-local", "--any-trip", "--batch-size", "1", "--threads", threads,
+             "--out", str(tmp_path / "inprocess.json"))  # fmt: skip
     assert a.exit_code == 0, a.output
     b = _cli(*common, "--server", live.base_url, "--key", live.keys["researcher"], "--out", str(tmp_path / "http.json"))
     assert b.exit_code == 0, b.output

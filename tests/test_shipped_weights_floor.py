@@ -1,22 +1,24 @@
 """The shipped mappers against a floor on the small PriorBench build's test split (places unseen in training),
 so that weights that load and give finite outputs but map nothing (random, truncated, mis-keyed) are red.
 
-Measured on the small build (format 3, seed 0; 245 test frames of Karlsruhe east and AV2 Pittsburgh), with
-stand-in local priors (no --local-priors); priordrive 2026-12-16, baseline (baseline-v2-prop) 2026-12-17,
-both scored 2026-12-23:
+Measured on the small build (format 3, seed 0; 245 test frames of Karlsruhe east and AV2 Pittsburgh) with
+realistic priors only: SD, HD-EX `outdated`, and for priordrive the local maps `priordrive-nolocal` predicts on
+the test split, other trips only. baseline (baseline-v2-prop) 2026-12-17, the other two 2026-12-23; all scored
+2026-12-23:
 
     priordrive bench build --out S --size small --seed 0
     priordrive bench export-gt --data S --split test --out G
-    priordrive predict --weights NAME --data S --split test --out P --threads 1 --standin-local
+    priordrive predict --weights priordrive-nolocal --data S --split test --npz L --threads 1
+    priordrive predict --weights NAME --data S --split test --out P --threads 1 [--local-priors L]
     priordrive eval --gt G --pred P --workers 1
 
     baseline    mAP  9.90   (ped_crossing 13.78, divider 6.45, boundary 9.46)
-    priordrive  mAP 42.20   (ped_crossing 10.02, divider 58.62, boundary 57.96)
-    priordrive-nolocal mAP 36.51 (ped_crossing 7.42, divider 48.38, boundary 53.72; 2026-12-23, no --standin-local)
+    priordrive  mAP 40.43   (ped_crossing 8.35, divider 55.09, boundary 57.84; with --local-priors L)
+    priordrive-nolocal mAP 36.51 (ped_crossing 7.42, divider 48.38, boundary 53.72)
     random init mAP  0.00   (the baseline's configuration, torch seed 0, every fifth frame)
 
 The test scores every fifth test frame (49 frames, one torch thread) the same way, in process: there the
-baseline scores 10.12, priordrive 43.41 and priordrive-nolocal 37.22 (docs/results.md, "Shipped weights on the small build").
+baseline scores 10.12, priordrive 41.10 and priordrive-nolocal 37.22 (docs/results.md, "Shipped weights on the small build").
 """
 
 from __future__ import annotations
@@ -33,13 +35,11 @@ from model.evaluation.evaluator import evaluate_checked
 from model.evaluation.io import load_samples
 from model.evaluation.samples import check_sample
 from model.mapper.checkpoint import load_mapper
-from model.mapper.train import predict
-from model.priorbench.torch_data import PriorBenchDataset
-from model.priors.vectors import PRIOR_ORDER
+from model.mapper.train import predict, weights_dataset
 
 STRIDE = 5  # every fifth test frame
-# mAP as a fraction; measured on that subset: 0.1012, 0.4341 and 0.3722 (docstring)
-FLOORS = {"baseline": 0.08, "priordrive": 0.38, "priordrive-nolocal": 0.33}
+# mAP as a fraction; measured on that subset: 0.1012, 0.4110 and 0.3722 (docstring)
+FLOORS = {"baseline": 0.08, "priordrive": 0.36, "priordrive-nolocal": 0.33}
 
 
 @pytest.fixture(scope="module")
@@ -48,6 +48,16 @@ def test_gt(small_bench: Path, tmp_path_factory: pytest.TempPathFactory) -> Path
     r = CliRunner().invoke(
         app, ["bench", "export-gt", "--data", str(small_bench), "--split", "test", "--out", str(out)]
     )
+    assert r.exit_code == 0, r.output
+    return out
+
+
+@pytest.fixture(scope="module")
+def local_maps(small_bench: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The no-local model's maps of the test split: the local layer a realistic prior-taking model gets."""
+    out = tmp_path_factory.mktemp("local") / "local-test.npz"
+    args = ["predict", "--weights", "priordrive-nolocal", "--data", str(small_bench), "--split", "test"]
+    r = CliRunner().invoke(app, [*args, "--npz", str(out), "--threads", "1"])
     assert r.exit_code == 0, r.output
     return out
 
@@ -62,17 +72,12 @@ def one_thread() -> Iterator[None]:
 
 
 @pytest.mark.parametrize("name", sorted(FLOORS))
-def test_shipped_weights_score_above_their_floor(name: str, small_bench: Path, test_gt: Path, one_thread: None) -> None:
+def test_shipped_weights_score_above_their_floor(
+    name: str, small_bench: Path, test_gt: Path, one_thread: None, request: pytest.FixtureRequest
+) -> None:
     model, meta = load_mapper(name)
-    dcfg = meta.get("data", {})  # as `priordrive predict` builds it
-    ds = PriorBenchDataset(
-        small_bench,
-        "test",
-        layers=[layer for layer in PRIOR_ORDER if layer in model.cfg.priors],
-        hd_mode=dcfg.get("hd_mode", "paper"),
-        max_local_maps=dcfg.get("max_local_maps"),
-        search_radius_m=dcfg.get("search_radius_m"),
-    )
+    local = [request.getfixturevalue("local_maps")] if "local" in model.cfg.priors else []
+    ds = weights_dataset(small_bench, "test", model.cfg.priors, meta, local)  # as `priordrive predict` builds it
     assert len(ds) == 245  # the small build's test split (docs/priorbench.md, "small build: 671 frames")
     with torch.inference_mode():
         pred = predict(model, torch.utils.data.Subset(ds, range(0, len(ds), STRIDE)), batch_size=8)
