@@ -16,7 +16,15 @@ import pytest
 import shapely
 
 from model.conventions import BOUNDARY, CENTERLINE, DIVIDER, LAYER_HD, PED_CROSSING
-from model.priorbench.lidar import SURFACE_IDS, SweepAt, accumulation_poses, simulate, simulate_frame, simulate_sweep
+from model.priorbench.lidar import (
+    SURFACE_IDS,
+    SweepAt,
+    _add_clutter,
+    accumulation_poses,
+    simulate,
+    simulate_frame,
+    simulate_sweep,
+)
 from model.priorbench.lidar_config import HDL32, VLP32C_ELEVATIONS_DEG, LidarConfig, lidar_preset
 from model.priorbench.occluders import (
     Occluders,
@@ -274,6 +282,26 @@ def test_rain_and_fog_drop_points_and_add_intensity_noise(road: MapWorld) -> Non
     for w in ("rain", "fog"):
         assert (sweeps[w].surface == SURFACE_IDS["clutter"]).sum() > 0
     assert (sweeps["clear"].surface == SURFACE_IDS["clutter"]).sum() == 0
+
+
+@pytest.mark.parametrize("weather", ["rain", "fog"])
+def test_droplet_clutter_takes_numpys_random_then_uniform_draws(weather: str) -> None:
+    """The clutter step reads raw words of the stream; it must equal ``random() < f`` then ``uniform(lo, hi)``
+    as numpy draws them, and leave the stream where those two calls would (builds stay the same frames)."""
+    wp = LidarConfig(weather=weather).weather_params
+    shape, lo = (3, 40, 500), 0.9
+    t = np.random.default_rng(1).uniform(0.5, 60.0, shape)
+    t[0, :5] = np.inf  # rays with no return can still meet a droplet
+    surf = np.zeros(shape, dtype=np.int8)
+    ref_rng, rng = np.random.default_rng(7), np.random.default_rng(7)
+    hit = ref_rng.random(shape) < wp.clutter_fraction
+    t_c = ref_rng.uniform(lo, max(wp.clutter_max_range_m, lo), shape)
+    hit &= t_c < t
+    t_ref, s_ref = np.where(hit, t_c, t), np.where(hit, np.int8(SURFACE_IDS["clutter"]), surf)
+    _add_clutter(t, surf, wp, lo, rng)
+    assert hit.sum() > 50
+    assert np.array_equal(t, t_ref) and np.array_equal(surf, s_ref)
+    assert ref_rng.random() == rng.random()
 
 
 def test_fog_kills_far_returns(road: MapWorld) -> None:

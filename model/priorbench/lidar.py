@@ -42,7 +42,7 @@ from numpy.typing import NDArray
 
 from model.geometry.frames import GeoPose
 from model.priorbench.ground import FrameGround, WorldPose
-from model.priorbench.lidar_config import LidarConfig
+from model.priorbench.lidar_config import LidarConfig, WeatherParams
 from model.priorbench.occluders import KINDS, Occluders
 from model.worlds.world import MapWorld
 
@@ -348,20 +348,15 @@ def simulate_frame(
         win = (t_box == t_flat[ray]) & (t_box < t_ground)  # a box entry nearer than the ground, no box nearer
         s_flat[ray[win]] = s_box[win]
     wp = cfg.weather_params
-    if wp.clutter_fraction > 0:  # in place: t and surf are this frame's own arrays
-        hit = rng.random(t.shape) < wp.clutter_fraction
-        t_c = rng.uniform(cfg.min_range_m, max(wp.clutter_max_range_m, cfg.min_range_m), t.shape)
-        hit &= t_c < t
-        np.copyto(t, t_c, where=hit)
-        surf[hit] = SURFACE_IDS["clutter"]
+    if wp.clutter_fraction > 0:
+        _add_clutter(t, surf, wp, cfg.min_range_m, rng)
     k_n, n_beams, na = t.shape
     flat = np.flatnonzero((t >= cfg.min_range_m) & (t <= cfg.max_range_m))
-    r, s = t.ravel()[flat], surf.ravel()[flat]
-    fade = None  # Beer-Lambert factor exp(-2 alpha r), shared by the survival draw and the intensity
-    if wp.dropout > 0 or wp.extinction_per_m > 0:
-        fade = np.exp(-2.0 * wp.extinction_per_m * r)
-        keep = rng.random(len(r)) < (1.0 - wp.dropout) * fade
-        flat, r, s, fade = flat[keep], r[keep], s[keep], fade[keep]
+    r = t.ravel()[flat]
+    if wp.dropout > 0 or wp.extinction_per_m > 0:  # survival with the Beer-Lambert factor exp(-2 alpha r)
+        kept = np.flatnonzero(rng.random(len(r)) < (1.0 - wp.dropout) * np.exp(-2.0 * wp.extinction_per_m * r))
+        flat, r = flat[kept], r[kept]
+    s = surf.ravel()[flat]
     n = len(r)
     r_noisy = rng.standard_normal(n)  # r + sd * N(0, 1), at least 0, in place
     r_noisy *= math.hypot(cfg.range_noise_m, wp.range_noise_m)
@@ -405,15 +400,43 @@ def simulate_frame(
         first = np.searchsorted(sel, first)
     intensity = _reflectivity(cfg)[s] * (1.0 + cfg.reflectivity_rel_sd * rel[sel])
     intensity *= (1.0 - cfg.intensity_range_falloff / cfg.max_range_m * r) * wp.intensity_scale
-    if wp.extinction_per_m > 0:
-        assert fade is not None
-        intensity *= fade[sel]
+    if wp.extinction_per_m > 0:  # the survival draw's factor, for the kept points only
+        intensity *= np.exp(-2.0 * wp.extinction_per_m * r)
     if extra is not None:
         intensity += wp.intensity_noise * extra[sel]
     pts[:, 3] = np.clip(intensity, 0.0, 1.0)
     beam, col = np.divmod(ray, na)
     lag = np.repeat(np.asarray([sw.lag_s for sw in sweeps], dtype=np.float32), np.diff(first))
     return Sweep(pts, s.astype(np.int8), beam.astype(np.int16), col.astype(np.int16), lag)
+
+
+_DOUBLE_BITS = 53  # numpy's next_double: (64-bit word >> 11) * 2**-53
+
+
+def _add_clutter(
+    t: F64, surf: NDArray[np.int8], wp: WeatherParams, min_range_m: float, rng: np.random.Generator
+) -> None:
+    """Droplet returns, in place (t and surf are the frame's own (K, B, A) arrays): a ray whose
+    ``random() < clutter_fraction`` returns at ``uniform(min_range_m, clutter_max_range_m)`` where that is nearer.
+
+    The draws are those of ``rng.random(t.shape)`` then ``rng.uniform(..., t.shape)``, taken as raw words of the
+    same stream: the threshold is compared on the words, and a uniform is only made for the few rays that drew a
+    droplet (about 2 ms less a rain frame; the same points, and the stream after it the same)."""
+    size, shift = t.size, 64 - _DOUBLE_BITS
+    raw = rng.bit_generator.random_raw(2 * size)
+    # k * 2**-53 < f  <=>  k < ceil(f * 2**53)  <=>  word < ceil(f * 2**53) << 11, for the word's k = word >> 11
+    cut = np.uint64(math.ceil(wp.clutter_fraction * 2.0**_DOUBLE_BITS) << shift)
+    ray = np.flatnonzero(raw[:size] < cut)
+    lo, hi = min_range_m, max(wp.clutter_max_range_m, min_range_m)
+    t_c = (raw[size + ray] >> np.uint64(shift)).astype(np.float64)
+    t_c *= 1.0 / 2.0**_DOUBLE_BITS
+    t_c *= hi - lo  # numpy's uniform: low + (high - low) * next_double
+    t_c += lo
+    t_flat, s_flat = t.reshape(-1), surf.reshape(-1)
+    near = t_c < t_flat[ray]
+    ray = ray[near]
+    t_flat[ray] = t_c[near]
+    s_flat[ray] = SURFACE_IDS["clutter"]
 
 
 _INDEX_BITS = 20  # a frame's rays number below 2^20 (5 sweeps x 64 beams x 1800 columns = 576k)
