@@ -81,6 +81,17 @@ def test_class_without_gt_counts_zero_in_map():
     assert r.ap == {"ped_crossing": 0.0, "divider": 1.0, "boundary": 0.0}
     assert r.map == pytest.approx(1 / 3)
     assert r.num_gt["ped_crossing"] == 0 and r.num_pred["ped_crossing"] == 1
+    assert r.map_with_gt == pytest.approx(1.0)  # only the divider has GT here
+
+
+def test_map_with_gt_averages_the_classes_that_have_gt():
+    r = evaluate(
+        [gt("a", ("divider", hline(0)), ("boundary", hline(3)))],
+        [pred("a", ("divider", hline(0), 0.9), ("boundary", hline(9), 0.8))],
+    )
+    assert r.ap["divider"] == 1.0 and r.ap["boundary"] == 0.0
+    assert r.map == pytest.approx(1 / 3) and r.map_with_gt == pytest.approx(1 / 2)
+    assert evaluate([gt("a")], [pred("a", ("divider", hline(0), 0.9))]).map_with_gt is None
 
 
 def test_prediction_exactly_at_threshold_is_tp():

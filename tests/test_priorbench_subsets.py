@@ -96,6 +96,11 @@ def test_subsets_command_on_the_small_build(small_bench: Path, tmp_path: Path) -
                for c in HD_CLASSES}  # fmt: skip
     assert doc["all"]["num_gt"] == counted
     assert sum(doc[k]["num_gt"]["divider"] for k in worlds) == counted["divider"]
+    for v in doc.values():  # beside the three-class mAP: the mean over the classes with GT in that subset
+        if v["frames"]:
+            present = [v["AP"][c] for c in HD_CLASSES if v["num_gt"][c] > 0]
+            assert v["mAP_classes_with_gt"] == pytest.approx(sum(present) / len(present), abs=0.01)
+            assert (v["mAP_classes_with_gt"] == pytest.approx(v["mAP"], abs=0.01)) == (len(present) == len(HD_CLASSES))
     # Weather subsets: counted independently from the manifest's per-trip split counts (52 rain, 0 fog).
     trips = json.loads((small_bench / "manifest.json").read_text())["trips"]
     for name in ("rain", "fog"):

@@ -39,6 +39,14 @@ class EvalResult:
     # Where eligibility was settled (diagnostics, not part of the JSON result).
     stats: dict[str, int] = field(default_factory=dict, compare=False)
 
+    @property
+    def map_with_gt(self) -> float | None:
+        """The mean AP over the classes that have GT here (None: no GT at all). ``map`` (the protocol) averages
+        all three, so a subset without one class's GT (a place with no crossing) stays below 2/3; this is the
+        per-subset figure COCO reports, given beside it."""
+        aps = [self.ap[c] for c, n in self.num_gt.items() if n > 0]
+        return sum(aps) / len(aps) if aps else None
+
     def to_dict(self) -> dict[str, Any]:
         """The OUT format of docs/evaluation.md."""
         return {

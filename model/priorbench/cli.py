@@ -218,7 +218,8 @@ def subsets_command(
 ) -> None:
     """Score predictions on the split's subsets: all, heavy occlusion, rain, fog, far range (|x| >= 20 m).
 
-    A table on stderr; the last line on stdout is one JSON object with every subset's frames, mAP and APs."""
+    A table on stderr; the last line on stdout is one JSON object with every subset's frames, mAP and APs,
+    GT counts per class and the mean AP over the classes with GT there (``mAP_classes_with_gt``)."""
     root = _dataset(data, positional)
     from rich.table import Table
 
@@ -233,17 +234,20 @@ def subsets_command(
     except (BenchDataError, EvalInputError) as exc:
         fail(str(exc))
     # GT elements per class: a class without GT in a subset scores AP 0 (the protocol), which caps its mAP.
-    table = Table("subset", "frames", "mAP", *HD_CLASSES, "GT " + " / ".join(HD_CLASSES), title=f"{pred} on {split}")
+    table = Table("subset", "frames", "mAP", *HD_CLASSES, "GT " + " / ".join(HD_CLASSES), "mAP of classes with GT",
+                  title=f"{pred} on {split}")  # fmt: skip
     doc: dict[str, dict[str, object]] = {}
     for name, (frames, res) in results.items():
         if res is None:
-            table.add_row(name, "0", "-", *["-"] * len(HD_CLASSES), "-")
+            table.add_row(name, "0", "-", *["-"] * len(HD_CLASSES), "-", "-")
             doc[name] = {"frames": 0}
             continue
         aps = {k: round(100 * v, 2) for k, v in res.ap.items()}
+        with_gt = None if res.map_with_gt is None else round(100 * res.map_with_gt, 2)
         table.add_row(name, str(frames), f"{100 * res.map:.2f}", *[f"{aps[c]:.2f}" for c in HD_CLASSES],
-                      " / ".join(str(res.num_gt[c]) for c in HD_CLASSES))  # fmt: skip
-        doc[name] = {"frames": frames, "mAP": round(100 * res.map, 2), "AP": aps, "num_gt": dict(res.num_gt)}
+                      " / ".join(str(res.num_gt[c]) for c in HD_CLASSES), "-" if with_gt is None else f"{with_gt:.2f}")  # fmt: skip
+        doc[name] = {"frames": frames, "mAP": round(100 * res.map, 2), "AP": aps, "num_gt": dict(res.num_gt),
+                     "mAP_classes_with_gt": with_gt}  # fmt: skip
     _emit(table, doc, out)
 
 
