@@ -11,7 +11,7 @@ synthesized trips along its lane centerlines, occluders sampled along the lanes 
 between sweeps (their sampling is timed separately, ``occ ms``). ``--sensor hdl32``: the single 32-beam unit,
 one sweep a frame (format version 1). ``cpu ms``: the median process CPU time per frame (on a shared machine
 the wall time also holds the time other work took the core). Pure numpy (no torch), single process, with glibc's
-malloc set to keep freed memory as the build sets it (``model.priorbench.lidar.keep_freed_memory``;
+malloc set to keep freed memory as the build sets it (``model.priorbench.malloc.keep_freed_memory``;
 ``--default-malloc``: glibc's defaults, under which the time depends on the heap's layout). Prints a table,
 then as the last line one JSON object ``{"ms_per_frame": median ms of the first source in clear weather,
 "points": its mean points, "sweeps": sweeps per frame, "malloc": "kept" or "default", ...}``. Data come from
@@ -31,8 +31,9 @@ from pathlib import Path
 import numpy as np
 
 from model.data_paths import data_dir
-from model.priorbench.lidar import SweepAt, accumulation_poses, keep_freed_memory, simulate_frame
+from model.priorbench.lidar import SweepAt, accumulation_poses, simulate_frame
 from model.priorbench.lidar_config import WEATHER_MODES, LidarConfig, lidar_preset
+from model.priorbench.malloc import keep_freed_memory
 from model.priorbench.occluders import load_av2_tracks, sample_occluders
 from model.priorbench.trips import TripConfig, make_trips, replay_trip
 from model.worlds.loader import load_world

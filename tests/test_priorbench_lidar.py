@@ -472,10 +472,10 @@ def test_ground_shortcuts_equal_the_exact_tests(data: Path) -> None:
 
 
 def test_keep_freed_memory_is_taken_by_glibc() -> None:
-    """The build's and the speed bench's malloc setting (model.priorbench.lidar.keep_freed_memory)."""
+    """The build's and the speed bench's malloc setting (model.priorbench.malloc.keep_freed_memory)."""
     import platform
 
-    from model.priorbench.lidar import keep_freed_memory
+    from model.priorbench.malloc import keep_freed_memory
 
     if platform.libc_ver()[0] != "glibc":
         pytest.skip("not glibc: nothing to set")

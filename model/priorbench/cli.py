@@ -81,7 +81,7 @@ def build_command(
 
     from model.priorbench.build import build_bench
     from model.priorbench.config import BenchBuildError, parse_window, preset, sources_config
-    from model.priorbench.lidar import keep_freed_memory
+    from model.priorbench.malloc import keep_freed_memory
     from model.worlds.errors import WorldSourceError
 
     keep_freed_memory()  # the LiDAR frames' numpy temporaries: reused, not faulted in again every frame

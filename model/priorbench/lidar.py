@@ -31,7 +31,6 @@ lists the numbers and the simplifications.
 
 from __future__ import annotations
 
-import ctypes
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -52,31 +51,6 @@ SURFACES = ("asphalt", "paint", "crossing", "sidewalk", "curb", *KINDS, "clutter
 SURFACE_IDS = {name: i for i, name in enumerate(SURFACES)}
 _BOX0 = SURFACE_IDS[KINDS[0]]  # box kinds follow KINDS order
 _MIN_CROSSING_COS = 0.1  # a ray nearly parallel to a curb: cap the back-off to the curb face
-
-
-# glibc's mallopt parameters (malloc.h) and the largest mmap threshold it accepts on 64-bit (HEAP_MAX_SIZE / 2).
-_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
-_MMAP_THRESHOLD_MAX = 32 << 20
-_TRIM_THRESHOLD = 256 << 20
-
-
-def keep_freed_memory() -> bool:
-    """Have glibc's malloc keep freed memory for reuse, for the whole process: arrays up to 32 MiB come from the
-    heap (not from a fresh mmap each time) and the heap is not handed back to the OS until 256 MiB lie free
-    at its top.
-
-    A LiDAR frame allocates and frees some 30 MB of numpy temporaries. With glibc's adaptive defaults, whether
-    those pages go back to the OS after every frame (and fault in again, one 4 KiB page at a time, on the
-    next) depends on the heap's layout: processes running the same code took 37 or 53 ms of CPU a frame, 0 or
-    4,700 page faults. The build (``priordrive bench build``) and ``bench/lidar_speed.py`` call this first; it
-    changes no result, only where the memory comes from. Returns False where the C library is not glibc
-    (nothing set)."""
-    try:
-        mallopt = ctypes.CDLL("libc.so.6").mallopt
-    except (OSError, AttributeError):
-        return False
-    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
-    return bool(mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD_MAX)) & bool(mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD))
 
 
 @dataclass(frozen=True)
@@ -421,7 +395,8 @@ def _add_clutter(
 
     The draws are those of ``rng.random(t.shape)`` then ``rng.uniform(..., t.shape)``, taken as raw words of the
     same stream: the threshold is compared on the words, and a uniform is only made for the few rays that drew a
-    droplet (about 2 ms less a rain frame; the same points, and the stream after it the same)."""
+    droplet. With numpy's 64-bit generators (``default_rng``'s PCG64), whose doubles are ``word >> 11``, the points
+    and the stream after them are those of the two calls."""
     size, shift = t.size, 64 - _DOUBLE_BITS
     raw = rng.bit_generator.random_raw(2 * size)
     # k * 2**-53 < f  <=>  k < ceil(f * 2**53)  <=>  word < ceil(f * 2**53) << 11, for the word's k = word >> 11
