@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
@@ -107,4 +108,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
 def app_from_env() -> FastAPI:
     """Entry point for uvicorn workers (``--factory``): settings come from PRIORDRIVE_* variables."""
-    return create_app(Settings())
+    app = create_app(Settings())
+    # The worker's start-up objects (imports, weights, the app: ~270k) live as long as it does; frozen, they
+    # are left out of every later full collection, which otherwise walks them all (~0.1 s inside a request).
+    gc.collect()
+    gc.freeze()
+    return app

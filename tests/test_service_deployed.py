@@ -151,3 +151,22 @@ def test_client_follows_the_cursor_over_several_pages(live: Live) -> None:
         feats = list(c.elements((9.51, 47.13, 9.53, 47.15), layer="local", limit=2))
     assert len(pages) == 4 and sum("cursor=" in p for p in pages) == 3  # 2 + 2 + 2 + 1
     assert sorted(f["id"] for f in feats) == [f"veh42-trip7-{i:06d}/0" for i in range(n)]
+
+
+def test_worker_entry_point_freezes_its_start_up_objects(tmp_path: Path) -> None:
+    """uvicorn's factory leaves the worker's start-up objects out of later full collections (a request that
+    triggers one would otherwise walk all of them); a bare ``create_app`` (tests, embedders) freezes nothing."""
+    import subprocess
+    import sys
+
+    code = ("import gc; from service.app import app_from_env, create_app; from service.settings import Settings; "
+            "create_app(Settings()); a = gc.get_freeze_count(); app_from_env(); "
+            "print(a, gc.get_freeze_count(), len(gc.get_objects()))")  # fmt: skip
+    env = {**os.environ, "PRIORDRIVE_DB": f"sqlite:///{tmp_path / 'store.db'}"}
+    r = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).parents[1], env=env, capture_output=True,
+                       text=True, timeout=300)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    before, frozen, left = map(int, r.stdout.split())
+    assert before == 0
+    assert frozen > 100_000  # the weights' modules, the app and every import
+    assert left < frozen / 10  # what a full collection still walks
