@@ -5,6 +5,8 @@ typed client's cursor paging on the in-process live server."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from contextlib import AbstractContextManager
@@ -21,7 +23,7 @@ from service.app import create_app
 from service.auth.keys import Role, create_key
 from service.settings import Settings
 from service.store import unit_of_work
-from tests.conftest import Backend, Live, free_port
+from tests.conftest import REPO, Backend, Live, free_port
 from tests.helpers import table_counts, upload_body
 from tests.servers import run_together, serve_in_thread, start_serve_checked
 from tests.test_cli import cli
@@ -156,14 +158,11 @@ def test_client_follows_the_cursor_over_several_pages(live: Live) -> None:
 def test_worker_entry_point_freezes_its_start_up_objects(tmp_path: Path) -> None:
     """uvicorn's factory leaves the worker's start-up objects out of later full collections (a request that
     triggers one would otherwise walk all of them); a bare ``create_app`` (tests, embedders) freezes nothing."""
-    import subprocess
-    import sys
-
     code = ("import gc; from service.app import app_from_env, create_app; from service.settings import Settings; "
             "create_app(Settings()); a = gc.get_freeze_count(); app_from_env(); "
             "print(a, gc.get_freeze_count(), len(gc.get_objects()))")  # fmt: skip
     env = {**os.environ, "PRIORDRIVE_DB": f"sqlite:///{tmp_path / 'store.db'}"}
-    r = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).parents[1], env=env, capture_output=True,
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True,
                        text=True, timeout=300)  # fmt: skip
     assert r.returncode == 0, r.stderr
     before, frozen, left = map(int, r.stdout.split())
