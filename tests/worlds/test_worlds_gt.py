@@ -85,6 +85,30 @@ def test_long_element_comes_back_as_one_line_across_index_chunks():
     assert np.allclose(np.diff(g.points[0][:, 0]), 60.0 / (NUM_POINTS - 1))
 
 
+def test_records_meeting_end_to_end_join_into_one_line_but_stop_at_a_fork():
+    # A lanelet's bound continuing into the next lanelet's (two records sharing a node, one repeated 1 cm off)
+    # is one divider; at a fork of three records every piece stays its own line.
+    a, b = line((-40, 2), (0, 2)), line((0.01, 2), (40, 2))
+    w = make_world([(LAYER_HD, DIVIDER, a, {}), (LAYER_HD, DIVIDER, b, {})])
+    (div,) = frame_gt(w, at(w)).of_class(DIVIDER)
+    assert shapely.LineString(div).length == pytest.approx(60.0, abs=0.02)
+    fork = [line((-40, 2), (0, 2)), line((0, 2), (40, 2)), line((0, 2), (40, 10))]
+    w = make_world([(LAYER_HD, DIVIDER, f, {}) for f in fork])
+    assert len(frame_gt(w, at(w)).of_class(DIVIDER)) == 3
+    apart = [line((-40, 2), (-0.5, 2)), line((0.5, 2), (40, 2))]  # a gap of 1 m is two lines
+    w = make_world([(LAYER_HD, BOUNDARY, f, {}) for f in apart])
+    assert len(frame_gt(w, at(w)).of_class(BOUNDARY)) == 2
+
+
+def test_kerb_records_closing_a_loop_join_into_one_closed_boundary():
+    corners = [(-10, -5), (10, -5), (10, 5), (-10, 5)]
+    sides = [line(corners[i], corners[(i + 1) % 4]) for i in range(4)]
+    w = make_world([(LAYER_HD, BOUNDARY, s, {}) for s in sides])
+    g = frame_gt(w, at(w))
+    assert g.closed.tolist() == [True]
+    assert shapely.Polygon(g.polylines[0]).area == pytest.approx(20 * 10)
+
+
 def test_overlapping_crossings_union_into_one_closed_ring():
     a, b = rect(-5, -6, -1, 6), rect(-3, -6, 2, 6)
     w = make_world([(LAYER_HD, PED_CROSSING, a, {}), (LAYER_HD, PED_CROSSING, b, {})])
