@@ -18,14 +18,12 @@ import json
 import sys
 
 import numpy as np
-import torch
 
 from model.conventions import HD_CLASSES, LABEL_IDS, PED_CROSSING
 from model.evaluation.evaluator import evaluate
 from model.evaluation.samples import Sample
 from model.mapper.config import MapperConfig
-from model.mapper.criterion import Targets, seg_targets
-from model.mapper.model import to_unit
+from model.mapper.criterion import seg_targets, targets_from_gt
 from model.mapper.vectorize import VectorizeConfig, vectorize
 from model.priorbench.loader import BenchDataError, BenchReader
 
@@ -75,8 +73,8 @@ def main() -> int:
         gts.append(Sample(f.token, f.gt_labels, f.gt_lines))
         a, b = _touching_ends(f.gt_lines, f.gt_labels, win.range_x, win.range_y)
         inside, touching = inside + a, touching + b
-        pts = torch.as_tensor(f.gt_points, dtype=torch.float32)[:, None]  # (G, 1, P, 2): one order is enough
-        tgt = Targets(torch.as_tensor(f.gt_labels), to_unit(pts, cfg), torch.ones(len(pts), 1, dtype=torch.bool))
+        one_order = np.ones((len(f.gt_labels), 1), dtype=bool)  # the raster reads each GT's first order only
+        tgt = targets_from_gt(f.gt_labels, f.gt_points[:, None], one_order, cfg)
         raster = seg_targets([tgt], cfg, hw)[0].numpy()  # (K, h, w) in {0, 1}
         # 0.05 / 0.95 instead of 0 / 1 keeps the vectorizer's threshold test and scores as for a model's map
         found = vectorize(raster * 0.9 + 0.05, win.range_x, win.range_y, cfg.num_points, VectorizeConfig(upsample=1))

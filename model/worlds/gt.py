@@ -161,6 +161,7 @@ def join_pieces(lines: list[F64], tol: float = JOIN_TOLERANCE_M) -> list[F64]:
     does. Lines that touch nothing come back unchanged and in their order, joined ones after them."""
     if len(lines) < 2:
         return lines
+    from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
 
@@ -169,8 +170,6 @@ def join_pieces(lines: list[F64], tol: float = JOIN_TOLERANCE_M) -> list[F64]:
     pairs = pairs[pairs[:, 0] // 2 != pairs[:, 1] // 2]  # a short line's own two ends are no join
     if not len(pairs):
         return lines
-    from scipy.sparse import coo_matrix
-
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(ends), len(ends)))
     _, node = connected_components(graph, directed=False)
     snapped = np.array([ends[node == k].mean(axis=0) for k in range(node.max() + 1)])[node]  # (2L, 2)
