@@ -73,10 +73,13 @@ MODES = [
     dict(priors=("sd", "hd", "local"), hpquery="concat", prior_encoder="mlp"),
     dict(aux_queries=8, aux_repeat=2),
     dict(priors=("sd", "hd", "local"), hpquery="concat", aux_queries=8, aux_repeat=3),
+    dict(fine_bev=True, seg_hidden=8),
 ]
 
 
-@pytest.mark.parametrize("kw", MODES, ids=["baseline", "concat", "add", "replace", "mlp", "o2m", "concat-o2m"])
+@pytest.mark.parametrize(
+    "kw", MODES, ids=["baseline", "concat", "add", "replace", "mlp", "o2m", "concat-o2m", "fine-bev"]
+)
 def test_forward_backward_every_parameter(kw: dict[str, object]) -> None:
     torch.manual_seed(0)
     cfg = tiny(**kw)
@@ -229,10 +232,31 @@ def test_seg_targets_mark_the_line() -> None:
 
 def test_config_rejects_bad_values() -> None:
     for kw in (dict(hpquery="mix"), dict(prior_encoder="cnn"), dict(priors=("osm",)), dict(dim=30, heads=4),
-               dict(aux_queries=8), dict(aux_repeat=2), dict(aux_queries=-1, aux_repeat=-1)):  # fmt: skip
+               dict(aux_queries=8), dict(aux_repeat=2), dict(aux_queries=-1, aux_repeat=-1),
+               dict(fine_bev=True, out_stride=1)):  # fmt: skip
         with pytest.raises(ValueError):
             tiny(**kw)
     assert MapperConfig.from_dict(tiny(priors=("sd",)).to_dict()) == tiny(priors=("sd",))
+
+
+def test_fine_bev_starts_as_the_upsampled_coarse_model() -> None:
+    """A fine_bev model given a coarse checkpoint's tensors (``train --init``) puts out the coarse FPN output
+    upsampled 2x (its extra lateral starts at zero) and samples the BEV at the same offsets in metres."""
+    torch.manual_seed(0)
+    coarse, fine = build_mapper(tiny()), build_mapper(tiny(fine_bev=True))
+    fine.load_state_dict({k: v for k, v in coarse.state_dict().items()}, strict=False)
+    coarse.eval(), fine.eval()
+    cfg = coarse.cfg
+    assert fine.cfg.bev_hw == (2 * coarse.cfg.bev_hw[0], 2 * coarse.cfg.bev_hw[1])
+    scales = [m.offset_scale for model in (coarse, fine) for m in model.modules() if hasattr(m, "offset_scale")]
+    assert len(set(scales)) == 1 and len(scales) == 2 * cfg.decoder_layers
+    pillars = pillarize([sweep(cfg, 500, 0)], cfg)
+    seen: list[torch.Tensor] = []
+    coarse.bev.out.register_forward_pre_hook(lambda _m, args: seen.append(args[0]))
+    with torch.no_grad():
+        coarse.bev(pillars)  # (1, C, h, w) FPN output before the last conv, in seen
+        up = torch.nn.functional.interpolate(seen[0], scale_factor=2, mode="bilinear", align_corners=False)
+        assert torch.allclose(fine.bev(pillars), coarse.bev.out(up), atol=1e-6)
 
 
 @pytest.mark.parametrize("mode", ["concat", "add", "replace"])

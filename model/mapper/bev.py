@@ -89,6 +89,13 @@ class BEVEncoder(nn.Module):
         if self.out_level >= len(chs):
             raise ValueError("out_stride deeper than the encoder")
         self.lateral = nn.ModuleList(nn.Conv2d(c, cfg.dim, 1) for c in chs[self.out_level :])
+        self.fine: nn.Conv2d | None = None
+        if cfg.fine_bev:
+            fine = nn.Conv2d(chs[self.out_level - 1], cfg.dim, 1)
+            nn.init.zeros_(fine.weight)  # starts as the upsampled coarse output (see MapperConfig.fine_bev)
+            assert fine.bias is not None
+            nn.init.zeros_(fine.bias)
+            self.fine = fine
         self.out = nn.Sequential(nn.Conv2d(cfg.dim, cfg.dim, 3, padding=1), nn.ReLU())
 
     def forward(self, pillars: Tensor) -> Tensor:
@@ -99,4 +106,7 @@ class BEVEncoder(nn.Module):
         for k in range(len(feats) - 2, self.out_level - 1, -1):
             top = F.interpolate(top, size=feats[k].shape[-2:], mode="bilinear", align_corners=False)
             top = top + self.lateral[k - self.out_level](feats[k])
-        return self.out(top)  # (B, C, H / s, W / s)
+        if self.fine is not None:
+            below = feats[self.out_level - 1]  # (B, c, 2H / s, 2W / s)
+            top = F.interpolate(top, size=below.shape[-2:], mode="bilinear", align_corners=False) + self.fine(below)
+        return self.out(top)  # (B, C, H / s, W / s), s halved with fine_bev

@@ -35,6 +35,10 @@ class MapperConfig(DictConfig):
     # BEV encoder: a stem at the pillar resolution, then stride-2 stages; features leave at 1 / out_stride.
     bev_channels: tuple[int, ...] = (16, 32, 64)
     out_stride: int = 2
+    # One more FPN step: the output upsampled 2x with a 1x1 of the level below added, zero-initialized so that a
+    # checkpoint of the same model without it (``train --init``) starts as itself. Features (and the
+    # segmentation, so the proposal rows) leave at 1 / (out_stride / 2): 0.5 m paint localized on 0.5 m cells.
+    fine_bev: bool = False
     # Decoder.
     dim: int = 64  # C; the hierarchical query embedding is E = 2C ([positional | content], as MapTR)
     heads: int = 4
@@ -100,6 +104,8 @@ class MapperConfig(DictConfig):
         bad = set(self.priors) - set(LAYERS)
         if bad:
             raise ValueError(f"unknown prior layers {sorted(bad)}; expected a subset of {LAYERS}")
+        if self.fine_bev and self.out_stride < 2:
+            raise ValueError("fine_bev needs out_stride >= 2 (it adds the level below the output)")
         for r in (self.range_x, self.range_y):
             if abs(r / (self.cell_m * self.out_stride) - round(r / (self.cell_m * self.out_stride))) > 1e-9:
                 raise ValueError("window half-ranges must be multiples of cell_m * out_stride")
@@ -117,7 +123,8 @@ class MapperConfig(DictConfig):
     @property
     def bev_hw(self) -> tuple[int, int]:
         h, w = self.grid_hw
-        return h // self.out_stride, w // self.out_stride
+        s = self.out_stride // 2 if self.fine_bev else self.out_stride
+        return h // s, w // s
 
     @property
     def uses_priors(self) -> bool:

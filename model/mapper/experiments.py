@@ -111,6 +111,8 @@ def _registry() -> dict[str, Experiment]:
         _exp("baseline-v2", V2, **V2_MODEL),
         _exp("baseline-v2-seg", V2_FINETUNE, **V2_MODEL, **V2_SEG),
         _exp("baseline-v2-prop", V2_FINETUNE, **V2_MODEL, **V2_PROP),
+        # the same with 0.5 m output features (MapperConfig.fine_bev), fine-tuned (--init) from baseline-v2-prop
+        _exp("baseline-v2-prop-fine", V2_FINETUNE, **V2_MODEL, **V2_PROP, fine_bev=True),
         _exp(
             "priordrive-v2",
             dataclasses.replace(V2, prior_shift_m=0.5, prior_rot_deg=1.0),

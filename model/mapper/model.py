@@ -103,8 +103,10 @@ class DeformableCrossAttention(nn.Module):
         self.offsets = nn.Linear(c, self.heads * self.k * 2)
         self.weights = nn.Linear(c, self.heads * self.k)
         self.out = nn.Linear(c, c)
-        h, w = cfg.bev_hw
-        self.offset_scale = 1.0 / max(h, w)  # offsets are learned in cells, roughly
+        h, w = cfg.grid_hw
+        # offsets are learned in cells of the out_stride grid, roughly (with fine_bev too: an --init checkpoint
+        # without it then samples where it did)
+        self.offset_scale = cfg.out_stride / max(h, w)
         nn.init.zeros_(self.offsets.weight)
         with torch.no_grad():  # initial offsets on a small ring around the reference point, as Deformable DETR
             ang = torch.arange(self.heads * self.k, dtype=torch.float32) * (2 * math.pi / (self.heads * self.k))
