@@ -3,8 +3,7 @@ so that weights that load and give finite outputs but map nothing (random, trunc
 
 Measured on the small build (format 4, seed 0; 245 test frames of Karlsruhe east and AV2 Pittsburgh) with
 realistic priors only: SD, HD-EX `outdated`, and for priordrive the local maps `priordrive-nolocal` predicts on
-the test split, other trips only. baseline and priordrive fine-tuned on the format 4 full build 2026-12-24,
-priordrive-nolocal trained on format 3 2026-12-23; all scored 2026-12-24:
+the test split, other trips only. All three fine-tuned on the format 4 full build and scored 2026-12-24:
 
     priordrive bench build --out S --size small --seed 0
     priordrive bench export-gt --data S --split test --out G
@@ -13,12 +12,12 @@ priordrive-nolocal trained on format 3 2026-12-23; all scored 2026-12-24:
     priordrive eval --gt G --pred P --workers 1
 
     baseline    mAP 12.43   (ped_crossing 17.88, divider 7.18, boundary 12.22)
-    priordrive  mAP 20.18   (ped_crossing 8.90, divider 23.63, boundary 28.02; with --local-priors L)
-    priordrive-nolocal mAP 14.99 (ped_crossing 7.42, divider 19.57, boundary 17.96)
+    priordrive  mAP 20.73   (ped_crossing 8.91, divider 25.06, boundary 28.22; with --local-priors L)
+    priordrive-nolocal mAP 20.19 (ped_crossing 10.44, divider 23.71, boundary 26.43)
     random init mAP  0.00   (the baseline's configuration, torch seed 0, every fifth frame)
 
 The test scores every fifth test frame (49 frames, one torch thread) the same way, in process: there the
-baseline scores 11.99, priordrive 20.19 and priordrive-nolocal 15.92 (docs/results.md, "Shipped weights on the small build").
+baseline scores 11.99, priordrive 22.34 and priordrive-nolocal 20.48 (docs/results.md, "Shipped weights on the small build").
 """
 
 from __future__ import annotations
@@ -38,8 +37,8 @@ from model.mapper.checkpoint import load_mapper
 from model.mapper.train import predict, weights_dataset
 
 STRIDE = 5  # every fifth test frame
-# mAP as a fraction; measured on that subset: 0.1199, 0.2019 and 0.1592 (docstring)
-FLOORS = {"baseline": 0.10, "priordrive": 0.17, "priordrive-nolocal": 0.13}
+# mAP as a fraction; measured on that subset: 0.1199, 0.2234 and 0.2048 (docstring)
+FLOORS = {"baseline": 0.10, "priordrive": 0.19, "priordrive-nolocal": 0.17}
 
 
 @pytest.fixture(scope="module")
