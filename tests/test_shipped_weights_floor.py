@@ -11,13 +11,13 @@ the test split, other trips only. All three fine-tuned on the format 4 full buil
     priordrive predict --weights NAME --data S --split test --out P --threads 1 [--local-priors L]
     priordrive eval --gt G --pred P --workers 1
 
-    baseline    mAP 12.43   (ped_crossing 17.88, divider 7.18, boundary 12.22)
+    baseline    mAP 14.22   (ped_crossing 13.07, divider 8.35, boundary 21.24)
     priordrive  mAP 20.73   (ped_crossing 8.91, divider 25.06, boundary 28.22; with --local-priors L)
     priordrive-nolocal mAP 20.19 (ped_crossing 10.44, divider 23.71, boundary 26.43)
     random init mAP  0.00   (the baseline's configuration, torch seed 0, every fifth frame)
 
 The test scores every fifth test frame (49 frames, one torch thread) the same way, in process: there the
-baseline scores 11.99, priordrive 22.34 and priordrive-nolocal 20.48 (docs/results.md, "Shipped weights on the small build").
+baseline scores 13.73, priordrive 22.34 and priordrive-nolocal 20.48 (docs/results.md, "Shipped weights on the small build").
 """
 
 from __future__ import annotations
@@ -37,8 +37,8 @@ from model.mapper.checkpoint import load_mapper
 from model.mapper.train import predict, weights_dataset
 
 STRIDE = 5  # every fifth test frame
-# mAP as a fraction; measured on that subset: 0.1199, 0.2234 and 0.2048 (docstring)
-FLOORS = {"baseline": 0.10, "priordrive": 0.19, "priordrive-nolocal": 0.17}
+# mAP as a fraction; measured on that subset: 0.1373, 0.2234 and 0.2048 (docstring)
+FLOORS = {"baseline": 0.12, "priordrive": 0.19, "priordrive-nolocal": 0.17}
 
 
 @pytest.fixture(scope="module")
