@@ -123,6 +123,12 @@ def _registry() -> dict[str, Experiment]:
         _exp(
             "priordrive-v2-prop-short", dataclasses.replace(V2_REAL, warmup_steps=50), V2_PRIORS, **{**pdv2, **V2_PROP}
         ),  # the realistic row plus the baseline's proposal rows, fine-tuned (--init) from priordrive-v2-short
+        _exp(
+            "priordrive-v2-prop-fine-short",
+            dataclasses.replace(V2_REAL, warmup_steps=50),
+            V2_PRIORS,
+            **{**pdv2, **V2_PROP, "fine_bev": True},
+        ),  # the same with 0.5 m output features, fine-tuned from it
         _exp("priordrive-v2-nolocal-short", V2_REAL, V2_PRIORS, **{**pdv2, "priors": ("sd", "hd")}),
         # ablations (b) and HPQuery (c) in the realistic setting: each a one-change variant of priordrive-v2-short
         *(
