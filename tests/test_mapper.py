@@ -244,7 +244,7 @@ def test_fine_bev_starts_as_the_upsampled_coarse_model() -> None:
     upsampled 2x (its extra lateral starts at zero) and samples the BEV at the same offsets in metres."""
     torch.manual_seed(0)
     coarse, fine = build_mapper(tiny()), build_mapper(tiny(fine_bev=True))
-    fine.load_state_dict({k: v for k, v in coarse.state_dict().items()}, strict=False)
+    fine.load_state_dict(coarse.state_dict(), strict=False)
     coarse.eval(), fine.eval()
     cfg = coarse.cfg
     assert fine.cfg.bev_hw == (2 * coarse.cfg.bev_hw[0], 2 * coarse.cfg.bev_hw[1])

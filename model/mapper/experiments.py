@@ -89,6 +89,7 @@ V2_PROP: dict[str, Any] = dict(**V2_SEG, proposals=60)
 # The realistic prior setting: HD-EX outdated, local maps of other trips only; priors get a rigid error.
 V2_PRIORS = DataConfig(hd_mode=HDEX_OUTDATED, other_trips_only=True)
 V2_REAL = dataclasses.replace(V2_SHORT, prior_shift_m=0.5, prior_rot_deg=1.0)
+V2_REAL_FINETUNE = dataclasses.replace(V2_REAL, warmup_steps=50)  # the realistic schedule from a checkpoint (--init)
 V2_ABLATIONS: dict[str, dict[str, Any]] = {
     "nouve": {"prior_encoder": "mlp", "uve_weights": None},
     "nopretrain": {"uve_weights": None},
@@ -121,11 +122,11 @@ def _registry() -> dict[str, Experiment]:
         ),  # fmt: skip
         _exp("priordrive-v2-short", V2_REAL, V2_PRIORS, **pdv2),
         _exp(
-            "priordrive-v2-prop-short", dataclasses.replace(V2_REAL, warmup_steps=50), V2_PRIORS, **{**pdv2, **V2_PROP}
+            "priordrive-v2-prop-short", V2_REAL_FINETUNE, V2_PRIORS, **{**pdv2, **V2_PROP}
         ),  # the realistic row plus the baseline's proposal rows, fine-tuned (--init) from priordrive-v2-short
         _exp(
             "priordrive-v2-prop-fine-short",
-            dataclasses.replace(V2_REAL, warmup_steps=50),
+            V2_REAL_FINETUNE,
             V2_PRIORS,
             **{**pdv2, **V2_PROP, "fine_bev": True},
         ),  # the same with 0.5 m output features, fine-tuned from it
