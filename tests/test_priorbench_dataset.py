@@ -350,7 +350,7 @@ def test_opendrive_source_builds(tmp_path: Path) -> None:
 
 def test_manifest_records_the_sensor_and_frames_carry_the_lags(small: Path) -> None:
     m = json.loads((small / MANIFEST).read_text())
-    assert m["format_version"] == FORMAT_VERSION == 4 and "sweep_lag" in m["encoding"]
+    assert m["format_version"] == FORMAT_VERSION == 5 and "sweep_lag" in m["encoding"]
     sensor = m["sensor"]
     assert (sensor["name"], sensor["units"], sensor["beams"], sensor["rate_hz"]) == ("av2", 2, 64, 10.0)
     assert sensor["sweeps_accumulated"] == m["config"]["lidar"]["sweeps"] == 5
@@ -367,7 +367,7 @@ def test_manifest_records_the_sensor_and_frames_carry_the_lags(small: Path) -> N
 
 def test_format_1_builds_read_with_lag_0_and_other_versions_fail_clearly(small: Path, tmp_path: Path) -> None:
     m = json.loads((small / MANIFEST).read_text())
-    for version in (1, 5):
+    for version in (1, 6):
         d = tmp_path / f"v{version}"
         d.mkdir()
         for sh in m["shards"]:
@@ -377,5 +377,5 @@ def test_format_1_builds_read_with_lag_0_and_other_versions_fail_clearly(small: 
             f = BenchReader(d).frame(int(BenchReader(d).frame_ids("train")[3]))
             assert f.sweep.shape[1] == 5 and (f.sweep[:, 4] == 0).all() and len(f.sweep) > 10_000
         else:
-            with pytest.raises(BenchDataError, match="format_version 5"):
+            with pytest.raises(BenchDataError, match="format_version 6"):
                 BenchReader(d)

@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 from cli.app import app
 from model.conventions import HD_CLASSES
 from model.priorbench.loader import BenchReader
+from model.priorbench.passthrough import PASSTHROUGH_ROWS
 
 runner = CliRunner()
 
@@ -24,7 +25,7 @@ def test_passthrough_rows_match_the_evaluator_on_files(small_bench: Path, tmp_pa
     assert r.exit_code == 0, r.output
     doc = json.loads(r.stdout.strip().splitlines()[-1])
     assert doc == json.loads((tmp_path / "p.json").read_text())
-    assert {"hd-paper", "hd-outdated", "local", "sd"} <= set(doc) and doc["local_maps"].startswith("stand-in")
+    assert set(PASSTHROUGH_ROWS) <= set(doc) and doc["local_maps"].startswith("stand-in")
     reader = BenchReader(small_bench)
     samples = []
     for fid in reader.frame_ids("test"):

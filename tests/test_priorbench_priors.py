@@ -29,15 +29,33 @@ TOWN = town()
 
 
 # ------------------------------------------------------------------------------------------------- HD-EX
-def test_hdex_paper_offsets_are_one_metre_per_element() -> None:
-    ex = hdex_world(TOWN, HdExConfig(mode="paper", seed=3))
-    assert len(ex.hd) == len(TOWN.hd) and not ex.sd
+def test_hdex_paper_offsets_are_one_metre_per_line() -> None:
+    per_line = []
+    for seed in range(6):  # the town has about 100 lines: pool seeds for the statistics
+        ex = hdex_world(TOWN, HdExConfig(mode="paper", seed=seed))
+        assert len(ex.hd) == len(TOWN.hd) and not ex.sd
+        off = element_offsets(ex)
+        # The geometry really moved by the recorded offset, each element rigidly.
+        assert np.allclose(offset_of(ex, TOWN), off, atol=1e-3)
+        per_line.append(np.unique(off, axis=0))
+    lines = np.concatenate(per_line)
+    assert len(lines) > 500
+    assert np.allclose(lines.std(axis=0), 1.0, atol=0.08)
+    assert np.allclose(lines.mean(axis=0), 0.0, atol=0.1)
+
+
+def test_hdex_records_of_one_line_move_together() -> None:
+    """Records that meet end to end (one line split into map records) share one offset, so the prior's frame
+    joins them as the GT does; lines that meet at a fork or do not meet move on their own."""
+    a, b, c = ((0.0, 0.0), (10.0, 0.0)), ((10.0, 0.0), (20.0, 0.0)), ((20.0, 0.0), (30.0, 4.0))
+    fork, alone = ((20.0, 0.0), (30.0, -4.0)), ((0.0, 6.0), (30.0, 6.0))
+    rows = [(LAYER_HD, DIVIDER, np.array(xy), {}) for xy in (a, b, c, fork, alone)]
+    world = MapWorld.from_xy(TOWN.meta, TOWN.origin, rows)
+    ex = hdex_world(world, HdExConfig(mode="paper", seed=2))
     off = element_offsets(ex)
-    assert len(off) > 600
-    assert np.allclose(off.std(axis=0), 1.0, atol=0.08)
-    assert np.allclose(off.mean(axis=0), 0.0, atol=0.1)
-    # The geometry really moved by the recorded offset, each element rigidly.
-    assert np.allclose(offset_of(ex, TOWN), off, atol=1e-3)
+    assert np.array_equal(off[0], off[1]) and len(np.unique(off[[1, 2, 3, 4]], axis=0)) == 4
+    pose = world.world_to_pose(15.0, 0.0, 0.0)
+    assert len(frame_gt(world, pose).of_class(DIVIDER)) == len(frame_gt(ex, pose).of_class(DIVIDER)) == 4
 
 
 def test_hdex_frames_use_the_gt_path() -> None:

@@ -76,7 +76,7 @@ def test_shipped_weights_score_above_their_floor(
 ) -> None:
     model, meta = load_mapper(name)
     local = [request.getfixturevalue("local_maps")] if "local" in model.cfg.priors else []
-    ds = weights_dataset(small_bench, "test", model.cfg.priors, meta, local)  # as `priordrive predict` builds it
+    ds = weights_dataset(small_bench, "test", model.cfg.priors, meta, local, join_hd_lines=model.cfg.join_hd_prior)
     assert len(ds) == 245  # the small build's test split (docs/priorbench.md, "small build: 671 frames")
     with torch.inference_mode():
         pred = predict(model, torch.utils.data.Subset(ds, range(0, len(ds), STRIDE)), batch_size=8)

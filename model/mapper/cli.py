@@ -130,7 +130,10 @@ def predict_command(
         reader = BenchReader(data)
         check_window(reader, cfg)
         splits = reader.splits if split == "all" else [split]
-        datasets = [weights_dataset(data, s, layers, meta, local_priors, hd_mode, other_trips_only) for s in splits]
+        datasets = [
+            weights_dataset(data, s, layers, meta, local_priors, hd_mode, other_trips_only, cfg.join_hd_prior)
+            for s in splits
+        ]
         samples = [s for ds in datasets for s in predict(predictor.model, ds, batch_size, decode=decode)]
     except (BenchDataError, ValueError) as e:
         fail(f"--data: {e}")

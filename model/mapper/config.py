@@ -66,6 +66,9 @@ class MapperConfig(DictConfig):
     # Prior vectors per frame fed to the UVE, in the order HD-EX, SD, local maps nearest first; the official
     # code's 2048-token limit is 97 vectors of 21 tokens. Concat appends this many queries at most.
     max_prior_vectors: int = 96
+    # The HD prior's dividers and boundaries joined where one line's map records meet end to end (the GT's rule,
+    # ``model.geometry.join``) before encoding, so that a prior line and its GT line are one vector each.
+    join_hd_prior: bool = False
     # Rows that carry a prior (concat's appended rows, add / replace's matched rows) start their reference points
     # at that prior's points instead of the linear head's guess from the query (as StreamMapNet's propagated
     # queries start at last frame's outputs); the learnable rows keep MapTR's head. False = the paper as written.

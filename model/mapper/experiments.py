@@ -131,6 +131,17 @@ def _registry() -> dict[str, Experiment]:
             **{**pdv2, **V2_PROP, "fine_bev": True},
         ),  # the same with 0.5 m output features, fine-tuned from it
         _exp("priordrive-v2-nolocal-short", V2_REAL, V2_PRIORS, **{**pdv2, "priors": ("sd", "hd")}),
+        # the HD prior's lines joined where their map records meet (MapperConfig.join_hd_prior; PriorBench format 5,
+        # whose HD-EX offsets are per line), fine-tuned (--init) from the two above
+        _exp(
+            "priordrive-v2-nolocal-join-short",
+            V2_REAL,
+            V2_PRIORS,
+            **{**pdv2, "priors": ("sd", "hd"), "join_hd_prior": True},
+        ),  # fmt: skip
+        _exp(
+            "priordrive-v2-prop-join-short", V2_REAL_FINETUNE, V2_PRIORS, **{**pdv2, **V2_PROP, "join_hd_prior": True}
+        ),
         # ablations (b) and HPQuery (c) in the realistic setting: each a one-change variant of priordrive-v2-short
         *(
             _exp(f"priordrive-v2-{suffix}-short", V2_REAL, V2_PRIORS, **{**pdv2, **change})

@@ -144,6 +144,8 @@ class Predictor:
         if not self.cfg.uses_priors:
             return None
         frames = [p if p is not None else FramePriors.empty() for p in priors]
+        if self.cfg.join_hd_prior:
+            frames = [p.joined_map_lines() for p in frames]
         return pack_priors(frames, self.cfg.uve, self.cfg.max_prior_vectors)
 
     def _sweep(self, sweep: NDArray[np.float32] | Tensor) -> Tensor:

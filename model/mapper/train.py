@@ -67,7 +67,8 @@ def dataset_for(
     return PriorBenchDataset(data, split, layers=layers, hd_mode=exp.data.hd_mode,
                              max_local_maps=exp.data.max_local_maps, local_predictions=local_predictions,
                              search_radius_m=exp.data.search_radius_m,
-                             other_trips_only=exp.data.other_trips_only)  # fmt: skip
+                             other_trips_only=exp.data.other_trips_only,
+                             join_hd_lines=exp.model.join_hd_prior)  # fmt: skip
 
 
 def weights_dataset(
@@ -78,14 +79,17 @@ def weights_dataset(
     local_predictions: Sequence[str | Path] = (),
     hd_mode: str | None = None,
     other_trips_only: bool | None = None,
+    join_hd_lines: bool = False,
 ) -> PriorBenchDataset:
     """A split as saved weights take it: their ``meta["data"]`` (HD-EX mode, local-map count, radius, other
-    trips only), each overridable, as ``priordrive predict`` builds it."""
+    trips only), each overridable, as ``priordrive predict`` builds it; ``join_hd_lines`` is the weights'
+    ``MapperConfig.join_hd_prior`` (the callers hold the config)."""
     dcfg = meta.get("data", {})
     others = dcfg.get("other_trips_only", False) if other_trips_only is None else other_trips_only
     return PriorBenchDataset(data, split, layers=ordered_layers(layers), hd_mode=hd_mode or dcfg.get("hd_mode", HDEX_PAPER),
                              max_local_maps=dcfg.get("max_local_maps"), local_predictions=local_predictions,
-                             search_radius_m=dcfg.get("search_radius_m"), other_trips_only=others)  # fmt: skip
+                             search_radius_m=dcfg.get("search_radius_m"), other_trips_only=others,
+                             join_hd_lines=join_hd_lines)  # fmt: skip
 
 
 def check_window(reader: BenchReader, cfg: MapperConfig) -> None:

@@ -257,7 +257,9 @@ def passthrough_command(
     data: Path | None = _DATA,
     split: str = typer.Option("test", "--split", help="Split to score."),
     rows: str | None = typer.Option(
-        None, "--rows", help="Comma-separated rows: hd-paper, hd-outdated, local, sd (default: all)"
+        None,
+        "--rows",
+        help="Comma-separated rows: hd-paper, hd-outdated, hd-paper-joined, hd-outdated-joined, local, sd (default: all)",
     ),
     local_priors: list[Path] = typer.Option(
         [], "--local-priors", help="prediction files (predict --npz) as the local maps; default: the build's stand-in"

@@ -18,11 +18,12 @@ from model.priors.retrieval import RetrievalConfig
 from model.worlds.loader import detect_format
 
 FORMAT = "priordrive-bench"
+# 5: HD-EX map records of one line (meeting end to end, ``model.geometry.join``) share one offset and shift;
 # 4: GT dividers and boundaries joined across map records where they meet end to end (model.worlds.gt);
 # 3: SD / HD-EX priors cut from their WGS84 records as the store cuts them; 2: accumulated sweeps with a per-point
 # time lag (``sweep_lag``), priors cut like GT in the world frame; 1: one sweep, no lag
-FORMAT_VERSION = 4
-READABLE_FORMAT_VERSIONS = (1, 2, 3, 4)
+FORMAT_VERSION = 5
+READABLE_FORMAT_VERSIONS = (1, 2, 3, 4, 5)
 MANIFEST = "manifest.json"
 SOURCE_KINDS = ("av2", "lanelet2", "opendrive", "osm")
 SIZES = ("small", "full")

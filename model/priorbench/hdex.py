@@ -22,9 +22,11 @@ from typing import Any
 
 import numpy as np
 import shapely
+from numpy.typing import NDArray
 from shapely.ops import substring
 
 from model.conventions import BOUNDARY, DIVIDER, HD_CLASSES, LAYER_HD, PED_CROSSING
+from model.geometry.join import line_chains
 from model.priorbench.common import F64, car_lanes, rng_for
 from model.worlds.world import MapElement, MapWorld
 
@@ -163,6 +165,8 @@ def hdex_world(world: MapWorld, config: HdExConfig | None = None) -> MapWorld:
     ghost_rng = rng_for(cfg.seed, "hdex", cfg.mode, name, "ghost")
     items: list[tuple[int, str, F64, dict[str, Any]]] = []  # (source index, cls, xy, attributes)
     n_today: Counter[str] = Counter()
+    lead = _chain_leads(world)
+    draws: dict[int, NDArray[np.float64]] = {}
     for i, e in enumerate(world.elements):
         if e.layer != LAYER_HD:
             continue
@@ -171,7 +175,9 @@ def hdex_world(world: MapWorld, config: HdExConfig | None = None) -> MapWorld:
         if cfg.mode == "outdated" and e.cls in HD_CLASSES:
             n_today[e.cls] += 1
             # One draw of each kind per element, always made, so the fractions do not interact by order.
-            u_missing, u_restripe, u_shift, u_side, u_size = change.random(5)
+            draws[i] = change.random(5)
+            u_missing, u_restripe = draws[i][:2]
+            _, _, u_shift, u_side, u_size = draws[lead.get(i, i)]  # a line's records move together
             if u_missing < cfg.missing(e.cls):
                 continue
             if e.cls == DIVIDER and u_shift < cfg.shift_fraction:
@@ -192,14 +198,32 @@ def hdex_world(world: MapWorld, config: HdExConfig | None = None) -> MapWorld:
                 items.append((-1, cls, xy, attrs))
         n = int(ghost_rng.binomial(n_today[PED_CROSSING], cfg.ghost_crossing)) if n_today[PED_CROSSING] else 0
         items.extend((-1, PED_CROSSING, ring, {"hdex": GHOST}) for ring in _ghost_crossings(world, n, ghost_rng, cfg))
-    # The paper's offset, one per element of the old map (ghosts and shifted ones included), drawn last.
+    # The paper's offset, one per line of the old map (ghosts and shifted ones included), drawn last: the records
+    # of one line (``_chain_leads``) take the draw of its first record, so no seam opens between them.
     shifts = rng_for(cfg.seed, "hdex", cfg.mode, name, "offset").normal(0.0, cfg.offset_std_m, (len(items), 2))
+    first_row: dict[int, int] = {}
     out = []
-    for (src, cls, xy, attrs), off in zip(items, shifts, strict=True):
+    for k, (src, cls, xy, attrs) in enumerate(items):
+        off = shifts[first_row.setdefault(lead.get(src, src), k)] if src >= 0 else shifts[k]
         attrs = {**attrs, "hdex_source": src, "hdex_offset_m": [round(float(off[0]), 4), round(float(off[1]), 4)]}
         out.append((LAYER_HD, cls, xy + off, attrs))
     meta = replace(world.meta, version=f"{world.meta.version}+hdex-{cfg.mode}-s{cfg.seed}")
     return MapWorld.from_xy(meta, world.origin, out)
+
+
+def _chain_leads(world: MapWorld) -> dict[int, int]:
+    """For every HD line record that continues another one end to end (``model.geometry.join.line_chains``, per
+    class), the index of the first record of its line; records on their own are left out."""
+    out: dict[int, int] = {}
+    for cls in {e.cls for e in world.elements if e.layer == LAYER_HD and e.cls != PED_CROSSING}:
+        idx = [i for i, e in enumerate(world.elements) if e.layer == LAYER_HD and e.cls == cls and len(e.xy) >= 2]
+        chain = line_chains([world.elements[i].xy for i in idx])
+        first: dict[int, int] = {}
+        for i, c in zip(idx, chain.tolist(), strict=True):
+            first.setdefault(c, i)
+        sizes = Counter(chain.tolist())
+        out.update({i: first[c] for i, c in zip(idx, chain.tolist(), strict=True) if sizes[c] > 1})
+    return out
 
 
 def hdex_summary(world: MapWorld, hdex: MapWorld) -> dict[str, dict[str, int]]:

@@ -3,6 +3,8 @@ on their own (docs/priorbench.md, "Passthrough").
 
 Rows (``PASSTHROUGH_ROWS``):
 - ``hd-paper`` / ``hd-outdated``: the frame's HD-EX prior in that mode, every element with score 1;
+- ``hd-paper-joined`` / ``hd-outdated-joined``: the same with the lines that meet end to end joined, as a mapper
+  with ``join_hd_prior`` receives its HD prior (``FramePriors.joined_map_lines``);
 - ``local``: the nearest retrieved local map (rank 0), with its own scores; with ``other_trips_only`` the
   nearest map of another trip (a vehicle never has this trip's future maps);
 - ``sd``: the SD road centerlines scored as dividers (SD has no HD classes; this row says how far a road
@@ -16,15 +18,17 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from model.conventions import DIVIDER, LABEL_IDS
+from model.conventions import DIVIDER, LABEL_IDS, LAYER_HD
 from model.evaluation.evaluator import EvalResult, evaluate_checked
 from model.evaluation.samples import Checked
 from model.priorbench.config import HDEX_OUTDATED, HDEX_PAPER
 from model.priorbench.loader import BenchDataError, BenchFrame, BenchReader
 from model.priorbench.subsets import gt_checked
+from model.priors.vectors import FramePriors
 
-PASSTHROUGH_ROWS: tuple[str, ...] = ("hd-paper", "hd-outdated", "local", "sd")
+PASSTHROUGH_ROWS: tuple[str, ...] = ("hd-paper", "hd-outdated", "hd-paper-joined", "hd-outdated-joined", "local", "sd")
 _HD_ROWS = {"hd-paper": HDEX_PAPER, "hd-outdated": HDEX_OUTDATED}
+_JOINED = "-joined"
 
 
 def _checked(token: str, points: np.ndarray, labels: np.ndarray, scores: np.ndarray) -> Checked:
@@ -34,8 +38,11 @@ def _checked(token: str, points: np.ndarray, labels: np.ndarray, scores: np.ndar
 
 def passthrough_prediction(reader: BenchReader, frame: BenchFrame, row: str, other_trips_only: bool = False) -> Checked:
     """The prediction of one passthrough row for one frame."""
-    if row in _HD_ROWS:
-        pts, lab = frame.hd[_HD_ROWS[row]]
+    if row.removesuffix(_JOINED) in _HD_ROWS:
+        pts, lab = frame.hd[_HD_ROWS[row.removesuffix(_JOINED)]]
+        if row.endswith(_JOINED):
+            joined = FramePriors.layer_of(LAYER_HD, pts, lab).joined_map_lines()
+            pts, lab = joined.points, joined.cls
         return _checked(frame.token, pts, lab, np.ones(len(lab)))
     if row == "sd":
         n = len(frame.sd_points)

@@ -75,7 +75,8 @@ class PriorBenchDataset(Dataset[Item]):
     ``hd_mode`` the HD-EX mode (``paper`` / ``outdated``), ``max_local_maps`` caps the retrieved local maps;
     ``local_predictions`` (files of ``loader.save_predictions``) replace the stored stand-in maps as the local
     priors; ``search_radius_m`` retrieves them again with another radius; ``other_trips_only`` keeps only maps
-    of other trips."""
+    of other trips; ``join_hd_lines`` joins the HD layer's lines that meet end to end (the mapper's
+    ``join_hd_prior``)."""
 
     def __init__(
         self,
@@ -88,6 +89,7 @@ class PriorBenchDataset(Dataset[Item]):
         local_predictions: Sequence[Path | str] = (),
         search_radius_m: float | None = None,
         other_trips_only: bool = False,
+        join_hd_lines: bool = False,
     ) -> None:
         if hd_mode not in HD_MODES:
             raise BenchDataError(f"hd_mode must be one of {HD_MODES}, not {hd_mode!r}")
@@ -99,7 +101,7 @@ class PriorBenchDataset(Dataset[Item]):
         self.ids = self.reader.frame_ids(split)
         self.layers, self.hd_mode, self.max_local_maps = tuple(layers), hd_mode, max_local_maps
         self.window = window or self.reader.window  # the build's window unless another is asked for
-        self.other_trips_only = other_trips_only
+        self.other_trips_only, self.join_hd_lines = other_trips_only, join_hd_lines
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -108,6 +110,8 @@ class PriorBenchDataset(Dataset[Item]):
         f = self.reader.frame(int(self.ids[i]))
         pri = frame_priors(self.reader, f, self.layers, self.hd_mode, self.max_local_maps, self.window,
                            self.other_trips_only)  # fmt: skip
+        if self.join_hd_lines:
+            pri = pri.joined_map_lines()
         closed = f.gt_labels == _LABEL_IDS[PED_CROSSING]
         orders, order_mask = target_orders(f.gt_points.astype(np.float64), closed)
         return Item(

@@ -14,7 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from model.conventions import LAYER_HD, LAYER_IDS, LAYER_LOCAL, LAYER_SD, NUM_POINTS
+from model.conventions import BOUNDARY, CLASS_IDS, DIVIDER, LAYER_HD, LAYER_IDS, LAYER_LOCAL, LAYER_SD, NUM_POINTS
+from model.geometry.join import join_pieces
+from model.geometry.resample import resample_polylines
 
 # The official code's prior order, which decides what survives the vector cap.
 PRIOR_ORDER: tuple[str, ...] = (LAYER_HD, LAYER_SD, LAYER_LOCAL)
@@ -85,3 +87,26 @@ class FramePriors:
         if keys != sorted(keys):
             raise ValueError(f"prior vectors must come in the order {PRIOR_ORDER} (local maps by rank)")
         return cls(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(cls)))
+
+    def take(self, rows: NDArray[np.intp]) -> FramePriors:
+        return FramePriors(*(getattr(self, f.name)[rows] for f in dataclasses.fields(self)))
+
+    def joined_map_lines(self, classes: Sequence[str] = (DIVIDER, BOUNDARY)) -> FramePriors:
+        """The HD layer's lines of each of ``classes`` joined where they meet end to end (``model.geometry.join``:
+        one line split into map records becomes one vector, as in the GT) and resampled to P again; every other
+        vector unchanged, the HD layer still first."""
+        hd = self.layer == LAYER_IDS[LAYER_HD]
+        ids = [CLASS_IDS[c] for c in classes]
+        lines = hd & np.isin(self.cls, ids)
+        if lines.sum() < 2:
+            return self
+        p = self.points.shape[1]
+        joined = []
+        for c in ids:
+            rows = np.flatnonzero(lines & (self.cls == c))
+            if len(rows):
+                out = join_pieces([self.points[i].astype(np.float64) for i in rows])
+                pts = resample_polylines(out, p).reshape(len(out), p, 2)
+                joined.append(FramePriors.layer_of(LAYER_HD, pts, np.full(len(out), c)))
+        hd_rest, others = self.take(np.flatnonzero(hd & ~lines)), self.take(np.flatnonzero(~hd))
+        return FramePriors.concat([*joined, hd_rest, others], p)

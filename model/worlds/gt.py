@@ -4,7 +4,7 @@ Rules (see docs/worlds.md):
 - dividers: clipped to the window, split into single lines;
 - dividers and boundaries: pieces of different map elements that meet end to end where no third piece meets
   (a lanelet's bound continuing into the next lanelet's, one kerb split into map records) are joined into one
-  line (``JOIN_TOLERANCE_M``): where a map splits a line is not visible to a sensor, and the protocol's
+  line (``model.geometry.join``): where a map splits a line is not visible to a sensor, and the protocol's
   boundaries are whole contours of the drivable area (PriorBench format 4; earlier formats kept the pieces);
 - ped crossings: the union of the overlapping crossings, clipped to the window, as closed rings;
 - boundaries: the world's boundary lines (contours of the union of drivable polygons where the source has
@@ -41,6 +41,7 @@ from model.conventions import (
 )
 from model.geometry.clip import clip_elements
 from model.geometry.frames import GeoPose
+from model.geometry.join import join_pieces
 from model.geometry.resample import resample_polylines
 from model.worlds.world import MapWorld
 
@@ -49,9 +50,6 @@ F64 = NDArray[np.float64]
 PAD_VALUE = -10000.0  # MapTR's padding of unused target orders
 BOUNDARY_SHRINK_M = 0.2
 MIN_LENGTH_M = 1e-3  # clip slivers shorter than this are numerical noise, not map elements
-# Piece ends closer than this are one map node (shared nodes of two records, up to float rounding of the
-# frame transform and of sources that repeat a node's coordinates in each record).
-JOIN_TOLERANCE_M = 0.05
 
 
 def num_orders(num_points: int = NUM_POINTS) -> int:
@@ -153,39 +151,6 @@ def _lines(world: MapWorld, chunks: NDArray, frame: tuple[float, float, float], 
         pieces.extend(ps)
         owners.extend([owner] * len(ps))
     return _merge_by_owner(pieces, owners) if pieces else []
-
-
-def join_pieces(lines: list[F64], tol: float = JOIN_TOLERANCE_M) -> list[F64]:
-    """Join lines that meet end to end at a node where exactly two line ends meet (ends within ``tol`` are one
-    node); at a node of three or more ends (a fork, a T junction) every line stops, as shapely's line merge
-    does. Lines that touch nothing come back unchanged and in their order, joined ones after them."""
-    if len(lines) < 2:
-        return lines
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
-
-    ends = np.array([(ln[0], ln[-1]) for ln in lines]).reshape(-1, 2)  # (2L, 2): start, end per line
-    pairs = cKDTree(ends).query_pairs(tol, output_type="ndarray")
-    pairs = pairs[pairs[:, 0] // 2 != pairs[:, 1] // 2]  # a short line's own two ends are no join
-    if not len(pairs):
-        return lines
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(ends), len(ends)))
-    _, node = connected_components(graph, directed=False)
-    snapped = np.array([ends[node == k].mean(axis=0) for k in range(node.max() + 1)])[node]  # (2L, 2)
-    touching = np.zeros(len(lines), dtype=bool)
-    touching[np.unique(pairs.ravel()) // 2] = True
-    free = [ln for ln, t in zip(lines, touching, strict=True) if not t]
-    snapped_lines = []
-    for i in np.flatnonzero(touching):
-        ln = lines[i].copy()
-        ln[0], ln[-1] = snapped[2 * i], snapped[2 * i + 1]
-        if len(ln) > 2 or not np.array_equal(ln[0], ln[1]):  # a piece shorter than ``tol`` is one node
-            snapped_lines.append(ln)
-    if not snapped_lines:
-        return free
-    merged = shapely.line_merge(shapely.MultiLineString([shapely.LineString(ln) for ln in snapped_lines]))
-    return free + [np.asarray(part.coords, dtype=np.float64) for part in shapely.get_parts(merged)]
 
 
 def _crossings(world: MapWorld, chunks: NDArray, frame: tuple[float, float, float], window: Window) -> list[F64]:
