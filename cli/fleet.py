@@ -148,7 +148,7 @@ def plot_laps(laps: list[LapResult], path: Path, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from model.conventions import LAYERS
+    from model.conventions import LAYERS, SERVED_LAYERS
 
     x = [r.lap for r in laps]
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
@@ -158,8 +158,8 @@ def plot_laps(laps: list[LapResult], path: Path, title: str) -> None:
                label="crowd layer (passthrough)")  # fmt: skip
     a.set(xlabel="lap", ylabel="mAP (%)", title="mAP per lap", xticks=x)
     a.legend()
-    for k in LAYERS:
-        b.plot(x, [r.priors_per_layer[k] for r in laps], "o-", label=k)
+    for k in [k for k in SERVED_LAYERS if k in LAYERS or any(r.priors_per_layer.get(k) for r in laps)]:
+        b.plot(x, [r.priors_per_layer.get(k, 0.0) for r in laps], "o-", label=k)
     b.set(xlabel="lap", ylabel="prior vectors per frame", title="priors used per layer", xticks=x)
     b.legend()
     fig.suptitle(title)
@@ -180,6 +180,9 @@ def run_command(
     key: list[str] = typer.Option([], "--key", help="with --server: vehicle keys, one per vehicle; repeatable"),
     ops_key: str | None = typer.Option(None, "--ops-key", help="with --server: an ops key for the jobs"),
     model: str | None = typer.Option(None, "--model", help="the model to serve / ask for (default: the server's)"),
+    crowd: bool = typer.Option(
+        False, "--crowd/--no-crowd", help="also feed the crowd layer to the model as its nearest local map"
+    ),
     out: Path = typer.Option(Path("runs/fleet"), "--out", help="folder for fleet.json and fleet.png"),
 ) -> None:
     """Drive a split's trips through the server lap after lap (POST /v1/predict with store); between laps the
@@ -206,7 +209,7 @@ def run_command(
         reader.frame_ids(split)
     except BenchDataError as e:
         fail(f"--data / --split: {e}")
-    cfg = FleetConfig(split, laps, vehicles, max_frames, rate, model)
+    cfg = FleetConfig(split, laps, vehicles, max_frames, rate, model, crowd=crowd)
     title = f"fleet: {vehicles} vehicles x {laps} laps, {data.name} {split}"
 
     def drive(base: str, keys: list[str], ops: str | None) -> list[LapResult]:

@@ -28,7 +28,7 @@ import numpy as np
 
 from clients.bench import answer_sample, pose_of, wire_trip_id
 from clients.prior_client import PriorClient, PriorServiceError
-from model.conventions import HD_CLASSES, LABEL_IDS, LAYERS
+from model.conventions import HD_CLASSES, LABEL_IDS, LAYER_CROWD, SERVED_LAYERS
 from model.evaluation.evaluator import EvalResult, evaluate
 from model.evaluation.samples import Sample
 from model.priorbench.loader import BenchReader
@@ -55,6 +55,7 @@ class FleetConfig:
     model: str | None = None  # a served model's name (None: the server's default)
     job_timeout_s: float = 600.0
     job_poll_s: float = 0.5
+    crowd: bool = False  # also feed the crowd layer to the model, as its nearest local map (POST /v1/predict layers)
 
 
 @dataclass
@@ -170,6 +171,14 @@ class Fleet:
         self.regions = split_regions(reader, self.frame_ids)
         self._jobs_missing: set[str] = set()
         self.run_id = uuid.uuid4().hex[:12]  # names this run's jobs
+        self.layers: list[str] | None = None  # the model's own layers (the server's default) ...
+        if cfg.crowd:  # ... and the crowd layer with them
+            with PriorClient(base_url, self.keys[0], timeout=timeout_s) as c:
+                served = {m["name"]: m for m in c.models()}
+            m = served.get(cfg.model) if cfg.model else next(iter(served.values()), None)
+            if m is None:
+                raise FleetError(f"--model: {cfg.model} is not served (served: {', '.join(served) or 'none'})")
+            self.layers = [*m["prior_layers"], LAYER_CROWD]
 
     # ------------------------------------------------------------------------------------------- one lap
     def _drive(self, v: int, lap: int, answers: dict[str, Any], errors: list[str], tick: Callable[[], None]) -> None:
@@ -181,7 +190,7 @@ class Fleet:
                     t0 = time.monotonic()
                     f = reader.frame(fid)
                     opts = {"model": self.cfg.model, "store": True, "upload_id": f"L{lap}-{f.token}",
-                            "trip_id": f"{wire_trip_id(f.trip_id)}.L{lap}"[-_ID_MAX:]}  # fmt: skip
+                            "trip_id": f"{wire_trip_id(f.trip_id)}.L{lap}"[-_ID_MAX:], "layers": self.layers}  # fmt: skip
                     try:
                         answers[f.token] = _post_retrying(partial(client.predict, pose_of(f), f.sweep, **opts))
                     except (PriorServiceError, httpx.HTTPError) as e:
@@ -208,7 +217,7 @@ class Fleet:
         # A frame without an answer is scored as an empty map (it counts against recall, as a missed upload).
         preds = [answer_sample(s.token, answers.get(s.token, {"elements": []})) for s in self.gt]
         got = [a["priors"] for a in answers.values()]
-        per_layer = {k: float(np.mean([g["counts"].get(k, 0) for g in got])) if got else 0.0 for k in LAYERS}
+        per_layer = {k: float(np.mean([g["counts"].get(k, 0) for g in got])) if got else 0.0 for k in SERVED_LAYERS}
         local = float(np.mean([len(g["local_uploads"]) for g in got])) if got else 0.0
         return LapResult(lap, len(answers), len(errors), evaluate(self.gt, preds), seconds, per_layer, local, preds)
 

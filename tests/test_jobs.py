@@ -470,3 +470,53 @@ def test_a_local_ray_is_started_whatever_ray_address_says() -> None:
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.strip().splitlines()[-1] == "1.0"
+
+
+def test_the_crowd_layer_feeds_the_model_as_its_nearest_local_map(live_committed: Live) -> None:
+    """POST /v1/predict ``layers`` with ``crowd``: the crowd layer becomes local map 0 (its mean scores, aged by
+    its newest observation), the uploads' maps follow it, and the answer is the in-process model's on that input."""
+    from model.conventions import CLASS_IDS, LAYER_IDS, LAYER_LOCAL, NUM_POINTS
+    from model.mapper.predictor import FrameInput, Predictor
+    from service.errors import InvalidInput
+    from service.inference.service import _layers, elements_of
+    from service.priors.service import PriorQuery, gather, model_priors
+    from service.settings import Limits
+
+    live = live_committed
+    crowd = _crowd(live, poison=False)
+    predictor = Predictor.load("priordrive")
+    now = datetime(2026, 12, 14, 10, 0, tzinfo=UTC)
+    sweep = np.random.default_rng(1).uniform(-20, 20, (500, 5)).astype(np.float32)
+    sweep[:, 2:] = np.abs(sweep[:, 2:]) / 20
+    layers = [*predictor.layers, "crowd"]
+    with live.client("researcher") as c:
+        body = {"pose": PLACE, "sweep": sweep.tolist(), "layers": layers, "timestamp": now.isoformat()}
+        r = c.post("/v1/predict", json=body)
+    assert r.status_code == 200, r.text
+    counts = r.json()["priors"]["counts"]
+    assert counts["crowd"] == len(crowd) == 2 and counts["local"] > 0, counts
+
+    pose = GeoPose(PLACE["lat"], PLACE["lon"], PLACE["yaw"])
+    radius = predictor.search_radius_m or Limits().default_search_radius_m
+    max_local = predictor.max_local_maps or Limits().default_max_local
+
+    def priors(names: list[str]) -> Any:
+        q = PriorQuery(pose, predictor.window, frozenset(names), NUM_POINTS, radius, max_local, None, None)
+        with live.tx(write=False) as conn:
+            return model_priors(gather(conn, live.backend.store, q, now=now, causal_own_trip=True), q.layers)
+
+    with_crowd, without = priors(layers), priors(list(predictor.layers))
+    local = with_crowd.layer == LAYER_IDS[LAYER_LOCAL]
+    first = local & (with_crowd.local_index == 0)
+    assert sorted(with_crowd.cls[first].tolist()) == sorted(CLASS_IDS[e["class"]] for e in crowd)
+    assert sorted(with_crowd.score[first].tolist()) == pytest.approx([0.8, 0.9], abs=1e-5)
+    assert with_crowd.age_valid[first].all() and (with_crowd.age_days[first] > 0).all()
+    rest = without.layer == LAYER_IDS[LAYER_LOCAL]
+    assert np.array_equal(with_crowd.local_index[local & ~first], without.local_index[rest] + 1)
+    assert np.array_equal(with_crowd.points[local & ~first], without.points[rest])
+    want = predictor.predict([FrameInput(sweep, with_crowd)])[0]
+    assert r.json()["elements"] == elements_of(want.labels, want.scores, want.points)
+
+    with pytest.raises(InvalidInput, match="crowd is fed as a local map") as e:
+        _layers(Predictor.load("baseline"), ["crowd"], "latest")
+    assert e.value.field == "/layers"

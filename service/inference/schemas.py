@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pydantic import AwareDatetime, BaseModel, Field
 
-from model.conventions import LAYERS, SWEEP_COLUMNS, SWEEP_OPTIONAL
+from model.conventions import LAYERS, SERVED_LAYERS, SWEEP_COLUMNS, SWEEP_OPTIONAL
 from service.uploads.schemas import UploadElement
 from service.wire import AnyClass, Finite, Identifier, Point2, Pose, ShortId, Strict
 
@@ -17,6 +17,7 @@ ARROW_STREAM = "application/vnd.apache.arrow.stream"
 REQUEST_METADATA = b"request"  # the Arrow schema's metadata key holding the JSON options
 COLUMNS = SWEEP_COLUMNS + SWEEP_OPTIONAL
 Layer = Literal[LAYERS]  # type: ignore[valid-type]
+PredictLayer = Literal[SERVED_LAYERS]  # type: ignore[valid-type]  # crowd: fed to the model as a local map
 HD_MODES = ("latest", "off")
 
 
@@ -43,7 +44,11 @@ class PredictOptions(Strict):
 
     pose: Pose
     model: str | None = Field(None, max_length=256, description="a served model's name (default: the first)")
-    layers: list[Layer] | None = Field(None, description="prior layers to fetch (default: all the model takes)")
+    layers: list[PredictLayer] | None = Field(
+        None,
+        description="prior layers to fetch (default: all the model takes); crowd: the crowd consensus layer as the "
+        "nearest local map, for a model that takes local maps",
+    )
     hd_mode: Literal[HD_MODES] = Field("latest", description="latest: the newest version of each HD source; off: no HD")  # type: ignore[valid-type]
     trip_id: ShortId | None = Field(None, description="the caller's trip, for local prior ordering (and store)")
     timestamp: AwareDatetime | None = Field(None, description="the sweep's time (default: now); ages of local maps")

@@ -18,7 +18,7 @@ import orjson
 from numpy.typing import NDArray
 from sqlalchemy import Connection
 
-from model.conventions import CLASS_IDS, HD_CLASSES, LAYER_HD, LAYER_LOCAL, LOCAL_MAX_MAPS, NUM_POINTS
+from model.conventions import CLASS_IDS, HD_CLASSES, LAYER_CROWD, LAYER_HD, LAYER_LOCAL, LOCAL_MAX_MAPS, NUM_POINTS
 from model.geometry import GeoPose, resample_polyline
 from model.mapper.predictor import FrameInput, Predictor
 from model.priors.vectors import PRIOR_ORDER, FramePriors
@@ -37,7 +37,10 @@ _SCORE_DECIMALS = 5
 
 def _layers(predictor: Predictor, asked: list[str] | None, hd_mode: str, field: str = "/layers") -> frozenset[str]:
     layers = frozenset(predictor.layers if asked is None else asked)
-    extra = layers - set(predictor.layers)
+    if LAYER_CROWD in layers and LAYER_LOCAL not in predictor.layers:
+        raise InvalidInput(f"crowd is fed as a local map: model {predictor.name} takes none "
+                           f"({', '.join(predictor.layers) or 'no priors'})", field=field)  # fmt: skip
+    extra = layers - set(predictor.layers) - {LAYER_CROWD}
     if extra:
         raise InvalidInput(f"{', '.join(sorted(extra))} not among model {predictor.name}'s prior layers "
                            f"({', '.join(predictor.layers) or 'none'})", field=field)  # fmt: skip

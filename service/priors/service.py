@@ -320,14 +320,34 @@ def fused_priors(conn: Connection, store: Store, q: PriorQuery, limits: Limits |
     }
 
 
+def _crowd_map(g: Gathered) -> FramePriors | None:
+    """The gathered crowd layer as one local map (rank 0): its elements' mean scores, aged by its newest
+    ``last_seen``; None without crowd elements."""
+    idx = [i for i, r in enumerate(g.owners) if r.upload_pk is None and r.layer == LAYER_CROWD]
+    if not idx:
+        return None
+    rows = [g.owners[i] for i in idx]
+    seen = [datetime.fromisoformat(str(a["last_seen"])) for a in (r.attributes or {} for r in rows) if "last_seen" in a]
+    age = (g.now - max(seen)).total_seconds() / SECONDS_PER_DAY if seen else 0.0
+    scores = np.array([1.0 if r.score is None else float(r.score) for r in rows])
+    cls = np.array([CLASS_IDS[r.cls] for r in rows], dtype=np.int64)
+    return FramePriors.layer_of(LAYER_LOCAL, g.parts[idx], cls, 0, scores, age)
+
+
 def model_priors(g: Gathered, layers: frozenset[str]) -> FramePriors:
     """The gathered priors as the model's input (``model.priors.packing``'s one path): ``PRIOR_ORDER``, local
-    maps by retrieval rank with their scores and ages (days before ``g.now``); coordinates unrounded."""
-    rank = {u.pk: k for k, (u, _) in enumerate(g.picked)}
+    maps by retrieval rank with their scores and ages (days before ``g.now``); coordinates unrounded. With
+    ``crowd`` in ``layers`` the crowd layer is the nearest local map (rank 0; the uploads' maps follow it):
+    a consensus of many vehicles' maps of the place, for a model that takes local maps."""
+    crowd = _crowd_map(g) if LAYER_CROWD in layers else None
+    first = 0 if crowd is None else 1
+    rank = {u.pk: first + k for k, (u, _) in enumerate(g.picked)}
     ts = {u.pk: u.ts for u, _ in g.picked}
     parts: list[FramePriors] = []
-    for layer in ordered_layers(sorted(layers)):
+    for layer in ordered_layers(sorted(layers - {LAYER_CROWD})):
         if layer == LAYER_LOCAL:
+            if crowd is not None:
+                parts.append(crowd)
             for u, _ in g.picked:
                 idx = [i for i, r in enumerate(g.owners) if r.upload_pk == u.pk]
                 scores = [1.0 if (sc := g.owners[i].score) is None else float(sc) for i in idx]
@@ -344,7 +364,9 @@ def model_priors(g: Gathered, layers: frozenset[str]) -> FramePriors:
 def prior_counts(g: Gathered, layers: frozenset[str], viewer: Viewer) -> dict[str, Any]:
     """What a prediction used: element counts per layer and the local maps' upload ids (retrieval order) as
     ``viewer`` may see them."""
-    out: dict[str, Any] = {name: 0 for name in ordered_layers(sorted(layers))}
+    out: dict[str, Any] = {name: 0 for name in ordered_layers(sorted(layers - {LAYER_CROWD}))}
+    if LAYER_CROWD in layers:
+        out[LAYER_CROWD] = 0
     for r in g.owners:
         out[LAYER_LOCAL if r.upload_pk is not None else r.layer] += 1
     return {"counts": out, "local_uploads": [viewer.ids(u)[0] for u, _ in g.picked]}
