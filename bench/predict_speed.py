@@ -6,13 +6,16 @@ Frames come from the test split of a built PriorBench dataset (``--data``; defau
 into a temporary folder first): real simulated sweeps and the real prior counts of dense urban frames
 (HD-EX, SD and up to five local maps, capped at the mapper's 96 vectors). Weights are the shipped ones where
 they exist, else a random initialisation of the same configuration (speed does not depend on the values).
-Components, as the paper's runtime table: pillarization, BEV encoder, UVE, decoder (HPQuery + decoder layers),
-post-processing (top-k). Median over frames after warm-up. Prints a table; the last line is one JSON object.
+Each model's frames are read as its weights take them (HD-EX mode; the build's own local maps: counts, not values,
+matter here). Components, as the paper's runtime table: the HD prior's lines joined (``join_hd_prior`` models),
+pillarization, BEV encoder, UVE, decoder (HPQuery + decoder layers), post-processing (top-k). Median over frames
+after warm-up. Prints a table; the last line is one JSON object.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -30,19 +33,21 @@ from model.mapper.checkpoint import load_mapper  # noqa: E402
 from model.mapper.data import priors_of, sweeps_of  # noqa: E402
 from model.mapper.experiments import get  # noqa: E402
 from model.mapper.model import Mapper, build_mapper, postprocess  # noqa: E402
-from model.mapper.train import dataset_for  # noqa: E402
+from model.mapper.train import weights_dataset  # noqa: E402
 from model.priorbench.torch_data import Batch, collate  # noqa: E402
 
 COMPONENTS = ("pillarize", "bev_encoder", "uve", "decoder", "postprocess")
+ALL = ("hd_join", *COMPONENTS)
 
 
-def model_for(name: str) -> tuple[Mapper, str]:
+def model_for(name: str) -> tuple[Mapper, dict[str, Any], str]:
     try:
-        model, _ = load_mapper(name)
-        return model, f"shipped weights/{name}"
+        model, meta = load_mapper(name)
+        return model, meta, f"shipped weights/{name}"
     except FileNotFoundError:
-        cfg = get(name).model
-        return build_mapper(cfg).eval(), f"random init of experiment {name!r} (no shipped weights)"
+        exp = get(name)
+        meta = {"data": exp.data.to_dict()}
+        return build_mapper(exp.model).eval(), meta, f"random init of experiment {name!r} (no shipped weights)"
 
 
 @torch.no_grad()
@@ -86,13 +91,20 @@ def main() -> None:
         build_bench(preset("small", 0), data)
     rows: dict[str, dict[str, Any]] = {}
     for name in ("baseline", "priordrive"):
-        model, source = model_for(name)
-        ds = dataset_for(get(name), data, "test")
+        model, meta, source = model_for(name)
+        ds = weights_dataset(data, "test", model.cfg.priors, meta)  # joined below, timed
         n = min(len(ds), args.frames + args.warmup)
         times, vectors = [], []
         for i in range(n):
-            batch = collate([ds[i]])
+            item = ds[i]
+            t0 = time.perf_counter()
+            if model.cfg.join_hd_prior:
+                item = dataclasses.replace(item, priors=item.priors.joined_map_lines())
+            join_ms = (time.perf_counter() - t0) * 1e3
+            batch = collate([item])
             t = time_frame(model, batch)
+            t["hd_join"] = join_ms
+            t["total"] += join_ms
             if i >= args.warmup:
                 times.append(t)
                 vectors.append(
@@ -100,13 +112,13 @@ def main() -> None:
                 )
         rows[name] = {
             "source": source, "frames": len(times),
-            "ms": {k: round(median(t[k] for t in times), 2) for k in (*COMPONENTS, "total")},
+            "ms": {k: round(median(t[k] for t in times), 2) for k in (*ALL, "total")},
             "prior_vectors_median": median(vectors) if vectors else 0,
         }  # fmt: skip
         rows[name]["fps"] = round(1000.0 / rows[name]["ms"]["total"], 1)
     print(f"mapper inference, batch 1, 2 threads, torch {torch.__version__}, load {os.getloadavg()[0]:.2f}")
     print(f"{'component':<14}" + "".join(f"{n:>14}" for n in rows))
-    for k in (*COMPONENTS, "total"):
+    for k in (*ALL, "total"):
         print(f"{k + ' ms':<14}" + "".join(f"{r['ms'][k]:>14.2f}" for r in rows.values()))
     print(f"{'FPS':<14}" + "".join(f"{r['fps']:>14.1f}" for r in rows.values()))
     print(f"{'prior vectors':<14}" + "".join(f"{r['prior_vectors_median']:>14}" for r in rows.values()))

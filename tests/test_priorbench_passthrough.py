@@ -45,8 +45,10 @@ def test_passthrough_rows_match_the_evaluator_on_files(small_bench: Path, tmp_pa
     assert doc["hd-outdated"]["mAP"] == pytest.approx(
         100 * json.loads((tmp_path / "e.json").read_text())["mAP"], abs=0.01
     )
-    # HD-EX in paper mode is GT plus a translation per element: it must beat the road axes of SD by far
+    # HD-EX in paper mode is GT plus a translation per line: it must beat the road axes of SD by far
     assert doc["hd-paper"]["mAP"] > doc["sd"]["mAP"] + 10
+    # The records of one line moved together (format 5): joined, they are the GT's lines (24.97 vs 10.64 measured)
+    assert doc["hd-outdated-joined"]["mAP"] > doc["hd-outdated"]["mAP"] + 5
 
 
 def test_other_trips_only_never_serves_the_frames_own_trip(small_bench: Path) -> None:

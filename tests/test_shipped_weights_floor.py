@@ -1,9 +1,11 @@
 """The shipped mappers against a floor on the small PriorBench build's test split (places unseen in training),
 so that weights that load and give finite outputs but map nothing (random, truncated, mis-keyed) are red.
 
-Measured on the small build (format 4, seed 0; 245 test frames of Karlsruhe east and AV2 Pittsburgh) with
+Measured on the small build (format 5, seed 0; 245 test frames of Karlsruhe east and AV2 Pittsburgh) with
 realistic priors only: SD, HD-EX `outdated`, and for priordrive the local maps `priordrive-nolocal` predicts on
-the test split, other trips only. All three fine-tuned on the format 4 full build and scored 2026-12-24:
+the test split, other trips only. The two prior-taking models fine-tuned on the format 5 full build with the HD
+prior's lines joined (`MapperConfig.join_hd_prior`), the baseline on format 4 (the same sweeps and GT); scored
+2026-12-24:
 
     priordrive bench build --out S --size small --seed 0
     priordrive bench export-gt --data S --split test --out G
@@ -12,12 +14,12 @@ the test split, other trips only. All three fine-tuned on the format 4 full buil
     priordrive eval --gt G --pred P --workers 1
 
     baseline    mAP 14.22   (ped_crossing 13.07, divider 8.35, boundary 21.24)
-    priordrive  mAP 20.73   (ped_crossing 8.91, divider 25.06, boundary 28.22; with --local-priors L)
-    priordrive-nolocal mAP 20.19 (ped_crossing 10.44, divider 23.71, boundary 26.43)
+    priordrive  mAP 42.64   (ped_crossing 9.29, divider 60.47, boundary 58.15; with --local-priors L)
+    priordrive-nolocal mAP 38.43 (ped_crossing 9.09, divider 52.67, boundary 53.51)
     random init mAP  0.00   (the baseline's configuration, torch seed 0, every fifth frame)
 
 The test scores every fifth test frame (49 frames, one torch thread) the same way, in process: there the
-baseline scores 13.73, priordrive 22.34 and priordrive-nolocal 20.48 (docs/results.md, "Shipped weights on the small build").
+baseline scores 13.73, priordrive 44.02 and priordrive-nolocal 37.98 (docs/results.md, "Shipped weights on the small build").
 """
 
 from __future__ import annotations
@@ -37,8 +39,8 @@ from model.mapper.checkpoint import load_mapper
 from model.mapper.train import predict, weights_dataset
 
 STRIDE = 5  # every fifth test frame
-# mAP as a fraction; measured on that subset: 0.1373, 0.2234 and 0.2048 (docstring)
-FLOORS = {"baseline": 0.12, "priordrive": 0.19, "priordrive-nolocal": 0.17}
+# mAP as a fraction; measured on that subset: 0.1373, 0.4402 and 0.3798 (docstring)
+FLOORS = {"baseline": 0.12, "priordrive": 0.38, "priordrive-nolocal": 0.33}
 
 
 @pytest.fixture(scope="module")
