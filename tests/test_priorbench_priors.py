@@ -49,7 +49,9 @@ def test_hdex_records_of_one_line_move_together() -> None:
     joins them as the GT does; lines that meet at a fork or do not meet move on their own."""
     a, b, c = ((0.0, 0.0), (10.0, 0.0)), ((10.0, 0.0), (20.0, 0.0)), ((20.0, 0.0), (30.0, 4.0))
     fork, alone = ((20.0, 0.0), (30.0, -4.0)), ((0.0, 6.0), (30.0, 6.0))
-    rows = [(LAYER_HD, DIVIDER, np.array(xy), {}) for xy in (a, b, c, fork, alone)]
+    rows: list[tuple[str, str, np.ndarray, dict[str, object]]] = [
+        (LAYER_HD, DIVIDER, np.array(xy), {}) for xy in (a, b, c, fork, alone)
+    ]
     world = MapWorld.from_xy(TOWN.meta, TOWN.origin, rows)
     ex = hdex_world(world, HdExConfig(mode="paper", seed=2))
     off = element_offsets(ex)
