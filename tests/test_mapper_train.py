@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -203,7 +204,9 @@ def test_world_balanced_epoch_order(small_bench: Path) -> None:
 @pytest.mark.parametrize("name", ["baseline", "priordrive"])
 def test_shipped_weights_load_and_predict(name: str, small_bench: Path) -> None:
     model, meta = load_mapper(name)  # from weights/, no network
-    assert meta["seed"] == 0 and (weights_dir() / name / "MODEL_CARD.md").exists()
+    card = (weights_dir() / name / "MODEL_CARD.md").read_text()
+    seed = meta["seed"]
+    assert re.search(rf"--out\s+runs/\S+-s{seed}\s+--seed\s+{seed}\b", card)  # the card's training run is this one
     exp = Experiment(name, model.cfg, SCHEDULE)
     ds = dataset_for(exp, small_bench, "test")
     out = predict(model, torch.utils.data.Subset(ds, range(4)), batch_size=2)
