@@ -435,7 +435,7 @@ def _data_card(worlds: list[_World], standin: bool, lidar: LidarConfig) -> dict[
             real.append("AV2 tracked objects (annotations.feather) as occluders of replayed frames")
     derived = [
         "ground truth: clipped and resampled from the HD layer (MapTR rules, docs/worlds.md)",
-        "HD-EX priors: the HD layer offset per element (paper) and changed (outdated), seeded",
+        "HD-EX priors: the HD layer offset per line (paper) and changed (outdated), seeded",
     ]
     if any(w.sd_derived for w in worlds):
         derived.append("SD priors of HD-only maps: road lines derived from HD lanes, smoothly offset (marked derived)")

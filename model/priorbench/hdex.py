@@ -1,7 +1,8 @@
 """HD-EX: an existing (outdated) vendor HD map of a world, deterministic by seed (docs/priorbench.md).
 
-- mode ``paper`` (the paper's and the official code's setting): every HD element translated by its own
-  offset, N(0, ``offset_std_m``) in x and in y;
+- mode ``paper`` (the paper's and the official code's setting): every HD line translated by its own offset,
+  N(0, ``offset_std_m``) in x and in y; the records of one line (meeting end to end, ``model.geometry.join``)
+  share it, so the prior has no seams the GT does not have (PriorBench format 5);
 - mode ``outdated``: ``paper`` plus map change between the old survey and today: a fraction of today's
   elements is missing from the old map (new construction), the old map has elements that no longer exist
   (removed crossings, old dividers and kerbs at slightly different places), some dividers are shifted by a
@@ -41,7 +42,7 @@ class HdExConfig:
 
     mode: str = "paper"  # "paper" | "outdated"
     seed: int = 0
-    offset_std_m: float = 1.0  # per-element translation, x and y each (the paper's N(0, 1 m))
+    offset_std_m: float = 1.0  # per-line translation (records of one line share it), x and y each: N(0, 1 m)
     # outdated. Which AV2 version is older is unknown, so an element found in one version only counts both as
     # missing and as a ghost: pooled over both directions, crossings 1/11, dividers 1/34, kerbs 0/12.
     missing_crossing: float = 0.09  # today's elements missing from the old map (new construction)
