@@ -1,5 +1,5 @@
 """Batch jobs (service/jobs/): POST /v1/jobs -> the runner on a local Ray -> optimized maps served by GET /v1/priors;
-the crowd consensus layer built by ``consolidate``; cancel, duplicate keys, bad input, a killed runner resumed.
+cancel, duplicate keys, bad input, a killed runner resumed.
 
 Real server (``live_committed``: committed transactions, as Ray's worker processes see them), both backends, the
 shipped ``priordrive`` weights on frames of the small PriorBench build; one local Ray for the session.
@@ -22,17 +22,18 @@ import numpy as np
 import pytest
 from sqlalchemy import text
 
-from model.geometry import GeoPose, ego_to_wgs84
+from model.geometry import GeoPose
 from model.priorbench.loader import BenchReader
 from service.auth.keys import Role
 from service.inference.schemas import sweep_to_arrow
-from service.jobs.runner import Runner, ensure_ray
+from service.jobs.runner import ensure_ray
 from service.settings import Settings
 from service.store import unit_of_work
 from service.store.geometry import encode_multiline
 from tests.conftest import REPO, Live
 from tests.geodesy import lonlat_line, lonlat_to_ego
 from tests.helpers import upload_body
+from tests.jobs_helpers import HONEST, PLACE, client_as, runner_for
 
 ARROW = {"content-type": "application/vnd.apache.arrow.stream"}
 FRAMES = 4
@@ -68,20 +69,12 @@ def _store_frames(live: Live, bench: Path) -> tuple[list[GeoPose], str]:
         v = n % 3
         opts = {"pose": {"lat": f.pose.lat, "lon": f.pose.lon, "yaw": f.pose.yaw}, "store": True,
                 "upload_id": f"u{n}", "trip_id": f"trip{v}", "timestamp": (t0 + timedelta(seconds=n)).isoformat()}  # fmt: skip
-        with _as(live, keys[v]) as c:
+        with client_as(live, keys[v]) as c:
             res = c.post("/v1/predict", content=sweep_to_arrow(f.sweep, opts), headers=ARROW)
         assert res.status_code == 200, res.text
         poses.append(f.pose)
         model = res.json()["model"]
     return poses, model
-
-
-def _as(live: Live, key: str) -> httpx.Client:
-    return httpx.Client(base_url=live.base_url, headers={"Authorization": f"Bearer {key}"}, timeout=60)
-
-
-def _runner(live: Live, **kw: Any) -> Runner:
-    return Runner(live.backend.engine, Settings(db=live.backend.url, ray_num_cpus=2), **kw)
 
 
 def _map_counts(live: Live, job_id: int) -> dict[int, int]:
@@ -100,7 +93,7 @@ def test_reencode_lifecycle_and_optimized_maps_served(live_committed: Live, smal
         assert job["state"] == "pending" and job["items_total"] is None and job["spec"]["model"] == "priordrive"
         again = ops.post("/v1/jobs", json=body)  # the same job: the first one
         assert again.status_code == 200 and again.json()["id"] == job["id"]
-        assert _runner(live).run_pending() == [job["id"]]
+        assert runner_for(live).run_pending() == [job["id"]]
         done = ops.get(f"/v1/jobs/{job['id']}").json()
         assert done["state"] == "done" and done["items_total"] == done["items_done"] == FRAMES, done
         assert done["items_failed"] == 0 and done["timings"]["run_s"] > 0 and done["timings"]["item_s_mean"] > 0
@@ -124,7 +117,7 @@ def test_reencode_lifecycle_and_optimized_maps_served(live_committed: Live, smal
         assert rerun["id"] != job["id"]
         clash = ops.post("/v1/jobs", json={**body, "key": "lap-2", "since": "2026-01-01T00:00:00Z"})
         assert clash.status_code == 409 and clash.json()["errors"][0]["field"] == "/key"
-        _runner(live, use_ray=False).run_pending()
+        runner_for(live, use_ray=False).run_pending()
         res = ops.get("/v1/priors", params={"lat": p.lat, "lon": p.lon, "yaw": p.yaw, "layers": "local"}).json()
         assert {m["version"] for m in res["layers"]["local"]} == {2}
     with unit_of_work(live.backend.engine) as c:
@@ -159,7 +152,7 @@ def test_cancel_and_bad_input(live_committed: Live) -> None:
         assert gone.status_code == 200 and gone.json()["state"] == "cancelled"
         again = ops.delete(f"/v1/jobs/{job['id']}")
         assert again.status_code == 409 and again.json()["errors"][0]["field"] == "job_id"
-        assert _runner(live, use_ray=False).run_pending() == []  # nothing to run: it was cancelled
+        assert runner_for(live, use_ray=False).run_pending() == []  # nothing to run: it was cancelled
         assert ops.get("/v1/jobs", params={"state": "cancelled"}).json()["jobs"][0]["id"] == job["id"]
 
 
@@ -188,69 +181,12 @@ def test_killed_runner_resumes_without_redoing_items(live_committed: Live, small
         orphan = ops.get(f"/v1/jobs/{job['id']}").json()
         assert orphan["state"] == "running" and orphan["items_done"] == len(written)
         # not taken over while its heartbeat is fresh; taken over once stale (here: at once)
-        assert _runner(live).run_pending() == []
-        assert _runner(live).run_pending(stale_s=0) == [job["id"]]
+        assert runner_for(live).run_pending() == []
+        assert runner_for(live).run_pending(stale_s=0) == [job["id"]]
         done = ops.get(f"/v1/jobs/{job['id']}").json()
     assert done["state"] == "done" and done["items_done"] == done["items_total"] == FRAMES
     counts = _map_counts(live, job["id"])
     assert len(counts) == FRAMES and set(counts.values()) == {1}  # none twice, none missing
-
-
-def _shifted(elements: list[dict[str, Any]], dy: float) -> list[dict[str, Any]]:
-    return [{**e, "points": [[x, y + dy] for x, y in e["points"]]} for e in elements]
-
-
-PLACE = {"lat": 47.14, "lon": 9.52, "yaw": 0.3}
-HONEST: list[dict[str, Any]] = [{"class": "divider", "points": [[-20.0, -2.0], [0.0, -2.0], [20.0, -2.0]], "score": 0.9},
-          {"class": "boundary", "points": [[-25.0, 6.0], [25.0, 6.0]], "score": 0.8}]  # fmt: skip
-
-
-def _crowd(live: Live, poison: bool) -> list[dict[str, Any]]:
-    """Three honest vehicles map PLACE (a little noise each); with ``poison`` a fourth uploads it 100 times,
-    shifted 3 m; consolidate; the crowd layer at PLACE."""
-    rng = np.random.default_rng(0)
-    vehicles = ["h0", "h1", "h2"] + (["evil"] if poison else [])
-    t0 = datetime(2026, 12, 12, 10, 0, tzinfo=UTC)
-    for v in vehicles:
-        key = live.new_key(Role.VEHICLE, v)
-        with _as(live, key) as c:
-            for n in range(100 if v == "evil" else 2):
-                els = _shifted(HONEST, 3.0) if v == "evil" else [
-                    {**e, "points": (np.array(e["points"]) + rng.normal(0, 0.05, (len(e["points"]), 2))).tolist()}
-                    for e in HONEST]  # fmt: skip
-                body = upload_body(upload_id=f"{v}-{n}", vehicle_id=v, trip_id=f"{v}-t{n}", elements=els,
-                                   timestamp=(t0 + timedelta(minutes=n)).isoformat(), **PLACE)  # fmt: skip
-                assert c.post("/v1/uploads", json=body).status_code == 201
-    lon, lat = ego_to_wgs84(GeoPose(PLACE["lat"], PLACE["lon"], PLACE["yaw"]), [0.0], [0.0])
-    box = [float(lon[0]) - 0.001, float(lat[0]) - 0.001, float(lon[0]) + 0.001, float(lat[0]) + 0.001]
-    with live.client("ops") as ops:
-        job = ops.post("/v1/jobs", json={"kind": "consolidate", "bbox": box}).json()
-        assert _runner(live, use_ray=False).run_pending() == [job["id"]]
-        done = ops.get(f"/v1/jobs/{job['id']}").json()
-        assert done["state"] == "done" and done["items_done"] == 1, done
-        res = ops.get("/v1/priors", params={**PLACE, "layers": "crowd"})
-        assert res.status_code == 200, res.text
-        geo = ops.get("/v1/elements", params={"bbox": ",".join(map(str, box)), "layer": "crowd"})
-        assert geo.status_code == 200 and len(geo.json()["features"]) == 2, geo.text
-    return sorted(res.json()["layers"]["crowd"], key=lambda e: e["class"])
-
-
-def test_crowd_layer_with_and_without_a_poisoning_vehicle(live_committed: Live) -> None:
-    live = live_committed
-    clean = _crowd(live, poison=False)
-    assert [e["class"] for e in clean] == ["boundary", "divider"]
-    div = clean[1]
-    assert div["source"] == "crowd" and div["attributes"]["vehicles"] == 3 and div["attributes"]["observations"] == 6
-    assert abs(div["attributes"]["mean_score"] - 0.9) < 1e-6
-    assert div["attributes"]["first_seen"].startswith("2026-12-12T10:00")
-    assert np.abs(np.array(div["points"])[:, 1] + 2.0).max() < 0.1  # the fused line where the honest saw it
-    live.backend.reset()
-    live.with_keys()
-    poisoned = _crowd(live, poison=True)
-    assert [e["class"] for e in poisoned] == ["boundary", "divider"]
-    for a, b in zip(clean, poisoned, strict=True):
-        assert np.allclose(np.array(a["points"]), np.array(b["points"]), atol=2e-3), a["class"]  # served to the mm
-        assert b["attributes"]["vehicles"] == 3
 
 
 def test_the_servers_runner_thread_runs_submitted_jobs(live_committed: Live) -> None:
@@ -308,7 +244,7 @@ def test_elements_list_raw_newest_and_every_optimized_map(live: Live) -> None:
     for uid, els in (("A", HONEST[:1]), ("B", HONEST[1:]), ("E", [])):
         body = upload_body(upload_id=uid, vehicle_id=owners[uid], trip_id=f"t{uid}", elements=els,
                            lat=pose.lat, lon=pose.lon, yaw=pose.yaw)  # fmt: skip
-        with _as(live, keys[owners[uid]]) as veh:
+        with client_as(live, keys[owners[uid]]) as veh:
             assert veh.post("/v1/uploads", json=body).status_code == 201
     with live.client("ops") as ops:  # two runs: versions 1 and 2
         jobs = {v: ops.post("/v1/jobs", json={"kind": "reencode", "bbox": _bbox_around([pose]), "key": f"run{v}"}).json()["id"]
@@ -392,7 +328,7 @@ def test_reencode_since_takes_only_frames_from_then_on(live_committed: Live) -> 
         later = ops.post("/v1/jobs", json={"kind": "reencode", "bbox": box, "since": "2026-12-12T11:01:00+01:00"})
         assert every.status_code == later.status_code == 201, (every.text, later.text)
         assert later.json()["spec"]["since"] == "2026-12-12T10:01:00+00:00"  # kept in UTC
-        ran = _runner(live, use_ray=False).run_pending()
+        ran = runner_for(live, use_ray=False).run_pending()
         assert sorted(ran) == sorted([every.json()["id"], later.json()["id"]])
         done = {j: ops.get(f"/v1/jobs/{j}").json() for j in ran}
     assert done[every.json()["id"]]["items_total"] == done[every.json()["id"]]["items_done"] == 3
@@ -470,53 +406,3 @@ def test_a_local_ray_is_started_whatever_ray_address_says() -> None:
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.strip().splitlines()[-1] == "1.0"
-
-
-def test_the_crowd_layer_feeds_the_model_as_its_nearest_local_map(live_committed: Live) -> None:
-    """POST /v1/predict ``layers`` with ``crowd``: the crowd layer becomes local map 0 (its mean scores, aged by
-    its newest observation), the uploads' maps follow it, and the answer is the in-process model's on that input."""
-    from model.conventions import CLASS_IDS, LAYER_IDS, LAYER_LOCAL, NUM_POINTS
-    from model.mapper.predictor import FrameInput, Predictor
-    from service.errors import InvalidInput
-    from service.inference.service import _layers, elements_of
-    from service.priors.service import PriorQuery, gather, model_priors
-    from service.settings import Limits
-
-    live = live_committed
-    crowd = _crowd(live, poison=False)
-    predictor = Predictor.load("priordrive")
-    now = datetime(2026, 12, 14, 10, 0, tzinfo=UTC)
-    sweep = np.random.default_rng(1).uniform(-20, 20, (500, 5)).astype(np.float32)
-    sweep[:, 2:] = np.abs(sweep[:, 2:]) / 20
-    layers = [*predictor.layers, "crowd"]
-    with live.client("researcher") as c:
-        body = {"pose": PLACE, "sweep": sweep.tolist(), "layers": layers, "timestamp": now.isoformat()}
-        r = c.post("/v1/predict", json=body)
-    assert r.status_code == 200, r.text
-    counts = r.json()["priors"]["counts"]
-    assert counts["crowd"] == len(crowd) == 2 and counts["local"] > 0, counts
-
-    pose = GeoPose(PLACE["lat"], PLACE["lon"], PLACE["yaw"])
-    radius = predictor.search_radius_m or Limits().default_search_radius_m
-    max_local = predictor.max_local_maps or Limits().default_max_local
-
-    def priors(names: list[str]) -> Any:
-        q = PriorQuery(pose, predictor.window, frozenset(names), NUM_POINTS, radius, max_local, None, None)
-        with live.tx(write=False) as conn:
-            return model_priors(gather(conn, live.backend.store, q, now=now, causal_own_trip=True), q.layers)
-
-    with_crowd, without = priors(layers), priors(list(predictor.layers))
-    local = with_crowd.layer == LAYER_IDS[LAYER_LOCAL]
-    first = local & (with_crowd.local_index == 0)
-    assert sorted(with_crowd.cls[first].tolist()) == sorted(CLASS_IDS[e["class"]] for e in crowd)
-    assert sorted(with_crowd.score[first].tolist()) == pytest.approx([0.8, 0.9], abs=1e-5)
-    assert with_crowd.age_valid[first].all() and (with_crowd.age_days[first] > 0).all()
-    rest = without.layer == LAYER_IDS[LAYER_LOCAL]
-    assert np.array_equal(with_crowd.local_index[local & ~first], without.local_index[rest] + 1)
-    assert np.array_equal(with_crowd.points[local & ~first], without.points[rest])
-    want = predictor.predict([FrameInput(sweep, with_crowd)])[0]
-    assert r.json()["elements"] == elements_of(want.labels, want.scores, want.points)
-
-    with pytest.raises(InvalidInput, match="crowd is fed as a local map") as e:
-        _layers(Predictor.load("baseline"), ["crowd"], "latest")
-    assert e.value.field == "/layers"
