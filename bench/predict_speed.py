@@ -92,7 +92,7 @@ def main() -> None:
     rows: dict[str, dict[str, Any]] = {}
     for name in ("baseline", "priordrive"):
         model, meta, source = model_for(name)
-        ds = weights_dataset(data, "test", model.cfg.priors, meta)  # joined below, timed
+        ds = weights_dataset(data, "test", model.cfg.priors, meta, join_hd_lines=False)  # joined below, timed
         n = min(len(ds), args.frames + args.warmup)
         times, vectors = [], []
         for i in range(n):

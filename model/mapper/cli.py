@@ -131,7 +131,9 @@ def predict_command(
         check_window(reader, cfg)
         splits = reader.splits if split == "all" else [split]
         datasets = [
-            weights_dataset(data, s, layers, meta, local_priors, hd_mode, other_trips_only, cfg.join_hd_prior)
+            weights_dataset(
+                data, s, layers, meta, local_priors, hd_mode, other_trips_only, join_hd_lines=cfg.join_hd_prior
+            )
             for s in splits
         ]
         samples = [s for ds in datasets for s in predict(predictor.model, ds, batch_size, decode=decode)]

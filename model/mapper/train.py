@@ -79,11 +79,13 @@ def weights_dataset(
     local_predictions: Sequence[str | Path] = (),
     hd_mode: str | None = None,
     other_trips_only: bool | None = None,
-    join_hd_lines: bool = False,
+    *,
+    join_hd_lines: bool,
 ) -> PriorBenchDataset:
     """A split as saved weights take it: their ``meta["data"]`` (HD-EX mode, local-map count, radius, other
     trips only), each overridable, as ``priordrive predict`` builds it; ``join_hd_lines`` is the weights'
-    ``MapperConfig.join_hd_prior`` (the callers hold the config)."""
+    ``MapperConfig.join_hd_prior``, required: the callers hold the config, and a model fed its HD prior otherwise
+    than it was trained scores less without any error."""
     dcfg = meta.get("data", {})
     others = dcfg.get("other_trips_only", False) if other_trips_only is None else other_trips_only
     return PriorBenchDataset(data, split, layers=ordered_layers(layers), hd_mode=hd_mode or dcfg.get("hd_mode", HDEX_PAPER),

@@ -320,6 +320,11 @@ def fused_priors(conn: Connection, store: Store, q: PriorQuery, limits: Limits |
     }
 
 
+def _scores(rows: list[ElementRow]) -> np.ndarray:
+    """Elements' scores as the model takes them: an imported map's elements (no score) count as sure."""
+    return np.array([1.0 if r.score is None else float(r.score) for r in rows])
+
+
 def _crowd_map(g: Gathered) -> FramePriors | None:
     """The gathered crowd layer as one local map (rank 0): its elements' mean scores, aged by its newest
     ``last_seen``; None without crowd elements."""
@@ -329,9 +334,8 @@ def _crowd_map(g: Gathered) -> FramePriors | None:
     rows = [g.owners[i] for i in idx]
     seen = [datetime.fromisoformat(str(a["last_seen"])) for a in (r.attributes or {} for r in rows) if "last_seen" in a]
     age = (g.now - max(seen)).total_seconds() / SECONDS_PER_DAY if seen else 0.0
-    scores = np.array([1.0 if r.score is None else float(r.score) for r in rows])
     cls = np.array([CLASS_IDS[r.cls] for r in rows], dtype=np.int64)
-    return FramePriors.layer_of(LAYER_LOCAL, g.parts[idx], cls, 0, scores, age)
+    return FramePriors.layer_of(LAYER_LOCAL, g.parts[idx], cls, 0, _scores(rows), age)
 
 
 def model_priors(g: Gathered, layers: frozenset[str]) -> FramePriors:
@@ -350,10 +354,9 @@ def model_priors(g: Gathered, layers: frozenset[str]) -> FramePriors:
                 parts.append(crowd)
             for u, _ in g.picked:
                 idx = [i for i, r in enumerate(g.owners) if r.upload_pk == u.pk]
-                scores = [1.0 if (sc := g.owners[i].score) is None else float(sc) for i in idx]
                 age = (g.now - ts[u.pk]).total_seconds() / SECONDS_PER_DAY
                 parts.append(FramePriors.layer_of(layer, g.parts[idx], np.array([CLASS_IDS[g.owners[i].cls] for i in idx]),
-                                                  rank[u.pk], np.asarray(scores), age))  # fmt: skip
+                                                  rank[u.pk], _scores([g.owners[i] for i in idx]), age))  # fmt: skip
         else:
             idx = [i for i, r in enumerate(g.owners) if r.upload_pk is None and r.layer == layer]
             parts.append(FramePriors.layer_of(layer, g.parts[idx], np.array([CLASS_IDS[g.owners[i].cls] for i in idx],
