@@ -20,7 +20,7 @@ from model.priorbench.torch_data import Batch
 from model.priors.packing import PaddedPriors
 from model.uve.config import UVEConfig
 from model.uve.packing import PriorVector, pack_maps
-from model.worlds.gt import target_orders
+from model.worlds.gt import PAD_VALUE, target_orders
 
 TINY_UVE = UVEConfig(dim=16, heads=2, intra_layers=1, inter_layers=1, max_vectors=16)
 
@@ -427,3 +427,28 @@ def test_shipped_weights_load_and_run_on_accumulated_sweeps(name: str, features:
     with torch.no_grad():
         out = model([sweep(model.cfg, 2000, 0)], priors)
     assert torch.isfinite(out.points[-1]).all() and out.logits[-1].shape[1] >= model.cfg.num_queries
+
+
+def test_augment_turns_the_whole_frame_and_keeps_padding() -> None:
+    g = torch.Generator().manual_seed(1)
+    mask = torch.tensor([[True, False]])
+    batch = _batch(torch.randn(1, 6, 5, generator=g), torch.randn(1, 2, 4, 2, generator=g),
+                   torch.randn(1, 2, 3, 4, 2, generator=g), torch.randn(1, 2, 4, 2, generator=g), mask)  # fmt: skip
+    batch.gt_order_mask[0, 1, 2] = False
+    batch.gt_orders[0, 1, 2] = PAD_VALUE
+    before = batch.sweep.clone(), batch.gt_orders.clone(), batch.priors.points.clone()
+    no = torch.zeros(1, dtype=torch.bool)
+    augment(batch, no, no, torch.zeros(1, 2), torch.zeros(1), torch.tensor([math.pi / 2]))
+    x, y = before[0][0, :, 0], before[0][0, :, 1]
+    assert torch.allclose(batch.sweep[0, :, :2], torch.stack([-y, x], -1), atol=1e-6)
+    assert torch.equal(batch.sweep[..., 2:], before[0][..., 2:])
+    ox, oy = before[1][0, 0, 0].unbind(-1)
+    assert torch.allclose(batch.gt_orders[0, 0, 0], torch.stack([-oy, ox], -1), atol=1e-6)
+    assert torch.equal(batch.gt_orders[0, 1, 2], before[1][0, 1, 2])  # an unused order keeps its padding
+    px, py = before[2][0, 0].unbind(-1)
+    assert torch.allclose(batch.priors.points[0, 0], torch.stack([-py, px], -1), atol=1e-6)
+    assert torch.equal(batch.priors.points[0, 1], before[2][0, 1])  # padded prior rows stay
+    # No frame rotation asked: nothing more drawn, so earlier runs keep their augmentation stream.
+    a = draw_augmentation(3, 0.5, 0.3, 1.0, torch.Generator().manual_seed(2))
+    b = draw_augmentation(3, 0.5, 0.3, 1.0, torch.Generator().manual_seed(2), 5.0)
+    assert all(torch.equal(u, v) for u, v in zip(a[:4], b[:4], strict=True)) and not a[4].any() and b[4].any()

@@ -144,3 +144,27 @@ def test_segmentation_decode_is_the_vectorized_raster() -> None:
     plain = build_mapper(dataclasses.replace(CFG, w_seg=0.0)).eval()
     with pytest.raises(ValueError, match="no segmentation head"):
         Predictor(plain, {}, "plain", decode="segmentation").predict([FrameInput(sweep().numpy())])
+
+
+def test_seg_decode_classes_take_those_classes_from_the_raster_and_the_rest_from_the_rows() -> None:
+    model = proposal_model().eval()
+    frame = [FrameInput(sweep().numpy())]
+    rows = Predictor(model, {}, "rows").predict(frame)[0]
+    raster = Predictor(model, {}, "seg", decode="segmentation").predict(frame)[0]
+    mixed = Predictor(model, {}, "mixed")
+    mixed.set_seg_classes(["divider"])
+    (pred,) = mixed.predict(frame)
+    assert model.cfg.seg_decode_classes == ("divider",)
+    div = pred.labels == DIV
+    np.testing.assert_allclose(pred.points[div], raster.points[raster.labels == DIV], atol=1e-6)
+    np.testing.assert_allclose(pred.scores[div], raster.scores[raster.labels == DIV], atol=1e-6)
+    np.testing.assert_allclose(pred.points[~div], rows.points[rows.labels != DIV], atol=1e-6)  # others: the rows'
+    assert (rows.labels == DIV).any()  # the rows had dividers of their own, all replaced
+    mixed.set_seg_classes([])
+    np.testing.assert_allclose(mixed.predict(frame)[0].points, rows.points, atol=1e-6)
+    with pytest.raises(ValueError, match="seg_decode_classes"):
+        mixed.set_seg_classes(["centerline"])
+    with pytest.raises(ValueError, match="seg_decode_classes"):
+        MapperConfig(seg_decode_classes=("divider",), w_seg=0.0)
+    saved = MapperConfig.from_dict({**model.cfg.to_dict(), "seg_decode_classes": ["divider"]})
+    assert saved.seg_decode_classes == ("divider",)

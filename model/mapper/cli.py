@@ -84,6 +84,12 @@ def predict_command(
     decode: str = typer.Option(
         "queries", help="queries (the decoder's rows) or segmentation (its BEV raster vectorized, no decoder)"
     ),
+    seg_classes: str | None = typer.Option(
+        None,
+        "--seg-classes",
+        help="with queries: classes taken from the vectorized raster instead of the rows "
+        "(comma-separated, or 'none'; default: the weights' seg_decode_classes)",
+    ),
 ) -> None:
     """Run a mapper over a split and write PRED.json (tokens as ``priordrive bench export-gt``).
 
@@ -108,6 +114,14 @@ def predict_command(
         fail(f"--decode: expected one of {', '.join(DECODES)}, got {decode!r}")
     if decode == "segmentation" and predictor.model.seg_head is None:
         fail(f"--decode: {weights} has no segmentation head; decode it with its queries")
+    if seg_classes is not None:
+        chosen = [] if seg_classes.strip() == "none" else [c.strip() for c in seg_classes.split(",") if c.strip()]
+        if predictor.model.seg_head is None and chosen:
+            fail(f"--seg-classes: {weights} has no segmentation head")
+        try:
+            predictor.set_seg_classes(chosen)
+        except ValueError as e:
+            fail(f"--seg-classes: {e}")
     if priors is not None and no_priors:
         fail("--priors and --no-priors exclude each other")
     layers = list(cfg.priors)

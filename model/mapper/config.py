@@ -90,6 +90,10 @@ class MapperConfig(DictConfig):
     # learned query of its class and its points' positions. Learnable rows stay. 0 = off; needs w_seg > 0.
     proposals: int = 0
     proposal_threshold: float = 0.5
+    # Post-processing only: these classes come from the vectorized segmentation instead of the decoder's rows
+    # (``Predictor`` decode "queries"; training is unchanged). Picked per class on the val split, where the
+    # raster's lines of a class score above the rows' (docs/mapper.md); () = every class from the rows.
+    seg_decode_classes: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.dim % self.heads:
@@ -104,6 +108,8 @@ class MapperConfig(DictConfig):
             raise ValueError(f"max_prior_vectors must be in [1, {self.uve.max_vectors}] (the UVE's vector slots)")
         if self.proposals < 0 or (self.proposals and self.w_seg <= 0):
             raise ValueError("proposals must be >= 0 and need the segmentation head (w_seg > 0)")
+        if set(self.seg_decode_classes) - set(HD_CLASSES) or (self.seg_decode_classes and self.w_seg <= 0):
+            raise ValueError(f"seg_decode_classes must be a subset of {HD_CLASSES} and need w_seg > 0")
         bad = set(self.priors) - set(LAYERS)
         if bad:
             raise ValueError(f"unknown prior layers {sorted(bad)}; expected a subset of {LAYERS}")
@@ -140,7 +146,7 @@ class MapperConfig(DictConfig):
         kw.setdefault("lag_feature", False)  # written before the lag channel: six pillar features
         if isinstance(kw.get("uve"), dict):
             kw["uve"] = UVEConfig.from_dict(kw["uve"])
-        for k in ("bev_channels", "priors"):
+        for k in ("bev_channels", "priors", "seg_decode_classes"):
             if k in kw:
                 kw[k] = tuple(kw[k])
         return cls(**kw)

@@ -43,14 +43,31 @@ def priors_of(batch: Batch, cfg: MapperConfig) -> PriorBatch:
     return to_prior_batch(batch.priors, cfg.uve, cfg.max_prior_vectors)
 
 
-def augment(batch: Batch, flip_y: Tensor, flip_x: Tensor, prior_shift: Tensor, prior_rot: Tensor) -> None:
+def _rotation(theta: Tensor, dtype: torch.dtype) -> Tensor:
+    c, s = theta.cos().to(dtype), theta.sin().to(dtype)
+    return torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)  # (B, 2, 2)
+
+
+def augment(
+    batch: Batch,
+    flip_y: Tensor,
+    flip_x: Tensor,
+    prior_shift: Tensor,
+    prior_rot: Tensor,
+    frame_rot: Tensor | None = None,
+) -> None:
     """Training augmentation of a collated batch, in place.
 
     ``flip_y`` / ``flip_x`` (B,) bool mirror the frame's sweep, GT and priors across the x (left <-> right) or the
     y axis (front <-> back): the window is symmetric and target orders hold both directions of every element,
     so a mirrored frame is another valid frame. ``prior_shift`` (B, 2) metres and ``prior_rot`` (B,) radians
     move the priors alone rigidly about the ego origin, as a localisation error would: the mapper has to place
-    them from the sweep instead of copying them."""
+    them from the sweep instead of copying them. ``frame_rot`` (B,) radians turns the whole frame (sweep, GT and
+    priors) about the ego origin first, so that a place's layout is not always seen at one heading: the sweep
+    reaches beyond the window and fills the turned corners, the GT is clipped to the window, so a few corner
+    cells lose their GT (small angles keep that a sliver)."""
+    if frame_rot is not None and bool((frame_rot != 0).any()):
+        _rotate_frame(batch, frame_rot)
     sign = torch.ones(len(flip_y), 2)
     sign[:, 1] = torch.where(flip_y, -1.0, 1.0)
     sign[:, 0] = torch.where(flip_x, -1.0, 1.0)
@@ -63,18 +80,41 @@ def augment(batch: Batch, flip_y: Tensor, flip_x: Tensor, prior_shift: Tensor, p
 
     batch.gt_points, batch.gt_orders = mirrored(batch.gt_points), mirrored(batch.gt_orders)
     pts = mirrored(batch.priors.points)  # (B, M, P, 2)
-    c, s = prior_rot.cos().to(pts.dtype), prior_rot.sin().to(pts.dtype)
-    rot = torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)  # (B, 2, 2)
+    rot = _rotation(prior_rot, pts.dtype)
     moved = torch.einsum("bij,bmpj->bmpi", rot, pts) + prior_shift.to(pts.dtype)[:, None, None, :]
     batch.priors = dataclasses.replace(batch.priors, points=torch.where(batch.priors.mask[..., None, None], moved, pts))
 
 
+def _rotate_frame(batch: Batch, theta: Tensor) -> None:
+    sw = batch.sweep  # (B, N, C)
+    sw[..., :2] = torch.einsum("bij,bnj->bni", _rotation(theta, sw.dtype), sw[..., :2])
+    rot = _rotation(theta, batch.gt_points.dtype)
+    batch.gt_points = torch.einsum("bij,bgpj->bgpi", rot, batch.gt_points)
+    turned = torch.einsum("bij,bgopj->bgopi", rot, batch.gt_orders)
+    batch.gt_orders = torch.where(batch.gt_order_mask[..., None, None], turned, batch.gt_orders)  # padding stays
+    pts = batch.priors.points  # (B, M, P, 2)
+    moved = torch.einsum("bij,bmpj->bmpi", _rotation(theta, pts.dtype), pts)
+    batch.priors = dataclasses.replace(batch.priors, points=torch.where(batch.priors.mask[..., None, None], moved, pts))
+
+
 def draw_augmentation(
-    b: int, flip_p: float, prior_shift_m: float, prior_rot_deg: float, generator: torch.Generator
-) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """The random draws of :func:`augment` for a batch of ``b`` frames (Gaussian prior shift / rotation sd)."""
+    b: int,
+    flip_p: float,
+    prior_shift_m: float,
+    prior_rot_deg: float,
+    generator: torch.Generator,
+    frame_rot_deg: float = 0.0,
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """The random draws of :func:`augment` for a batch of ``b`` frames (Gaussian prior shift / rotation sd,
+    Gaussian frame rotation sd). Without a frame rotation nothing more is drawn, so runs without it keep their
+    stream."""
     flip_y = torch.rand(b, generator=generator) < flip_p
     flip_x = torch.rand(b, generator=generator) < flip_p
     shift = torch.randn(b, 2, generator=generator) * prior_shift_m
     rot = torch.randn(b, generator=generator) * (prior_rot_deg * torch.pi / 180.0)
-    return flip_y, flip_x, shift, rot
+    frame = (
+        torch.randn(b, generator=generator) * (frame_rot_deg * torch.pi / 180.0)
+        if frame_rot_deg > 0
+        else torch.zeros(b)
+    )
+    return flip_y, flip_x, shift, rot, frame

@@ -40,6 +40,7 @@ class TrainConfig(DictConfig):
     flip_p: float = 0.0
     prior_shift_m: float = 0.0
     prior_rot_deg: float = 0.0
+    frame_rot_deg: float = 0.0  # sd (degrees) of one turn of the whole frame (sweep, GT, priors) about the ego origin
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,10 @@ V2_SHORT = dataclasses.replace(V2, epochs=2, max_frames=2000, warmup_steps=100) 
 # Fine-tuning a V2 checkpoint (``train --init``) with the segmentation head weighted up and widened: the
 # vectorized segmentation decodes the baseline's maps (model/mapper/vectorize.py). Short warm-up: not from scratch.
 V2_FINETUNE = dataclasses.replace(V2, epochs=6, warmup_steps=50)
+# The shipped baseline's decoder fits its training places far better than unseen ones (scripts/split_fit.py,
+# docs/results.md): each frame turned as a whole (sd 5 deg), so a place's layout is not always seen at the
+# heading its trips drive; 4 epochs (1,500 steps) fine-tuned from the shipped baseline.
+V2_FINETUNE_ROT = dataclasses.replace(V2_FINETUNE, epochs=4, frame_rot_deg=5.0)
 V2_SEG: dict[str, Any] = dict(w_seg=4.0, seg_hidden=64)
 # Then the decoder's two-stage rows: 60 proposals from that segmentation beside the 80 learnable queries.
 V2_PROP: dict[str, Any] = dict(**V2_SEG, proposals=60)
@@ -114,6 +119,7 @@ def _registry() -> dict[str, Experiment]:
         _exp("baseline-v2-prop", V2_FINETUNE, **V2_MODEL, **V2_PROP),
         # the same with 0.5 m output features (MapperConfig.fine_bev), fine-tuned (--init) from baseline-v2-prop
         _exp("baseline-v2-prop-fine", V2_FINETUNE, **V2_MODEL, **V2_PROP, fine_bev=True),
+        _exp("baseline-v2-prop-fine-rot", V2_FINETUNE_ROT, **V2_MODEL, **V2_PROP, fine_bev=True),
         _exp(
             "priordrive-v2",
             dataclasses.replace(V2, prior_shift_m=0.5, prior_rot_deg=1.0),

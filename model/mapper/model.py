@@ -24,6 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from model.conventions import LABEL_IDS
 from model.mapper.bev import BEVEncoder, pillarize
 from model.mapper.config import MapperConfig
 from model.mapper.vectorize import Element, VectorizeConfig, vectorize
@@ -267,13 +268,14 @@ class Mapper(nn.Module):
         ref = self.ref_point(q[..., : cfg.dim]).sigmoid()  # (B, Q, P, 2)
         if cfg.prior_reference and prior_xy is not None and prior_index is not None:
             ref = self.prior_references(ref, prior_xy, prior_index)
-        seg = self.seg_head(bev) if self.seg_head is not None and (self.training or cfg.proposals) else None
+        wants_seg = self.training or cfg.proposals or cfg.seg_decode_classes
+        seg = self.seg_head(bev) if self.seg_head is not None and wants_seg else None
         if cfg.proposals:
             assert seg is not None
             pq, pmask, pref = self.proposal_queries(seg)  # (B, M, P, 2C), (B, M), (B, M, P, 2)
             q, qmask, ref = torch.cat([q, pq], 1), torch.cat([qmask, pmask], 1), torch.cat([ref, pref], 1)
         out = self._decode_group(bev, q, qmask, ref)
-        out.seg = seg if self.training else None
+        out.seg = seg if self.training or cfg.seg_decode_classes else None
         if self.q_aux is not None and self.training:
             qa = (self.q_aux[:, None, :] + self.q_pt[None, :, :]).expand(bev.shape[0], -1, -1, -1)  # (B, Qa, P, 2C)
             amask = torch.ones(qa.shape[:2], dtype=torch.bool, device=qa.device)
@@ -322,6 +324,22 @@ class Detections:
 
 
 def postprocess(out: MapperOutput, cfg: MapperConfig) -> list[Detections]:
+    """Top-k over query x class of the decoder's last layer; the classes of ``cfg.seg_decode_classes`` are
+    taken from the vectorized segmentation instead (top-k of its elements of those classes)."""
+    dets = _rows(out, cfg)
+    if not cfg.seg_decode_classes or out.seg is None:
+        return dets
+    ids = torch.tensor([LABEL_IDS[c] for c in cfg.seg_decode_classes])
+    result = []
+    for d, els in zip(dets, vectorized(out.seg, cfg, cfg.topk, ids.tolist()), strict=True):
+        keep = ~torch.isin(d.labels, ids)
+        seg = _elements(els, cfg.num_points)
+        result.append(Detections(torch.cat([d.labels[keep], seg.labels]), torch.cat([d.scores[keep], seg.scores]),
+                                 torch.cat([d.points[keep], seg.points.to(d.points.dtype)])))  # fmt: skip
+    return result
+
+
+def _rows(out: MapperOutput, cfg: MapperConfig) -> list[Detections]:
     logits = out.logits[-1].float()  # (B, Q, K)
     scores = logits.sigmoid().masked_fill(~out.query_mask[..., None], 0.0)
     b, q, k = scores.shape
@@ -335,12 +353,23 @@ def postprocess(out: MapperOutput, cfg: MapperConfig) -> list[Detections]:
     return result
 
 
-def vectorized(seg: Tensor, cfg: MapperConfig, limit: int) -> list[list[Element]]:
-    """Per sample of ``seg`` (B, K, h, w) logits, its vectorized elements, highest score first, at most ``limit``."""
+def vectorized(seg: Tensor, cfg: MapperConfig, limit: int, labels: list[int] | None = None) -> list[list[Element]]:
+    """Per sample of ``seg`` (B, K, h, w) logits, its vectorized elements (of ``labels`` only, when given),
+    highest score first, at most ``limit``."""
     prob = seg.detach().float().sigmoid().cpu().numpy()
     vc = VectorizeConfig(threshold=cfg.proposal_threshold)
-    return [sorted(vectorize(pr, cfg.range_x, cfg.range_y, cfg.num_points, vc), key=lambda e: -e.score)[:limit]
-            for pr in prob]  # fmt: skip
+    out = []
+    for pr in prob:
+        found = vectorize(pr, cfg.range_x, cfg.range_y, cfg.num_points, vc)
+        found = [e for e in found if labels is None or e.label in labels]
+        out.append(sorted(found, key=lambda e: -e.score)[:limit])
+    return out
+
+
+def _elements(found: list[Element], num_points: int) -> Detections:
+    pts = torch.tensor(np.array([e.points for e in found]), dtype=torch.float32).reshape(-1, num_points, 2)
+    return Detections(torch.tensor([e.label for e in found], dtype=torch.long),
+                      torch.tensor([e.score for e in found], dtype=torch.float32), pts)  # fmt: skip
 
 
 DECODES: tuple[str, ...] = ("queries", "segmentation")  # what a prediction reads: the decoder or the raster
@@ -353,12 +382,7 @@ def segmentation_detections(model: Mapper, sweeps: list[Tensor]) -> list[Detecti
     if model.seg_head is None:
         raise ValueError(f"model {cfg.name} has no segmentation head (w_seg = 0): decode it with its queries")
     seg = model.seg_head(model.bev(pillarize(sweeps, cfg).to(model.q_ins.device)))  # (B, K, h, w)
-    result = []
-    for found in vectorized(seg, cfg, cfg.topk):
-        pts = torch.tensor(np.array([e.points for e in found]), dtype=torch.float32).reshape(-1, cfg.num_points, 2)
-        result.append(Detections(torch.tensor([e.label for e in found], dtype=torch.long),
-                                 torch.tensor([e.score for e in found], dtype=torch.float32), pts))  # fmt: skip
-    return result
+    return [_elements(found, cfg.num_points) for found in vectorized(seg, cfg, cfg.topk)]
 
 
 def build_mapper(cfg: MapperConfig | None = None) -> Mapper:

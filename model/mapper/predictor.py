@@ -7,6 +7,7 @@ Priors take the one packer (``model.priors.packing``): whoever fetched them hand
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from collections.abc import Sequence
@@ -97,6 +98,11 @@ class Predictor:
     @property
     def cfg(self) -> MapperConfig:
         return self.model.cfg
+
+    def set_seg_classes(self, classes: Sequence[str]) -> None:
+        """Decode these classes from the vectorized segmentation instead of the weights' choice
+        (``MapperConfig.seg_decode_classes``; empty = every class from the decoder's rows)."""
+        self.model.cfg = dataclasses.replace(self.model.cfg, seg_decode_classes=tuple(classes))  # validates them
 
     @property
     def layers(self) -> tuple[str, ...]:

@@ -262,14 +262,14 @@ def train(
             t0, seen = time.perf_counter(), 0
             sums: dict[str, float] = {}
             aug = torch.Generator().manual_seed(es + AUGMENT_SEED_OFFSET)  # its own stream: the order stays
-            augmenting = tc.flip_p > 0 or tc.prior_shift_m > 0 or tc.prior_rot_deg > 0
+            augmenting = tc.flip_p > 0 or tc.prior_shift_m > 0 or tc.prior_rot_deg > 0 or tc.frame_rot_deg > 0
             for batch in _batches(loader, None):
                 step = state["step"]
                 if auto_threads and step % AUTO_THREADS_EVERY == 0:
                     torch.set_num_threads(pick_threads(torch.get_num_threads()))
                 if augmenting:
                     augment(batch, *draw_augmentation(len(batch), tc.flip_p, tc.prior_shift_m,
-                                                      tc.prior_rot_deg, aug))  # fmt: skip
+                                                      tc.prior_rot_deg, aug, tc.frame_rot_deg))  # fmt: skip
                 for group in opt.param_groups:
                     group["lr"] = warmup_cosine_lr(step, total, tc.lr, tc.warmup_steps, tc.lr_min_ratio)
                 losses = criterion(forward_batch(model, batch), targets_of(batch, model.cfg), model.cfg)
