@@ -102,6 +102,10 @@ def test_train_resume_predict_and_cli(small_bench: Path, tmp_path: Path) -> None
     assert r.exit_code == 2 and "--decode" in r.output and "Traceback" not in r.output, r.output
     r = runner.invoke(app, [*args, "--standin-local", "--seg-classes", "centerline"])
     assert r.exit_code == 2 and "--seg-classes" in r.output and "Traceback" not in r.output, r.output
+    r = runner.invoke(app, [*args, "--standin-local", "--seg-threshold", "0.7"])
+    assert r.exit_code == 2 and "--seg-threshold needs" in r.output and "Traceback" not in r.output, r.output
+    r = runner.invoke(app, [*args, "--standin-local", "--seg-classes", "divider", "--seg-threshold", "1.5"])
+    assert r.exit_code == 2 and "--seg-threshold" in r.output and "Traceback" not in r.output, r.output
     seg_pred = tmp_path / "seg.json"
     r = runner.invoke(app, [*args[:-4], "--out", str(seg_pred), "--threads", "1", "--standin-local", "--decode",
                             "segmentation"])  # fmt: skip

@@ -167,4 +167,10 @@ def test_seg_decode_classes_take_those_classes_from_the_raster_and_the_rest_from
     with pytest.raises(ValueError, match="seg_decode_classes"):
         MapperConfig(seg_decode_classes=("divider",), w_seg=0.0)
     saved = MapperConfig.from_dict({**model.cfg.to_dict(), "seg_decode_classes": ["divider"]})
-    assert saved.seg_decode_classes == ("divider",)
+    assert saved.seg_decode_classes == ("divider",) and saved.seg_decode_threshold is None
+    mixed.set_seg_classes(["divider"], 0.7)
+    assert model.cfg.seg_decode_threshold == 0.7
+    mixed.set_seg_classes(["divider"])  # the threshold stays the weights' own unless given
+    assert model.cfg.seg_decode_threshold == 0.7
+    with pytest.raises(ValueError, match="seg_decode_threshold"):
+        mixed.set_seg_classes(["divider"], 1.5)

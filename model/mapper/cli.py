@@ -90,6 +90,9 @@ def predict_command(
         help="with queries: classes taken from the vectorized raster instead of the rows "
         "(comma-separated, or 'none'; default: the weights' seg_decode_classes)",
     ),
+    seg_threshold: float | None = typer.Option(
+        None, "--seg-threshold", help="with --seg-classes: the raster's probability threshold (default: the weights')"
+    ),
 ) -> None:
     """Run a mapper over a split and write PRED.json (tokens as ``priordrive bench export-gt``).
 
@@ -114,14 +117,16 @@ def predict_command(
         fail(f"--decode: expected one of {', '.join(DECODES)}, got {decode!r}")
     if decode == "segmentation" and predictor.model.seg_head is None:
         fail(f"--decode: {weights} has no segmentation head; decode it with its queries")
+    if seg_threshold is not None and seg_classes is None:
+        fail("--seg-threshold needs --seg-classes")
     if seg_classes is not None:
         chosen = [] if seg_classes.strip() == "none" else [c.strip() for c in seg_classes.split(",") if c.strip()]
         if predictor.model.seg_head is None and chosen:
             fail(f"--seg-classes: {weights} has no segmentation head")
         try:
-            predictor.set_seg_classes(chosen)
+            predictor.set_seg_classes(chosen, seg_threshold)
         except ValueError as e:
-            fail(f"--seg-classes: {e}")
+            fail(f"--seg-{'threshold' if 'threshold' in str(e) else 'classes'}: {e}")
     if priors is not None and no_priors:
         fail("--priors and --no-priors exclude each other")
     layers = list(cfg.priors)

@@ -94,6 +94,7 @@ class MapperConfig(DictConfig):
     # (``Predictor`` decode "queries"; training is unchanged). Picked per class on the val split, where the
     # raster's lines of a class score above the rows' (docs/mapper.md); () = every class from the rows.
     seg_decode_classes: tuple[str, ...] = ()
+    seg_decode_threshold: float | None = None  # their raster's probability threshold; None = proposal_threshold
 
     def __post_init__(self) -> None:
         if self.dim % self.heads:
@@ -110,6 +111,8 @@ class MapperConfig(DictConfig):
             raise ValueError("proposals must be >= 0 and need the segmentation head (w_seg > 0)")
         if set(self.seg_decode_classes) - set(HD_CLASSES) or (self.seg_decode_classes and self.w_seg <= 0):
             raise ValueError(f"seg_decode_classes must be a subset of {HD_CLASSES} and need w_seg > 0")
+        if self.seg_decode_threshold is not None and not 0.0 < self.seg_decode_threshold < 1.0:
+            raise ValueError("seg_decode_threshold must be in (0, 1)")
         bad = set(self.priors) - set(LAYERS)
         if bad:
             raise ValueError(f"unknown prior layers {sorted(bad)}; expected a subset of {LAYERS}")

@@ -331,7 +331,8 @@ def postprocess(out: MapperOutput, cfg: MapperConfig) -> list[Detections]:
         return dets
     ids = torch.tensor([LABEL_IDS[c] for c in cfg.seg_decode_classes])
     result = []
-    for d, els in zip(dets, vectorized(out.seg, cfg, cfg.topk, ids.tolist()), strict=True):
+    found = vectorized(out.seg, cfg, cfg.topk, ids.tolist(), cfg.seg_decode_threshold)
+    for d, els in zip(dets, found, strict=True):
         keep = ~torch.isin(d.labels, ids)
         seg = _elements(els, cfg.num_points)
         result.append(Detections(torch.cat([d.labels[keep], seg.labels]), torch.cat([d.scores[keep], seg.scores]),
@@ -353,11 +354,13 @@ def _rows(out: MapperOutput, cfg: MapperConfig) -> list[Detections]:
     return result
 
 
-def vectorized(seg: Tensor, cfg: MapperConfig, limit: int, labels: list[int] | None = None) -> list[list[Element]]:
+def vectorized(
+    seg: Tensor, cfg: MapperConfig, limit: int, labels: list[int] | None = None, threshold: float | None = None
+) -> list[list[Element]]:
     """Per sample of ``seg`` (B, K, h, w) logits, its vectorized elements (of ``labels`` only, when given),
-    highest score first, at most ``limit``."""
+    highest score first, at most ``limit``; cells above ``threshold`` (default: the proposals')."""
     prob = seg.detach().float().sigmoid().cpu().numpy()
-    vc = VectorizeConfig(threshold=cfg.proposal_threshold)
+    vc = VectorizeConfig(threshold=cfg.proposal_threshold if threshold is None else threshold)
     out = []
     for pr in prob:
         found = vectorize(pr, cfg.range_x, cfg.range_y, cfg.num_points, vc)

@@ -99,10 +99,13 @@ class Predictor:
     def cfg(self) -> MapperConfig:
         return self.model.cfg
 
-    def set_seg_classes(self, classes: Sequence[str]) -> None:
-        """Decode these classes from the vectorized segmentation instead of the weights' choice
-        (``MapperConfig.seg_decode_classes``; empty = every class from the decoder's rows)."""
-        self.model.cfg = dataclasses.replace(self.model.cfg, seg_decode_classes=tuple(classes))  # validates them
+    def set_seg_classes(self, classes: Sequence[str], threshold: float | None = None) -> None:
+        """Decode these classes from the vectorized segmentation (cells above ``threshold``; None = the
+        weights' own) instead of the weights' choice (``MapperConfig.seg_decode_classes``; empty = every class
+        from the decoder's rows)."""
+        thr = self.model.cfg.seg_decode_threshold if threshold is None else threshold
+        self.model.cfg = dataclasses.replace(self.model.cfg, seg_decode_classes=tuple(classes),
+                                             seg_decode_threshold=thr)  # fmt: skip  # validates both
 
     @property
     def layers(self) -> tuple[str, ...]:
