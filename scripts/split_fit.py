@@ -1,6 +1,7 @@
 """How well a mapper fits its training places against unseen ones: mAP on a fixed subset of each split.
 
     python scripts/split_fit.py --data DIR --weights baseline [--splits train,val,test] [--frames 300]
+                                [--seg-classes none|CLASS,... [--seg-threshold P]]
 
 The frames are spread evenly over each split (every world of it; training's ``val_spread`` rule), decoded by
 the decoder's rows (``queries``, the weights' own per-class choice) and by the vectorized segmentation alone.
@@ -29,9 +30,13 @@ def main() -> None:
     ap.add_argument("--splits", default="train,val,test")
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--seg-classes", help="as priordrive predict's (default: the weights' own)")
+    ap.add_argument("--seg-threshold", type=float)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     predictor = Predictor.load(a.weights)
+    if a.seg_classes is not None:
+        predictor.set_seg_classes([] if a.seg_classes == "none" else a.seg_classes.split(","), a.seg_threshold)
     model, cfg = predictor.model, predictor.cfg
     if cfg.uses_priors:
         raise SystemExit("--weights: a model without priors (this script feeds none)")
