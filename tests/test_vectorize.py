@@ -158,7 +158,10 @@ def test_seg_decode_classes_take_those_classes_from_the_raster_and_the_rest_from
     div = pred.labels == DIV
     np.testing.assert_allclose(pred.points[div], raster.points[raster.labels == DIV], atol=1e-6)
     np.testing.assert_allclose(pred.scores[div], raster.scores[raster.labels == DIV], atol=1e-6)
-    np.testing.assert_allclose(pred.points[~div], rows.points[rows.labels != DIV], atol=1e-6)  # others: the rows'
+    others = rows.scores[rows.labels != DIV]
+    kept = np.sort(others)[::-1][: model.cfg.topk - int(div.sum())]  # the rest of the top-k: the rows' best others
+    np.testing.assert_allclose(np.sort(pred.scores[~div])[::-1], kept, atol=1e-6)
+    assert len(pred.labels) <= model.cfg.topk
     assert (rows.labels == DIV).any()  # the rows had dividers of their own, all replaced
     mixed.set_seg_classes([])
     np.testing.assert_allclose(mixed.predict(frame)[0].points, rows.points, atol=1e-6)

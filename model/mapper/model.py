@@ -325,7 +325,7 @@ class Detections:
 
 def postprocess(out: MapperOutput, cfg: MapperConfig) -> list[Detections]:
     """Top-k over query x class of the decoder's last layer; the classes of ``cfg.seg_decode_classes`` are
-    taken from the vectorized segmentation instead (top-k of its elements of those classes)."""
+    taken from the vectorized segmentation instead, and the two together are cut to the top-k by score."""
     dets = _rows(out, cfg)
     if not cfg.seg_decode_classes or out.seg is None:
         return dets
@@ -335,8 +335,10 @@ def postprocess(out: MapperOutput, cfg: MapperConfig) -> list[Detections]:
     for d, els in zip(dets, found, strict=True):
         keep = ~torch.isin(d.labels, ids)
         seg = _elements(els, cfg.num_points)
-        result.append(Detections(torch.cat([d.labels[keep], seg.labels]), torch.cat([d.scores[keep], seg.scores]),
-                                 torch.cat([d.points[keep], seg.points.to(d.points.dtype)])))  # fmt: skip
+        scores = torch.cat([d.scores[keep], seg.scores])
+        top = scores.argsort(descending=True)[: cfg.topk]  # still top-k in all: answers stay within upload limits
+        result.append(Detections(torch.cat([d.labels[keep], seg.labels])[top], scores[top],
+                                 torch.cat([d.points[keep], seg.points.to(d.points.dtype)])[top]))  # fmt: skip
     return result
 
 
