@@ -19,7 +19,7 @@ from torch.utils.data import Subset
 
 from model.evaluation.evaluator import evaluate
 from model.mapper.model import DECODES
-from model.mapper.predictor import Predictor
+from model.mapper.predictor import Predictor, seg_class_list
 from model.mapper.train import predict_with_gt, val_subset, weights_dataset
 
 
@@ -36,7 +36,7 @@ def main() -> None:
     torch.set_num_threads(a.threads)
     predictor = Predictor.load(a.weights)
     if a.seg_classes is not None:
-        predictor.set_seg_classes([] if a.seg_classes == "none" else a.seg_classes.split(","), a.seg_threshold)
+        predictor.set_seg_classes(seg_class_list(a.seg_classes), a.seg_threshold)
     model, cfg = predictor.model, predictor.cfg
     if cfg.uses_priors:
         raise SystemExit("--weights: a model without priors (this script feeds none)")

@@ -102,7 +102,7 @@ def predict_command(
 
     from model.conventions import LAYER_LOCAL
     from model.mapper.model import DECODES
-    from model.mapper.predictor import Predictor, WeightsError
+    from model.mapper.predictor import Predictor, WeightsError, seg_class_list
     from model.mapper.train import check_window, predict, weights_dataset
     from model.priorbench.loader import HD_MODES, BenchDataError, BenchReader
     from model.priors.vectors import ordered_layers
@@ -120,11 +120,8 @@ def predict_command(
     if seg_threshold is not None and seg_classes is None:
         fail("--seg-threshold needs --seg-classes")
     if seg_classes is not None:
-        chosen = [] if seg_classes.strip() == "none" else [c.strip() for c in seg_classes.split(",") if c.strip()]
-        if predictor.model.seg_head is None and chosen:
-            fail(f"--seg-classes: {weights} has no segmentation head")
-        try:
-            predictor.set_seg_classes(chosen, seg_threshold)
+        try:  # the config's own checks: known classes, a segmentation head (w_seg > 0), a threshold in (0, 1)
+            predictor.set_seg_classes(seg_class_list(seg_classes), seg_threshold)
         except ValueError as e:
             fail(f"--seg-{'threshold' if 'threshold' in str(e) else 'classes'}: {e}")
     if priors is not None and no_priors:

@@ -80,8 +80,15 @@ def augment(
 
     batch.gt_points, batch.gt_orders = mirrored(batch.gt_points), mirrored(batch.gt_orders)
     pts = mirrored(batch.priors.points)  # (B, M, P, 2)
-    rot = _rotation(prior_rot, pts.dtype)
-    moved = torch.einsum("bij,bmpj->bmpi", rot, pts) + prior_shift.to(pts.dtype)[:, None, None, :]
+    _move_priors(batch, pts, prior_rot, prior_shift)
+
+
+def _move_priors(batch: Batch, pts: Tensor, theta: Tensor, shift: Tensor | None = None) -> None:
+    """``pts`` (B, M, P, 2) turned by ``theta`` (B,) about the ego origin and moved by ``shift`` (B, 2) become the
+    priors' points; padded rows keep theirs."""
+    moved = torch.einsum("bij,bmpj->bmpi", _rotation(theta, pts.dtype), pts)
+    if shift is not None:
+        moved = moved + shift.to(pts.dtype)[:, None, None, :]
     batch.priors = dataclasses.replace(batch.priors, points=torch.where(batch.priors.mask[..., None, None], moved, pts))
 
 
@@ -92,9 +99,7 @@ def _rotate_frame(batch: Batch, theta: Tensor) -> None:
     batch.gt_points = torch.einsum("bij,bgpj->bgpi", rot, batch.gt_points)
     turned = torch.einsum("bij,bgopj->bgopi", rot, batch.gt_orders)
     batch.gt_orders = torch.where(batch.gt_order_mask[..., None, None], turned, batch.gt_orders)  # padding stays
-    pts = batch.priors.points  # (B, M, P, 2)
-    moved = torch.einsum("bij,bmpj->bmpi", _rotation(theta, pts.dtype), pts)
-    batch.priors = dataclasses.replace(batch.priors, points=torch.where(batch.priors.mask[..., None, None], moved, pts))
+    _move_priors(batch, batch.priors.points, theta)
 
 
 def draw_augmentation(

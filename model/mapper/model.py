@@ -329,9 +329,10 @@ def postprocess(out: MapperOutput, cfg: MapperConfig) -> list[Detections]:
     dets = _rows(out, cfg)
     if not cfg.seg_decode_classes or out.seg is None:
         return dets
-    ids = torch.tensor([LABEL_IDS[c] for c in cfg.seg_decode_classes])
+    labels = [LABEL_IDS[c] for c in cfg.seg_decode_classes]
+    ids = torch.tensor(labels)
     result = []
-    found = vectorized(out.seg, cfg, cfg.topk, ids.tolist(), cfg.seg_decode_threshold)
+    found = vectorized(out.seg, cfg, cfg.topk, labels, cfg.seg_decode_threshold)
     for d, els in zip(dets, found, strict=True):
         keep = ~torch.isin(d.labels, ids)
         seg = _elements(els, cfg.num_points)
@@ -365,8 +366,7 @@ def vectorized(
     vc = VectorizeConfig(threshold=cfg.proposal_threshold if threshold is None else threshold)
     out = []
     for pr in prob:
-        found = vectorize(pr, cfg.range_x, cfg.range_y, cfg.num_points, vc)
-        found = [e for e in found if labels is None or e.label in labels]
+        found = vectorize(pr, cfg.range_x, cfg.range_y, cfg.num_points, vc, labels)
         out.append(sorted(found, key=lambda e: -e.score)[:limit])
     return out
 

@@ -32,6 +32,11 @@ from model.uve.packing import PriorBatch
 MODEL_CARD = "MODEL_CARD.md"
 
 
+def seg_class_list(text: str) -> list[str]:
+    """``--seg-classes`` as typed: comma-separated class names, or ``none`` for every class from the rows."""
+    return [] if text.strip() == "none" else [c.strip() for c in text.split(",") if c.strip()]
+
+
 class WeightsError(ValueError):
     """Weights that are missing or cannot be loaded (the message names the path)."""
 

@@ -9,6 +9,7 @@ is resampled to ``num_points`` evenly spaced points and scored by its mean proba
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass
 
 import numpy as np
@@ -157,10 +158,15 @@ def _resample(pts: NDArray[np.float64], n: int, closed: bool = False) -> NDArray
 
 
 def vectorize(
-    prob: NDArray[np.floating], range_x: float, range_y: float, num_points: int, cfg: VectorizeConfig | None = None
+    prob: NDArray[np.floating],
+    range_x: float,
+    range_y: float,
+    num_points: int,
+    cfg: VectorizeConfig | None = None,
+    labels: Collection[int] | None = None,
 ) -> list[Element]:
     """``prob`` (K, h, w) class probabilities over the window (rows along x from -range_x, columns along y from
-    -range_y) -> elements in ego metres."""
+    -range_y) -> elements in ego metres (of the classes ``labels`` only, when given)."""
     from scipy import ndimage
     from skimage.morphology import skeletonize
 
@@ -177,6 +183,8 @@ def vectorize(
 
     out: list[Element] = []
     for k in range(len(HD_CLASSES)):
+        if labels is not None and k not in labels:
+            continue
         p = prob[k]
         mask = p > cfg.threshold
         if not mask.any():
