@@ -108,7 +108,7 @@ def test_train_resume_predict_and_cli(small_bench: Path, tmp_path: Path) -> None
     assert r.exit_code == 2 and "--seg-threshold" in r.output and "Traceback" not in r.output, r.output
     seg_pred = tmp_path / "seg.json"
     r = runner.invoke(app, [*args[:-4], "--out", str(seg_pred), "--threads", "1", "--standin-local", "--decode",
-                            "segmentation"])  # fmt: skip
+                            "segmentation", "--seg-flip-mean"])  # fmt: skip
     assert r.exit_code == 0, r.output
     assert len(load_samples(seg_pred, is_pred=True)) == len(load_samples(pred, is_pred=True))
     samples = load_samples(pred, is_pred=True)

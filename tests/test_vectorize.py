@@ -11,6 +11,7 @@ import torch
 from shapely import LineString
 
 from model.conventions import LABEL_IDS
+from model.mapper.bev import pillarize
 from model.mapper.config import MapperConfig
 from model.mapper.criterion import criterion, seg_targets, targets_from_gt
 from model.mapper.model import Mapper, build_mapper, to_metres
@@ -177,3 +178,38 @@ def test_seg_decode_classes_take_those_classes_from_the_raster_and_the_rest_from
     assert model.cfg.seg_decode_threshold == 0.7
     with pytest.raises(ValueError, match="seg_decode_threshold"):
         mixed.set_seg_classes(["divider"], 1.5)
+
+
+def test_flip_mean_segmentation_is_mirror_equivariant_and_inference_only() -> None:
+    torch.manual_seed(0)
+    model = build_mapper(dataclasses.replace(CFG, seg_hidden=8, seg_flip_mean=True)).eval()
+    frames = [sweep(), sweep(300)]
+    pillars = pillarize(frames, model.cfg)  # (B, F, H, W)
+    with torch.no_grad():
+        seg = model.flip_mean_seg(pillars, model.bev(pillars))  # (B, K, h, w)
+        assert model.seg_head is not None
+        one = model.seg_head(model.bev(pillars))
+        assert seg.shape == one.shape and not torch.allclose(seg, one, atol=1e-4)  # an untrained head is no mirror
+        for d in ((2,), (3,), (2, 3)):  # a mirrored frame's mean is the mean mirrored
+            mirrored = model.flip_mean_seg(pillars.flip(d), model.bev(pillars.flip(d)))
+            torch.testing.assert_close(mirrored, seg.flip(d), atol=1e-4, rtol=1e-4)
+        # the model's forward uses it, in the raster decode and the segmentation decode alike
+        raster = Predictor(model, {}, "fm", decode="segmentation").predict([FrameInput(s.numpy()) for s in frames])
+        plain = Predictor(model, {}, "one", decode="segmentation")
+        plain.set_seg_flip_mean(False)
+        assert model.cfg.seg_flip_mean is False
+        single = plain.predict([FrameInput(s.numpy()) for s in frames])
+        plain.set_seg_flip_mean(True)
+        again = plain.predict([FrameInput(s.numpy()) for s in frames])
+    assert [len(p.labels) for p in raster] == [len(p.labels) for p in again]
+    np.testing.assert_allclose(raster[0].scores, again[0].scores, atol=1e-6)
+    assert any(
+        len(a.scores) != len(b.scores) or not np.allclose(a.scores, b.scores)
+        for a, b in zip(raster, single, strict=True)
+    )
+    model.train()  # training segments the grid alone: the loss sees the frame it was given
+    assert not model.uses_flip_mean
+    with pytest.raises(ValueError, match="seg_flip_mean"):
+        MapperConfig(seg_flip_mean=True, w_seg=0.0)
+    saved = MapperConfig.from_dict({k: v for k, v in model.cfg.to_dict().items() if k != "seg_flip_mean"})
+    assert saved.seg_flip_mean is False  # configs written before the field load as the grid alone

@@ -93,6 +93,11 @@ def predict_command(
     seg_threshold: float | None = typer.Option(
         None, "--seg-threshold", help="with --seg-classes: the raster's probability threshold (default: the weights')"
     ),
+    seg_flip_mean: bool | None = typer.Option(
+        None,
+        "--seg-flip-mean/--no-seg-flip-mean",
+        help="segment the mean of the grid and its three mirrored views (default: the weights' seg_flip_mean)",
+    ),
 ) -> None:
     """Run a mapper over a split and write PRED.json (tokens as ``priordrive bench export-gt``).
 
@@ -124,6 +129,11 @@ def predict_command(
             predictor.set_seg_classes(seg_class_list(seg_classes), seg_threshold)
         except ValueError as e:
             fail(f"--seg-{'threshold' if 'threshold' in str(e) else 'classes'}: {e}")
+    if seg_flip_mean is not None:
+        try:
+            predictor.set_seg_flip_mean(seg_flip_mean)
+        except ValueError as e:
+            fail(f"--seg-flip-mean: {e}")
     if priors is not None and no_priors:
         fail("--priors and --no-priors exclude each other")
     layers = list(cfg.priors)

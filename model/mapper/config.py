@@ -95,6 +95,10 @@ class MapperConfig(DictConfig):
     # raster's lines of a class score above the rows' (docs/mapper.md); () = every class from the rows.
     seg_decode_classes: tuple[str, ...] = ()
     seg_decode_threshold: float | None = None  # their raster's probability threshold; None = proposal_threshold
+    # Post-processing only: at eval the segmentation (proposal rows, raster-decoded classes) is the mean
+    # probability over the pillar grid as is and mirrored along x, y and both, each mirrored back: the flips
+    # training draws (``TrainConfig.flip_p``), so four in-distribution views; four BEV passes per frame.
+    seg_flip_mean: bool = False
 
     def __post_init__(self) -> None:
         if self.dim % self.heads:
@@ -111,6 +115,8 @@ class MapperConfig(DictConfig):
             raise ValueError("proposals must be >= 0 and need the segmentation head (w_seg > 0)")
         if set(self.seg_decode_classes) - set(HD_CLASSES) or (self.seg_decode_classes and self.w_seg <= 0):
             raise ValueError(f"seg_decode_classes must be a subset of {HD_CLASSES} and need w_seg > 0")
+        if self.seg_flip_mean and self.w_seg <= 0:
+            raise ValueError("seg_flip_mean needs the segmentation head (w_seg > 0)")
         if self.seg_decode_threshold is not None and not 0.0 < self.seg_decode_threshold < 1.0:
             raise ValueError("seg_decode_threshold must be in (0, 1)")
         bad = set(self.priors) - set(LAYERS)

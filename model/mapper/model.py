@@ -257,19 +257,44 @@ class Mapper(nn.Module):
         if bev is None:
             if sweeps is None:
                 raise ValueError("give sweeps or bev features")
-            bev = self.bev(pillarize(sweeps, self.cfg).to(self.q_ins.device))  # (B, C, h, w)
-        return self.decode(bev, self.encode_priors(priors), None if priors is None else priors.xy)
+            pillars = pillarize(sweeps, self.cfg).to(self.q_ins.device)  # (B, F, H, W)
+            bev = self.bev(pillars)  # (B, C, h, w)
+            seg = self.flip_mean_seg(pillars, bev) if self.uses_flip_mean else None
+        else:
+            seg = None
+        return self.decode(bev, self.encode_priors(priors), None if priors is None else priors.xy, seg)
 
-    def decode(self, bev: Tensor, prior: UVEOutput | None, prior_xy: Tensor | None = None) -> MapperOutput:
+    @property
+    def uses_flip_mean(self) -> bool:
+        return self.cfg.seg_flip_mean and not self.training and self.seg_head is not None
+
+    def flip_mean_seg(self, pillars: Tensor, bev: Tensor) -> Tensor:
+        """Segmentation logits (B, K, h, w) of the mean probability over ``pillars`` (B, F, H, W) as is (its BEV
+        features ``bev``) and mirrored along x, y and both, each mirrored back (``cfg.seg_flip_mean``)."""
+        assert self.seg_head is not None
+        b = pillars.shape[0]
+        flips = ((2,), (3,), (2, 3))  # grid rows run along x, columns along y; the output grid mirrors exactly
+        views = torch.cat([pillars.flip(d) for d in flips])  # (3B, F, H, W)
+        logits = torch.cat([self.seg_head(bev), self.seg_head(self.bev(views))])  # (4B, K, h, w)
+        prob = logits[:b].sigmoid()
+        for k, d in enumerate(flips, start=1):
+            prob = prob + logits[k * b : (k + 1) * b].flip(d).sigmoid()
+        return torch.logit(prob / (len(flips) + 1), eps=1e-6)
+
+    def decode(
+        self, bev: Tensor, prior: UVEOutput | None, prior_xy: Tensor | None = None, seg: Tensor | None = None
+    ) -> MapperOutput:
         """``prior_xy``: the PriorBatch's ``xy`` (B, V, P, 2), where prior rows' reference points start
-        (``cfg.prior_reference``); without it every row uses the linear reference head."""
+        (``cfg.prior_reference``); without it every row uses the linear reference head. ``seg``: segmentation
+        logits to use instead of the head's on ``bev`` (the flip mean)."""
         cfg = self.cfg
         q, qmask, prior_index = self.queries(prior, bev.shape[0])  # (B, Q, P, 2C), (B, Q), (B, Q)
         ref = self.ref_point(q[..., : cfg.dim]).sigmoid()  # (B, Q, P, 2)
         if cfg.prior_reference and prior_xy is not None and prior_index is not None:
             ref = self.prior_references(ref, prior_xy, prior_index)
         wants_seg = self.training or cfg.proposals or cfg.seg_decode_classes
-        seg = self.seg_head(bev) if self.seg_head is not None and wants_seg else None
+        if seg is None and self.seg_head is not None and wants_seg:
+            seg = self.seg_head(bev)  # (B, K, h, w)
         if cfg.proposals:
             assert seg is not None
             pq, pmask, pref = self.proposal_queries(seg)  # (B, M, P, 2C), (B, M), (B, M, P, 2)
@@ -386,7 +411,9 @@ def segmentation_detections(model: Mapper, sweeps: list[Tensor]) -> list[Detecti
     cfg = model.cfg
     if model.seg_head is None:
         raise ValueError(f"model {cfg.name} has no segmentation head (w_seg = 0): decode it with its queries")
-    seg = model.seg_head(model.bev(pillarize(sweeps, cfg).to(model.q_ins.device)))  # (B, K, h, w)
+    pillars = pillarize(sweeps, cfg).to(model.q_ins.device)  # (B, F, H, W)
+    bev = model.bev(pillars)
+    seg = model.flip_mean_seg(pillars, bev) if model.uses_flip_mean else model.seg_head(bev)  # (B, K, h, w)
     return [_elements(found, cfg.num_points) for found in vectorized(seg, cfg, cfg.topk)]
 
 

@@ -112,6 +112,10 @@ class Predictor:
         self.model.cfg = dataclasses.replace(self.model.cfg, seg_decode_classes=tuple(classes),
                                              seg_decode_threshold=thr)  # fmt: skip  # validates both
 
+    def set_seg_flip_mean(self, on: bool) -> None:
+        """Segment the mean of the mirrored views (``MapperConfig.seg_flip_mean``) or the grid alone."""
+        self.model.cfg = dataclasses.replace(self.model.cfg, seg_flip_mean=on)  # validates: needs the head
+
     @property
     def layers(self) -> tuple[str, ...]:
         """The prior layers the model takes, in ``PRIOR_ORDER``."""
