@@ -8,8 +8,9 @@ into a temporary folder first): real simulated sweeps and the real prior counts 
 they exist, else a random initialisation of the same configuration (speed does not depend on the values).
 Each model's frames are read as its weights take them (HD-EX mode; the build's own local maps: counts, not values,
 matter here). Components, as the paper's runtime table: the HD prior's lines joined (``join_hd_prior`` models),
-pillarization, BEV encoder, UVE, decoder (HPQuery + decoder layers), post-processing (top-k). Median over frames
-after warm-up. Prints a table; the last line is one JSON object.
+pillarization, BEV encoder, the mirrored views' BEV passes and segmentation (``seg_flip_mean`` models), UVE,
+decoder (HPQuery + decoder layers), post-processing (top-k). Median over frames after warm-up. Prints a table;
+the last line is one JSON object.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from model.mapper.model import Mapper, build_mapper, postprocess  # noqa: E402
 from model.mapper.train import weights_dataset  # noqa: E402
 from model.priorbench.torch_data import Batch, collate  # noqa: E402
 
-COMPONENTS = ("pillarize", "bev_encoder", "uve", "decoder", "postprocess")
+COMPONENTS = ("pillarize", "bev_encoder", "flip_views", "uve", "decoder", "postprocess")
 ALL = ("hd_join", *COMPONENTS)
 
 
@@ -60,16 +61,19 @@ def time_frame(model: Mapper, batch: Batch) -> dict[str, float]:
     t1 = time.perf_counter()
     bev = model.bev(pil)
     t2 = time.perf_counter()
+    seg = model.flip_mean_seg(pil, bev) if model.uses_flip_mean else None  # as Mapper.forward
+    t3 = time.perf_counter()
     pb = priors_of(batch, model.cfg) if model.cfg.uses_priors else None
     prior = model.encode_priors(pb)
-    t3 = time.perf_counter()
-    out = model.decode(bev, prior, None if pb is None else pb.xy)
     t4 = time.perf_counter()
-    postprocess(out, model.cfg)
+    out = model.decode(bev, prior, None if pb is None else pb.xy, seg)
     t5 = time.perf_counter()
-    for k, a, b in zip(COMPONENTS, (t0, t1, t2, t3, t4), (t1, t2, t3, t4, t5), strict=True):
+    postprocess(out, model.cfg)
+    t6 = time.perf_counter()
+    marks = (t0, t1, t2, t3, t4, t5, t6)
+    for k, a, b in zip(COMPONENTS, marks[:-1], marks[1:], strict=True):
         t[k] = (b - a) * 1e3
-    t["total"] = (t5 - t0) * 1e3
+    t["total"] = (t6 - t0) * 1e3
     return t
 
 

@@ -1,7 +1,7 @@
 """How well a mapper fits its training places against unseen ones: mAP on a fixed subset of each split.
 
     python scripts/split_fit.py --data DIR --weights baseline [--splits train,val,test] [--frames 300]
-                                [--seg-classes none|CLASS,... [--seg-threshold P]]
+                                [--seg-classes none|CLASS,... [--seg-threshold P]] [--[no-]seg-flip-mean]
 
 The frames are spread evenly over each split (every world of it; training's ``val_spread`` rule), decoded by
 the decoder's rows (``queries``, the weights' own per-class choice) and by the vectorized segmentation alone.
@@ -32,11 +32,14 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seg-classes", help="as priordrive predict's (default: the weights' own)")
     ap.add_argument("--seg-threshold", type=float)
+    ap.add_argument("--seg-flip-mean", action=argparse.BooleanOptionalAction, help="default: the weights' own")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     predictor = Predictor.load(a.weights)
     if a.seg_classes is not None:
         predictor.set_seg_classes(seg_class_list(a.seg_classes), a.seg_threshold)
+    if a.seg_flip_mean is not None:
+        predictor.set_seg_flip_mean(a.seg_flip_mean)
     model, cfg = predictor.model, predictor.cfg
     if cfg.uses_priors:
         raise SystemExit("--weights: a model without priors (this script feeds none)")
@@ -53,7 +56,8 @@ def main() -> None:
             result[f"{split}/{decode}"] = {"mAP": round(100 * r.map, 2), "AP": ap_, "frames": len(idx)}
             print(f"{split:6s} {decode:13s} mAP {100 * r.map:6.2f}  " + "  ".join(f"{k} {v:6.2f}" for k, v in ap_.items())
                   + f"  ({len(idx)} frames, {time.perf_counter() - t:.0f} s)", flush=True)  # fmt: skip
-    print(json.dumps({"weights": a.weights, "seg_decode_classes": list(cfg.seg_decode_classes), **result}))
+    print(json.dumps({"weights": a.weights, "seg_decode_classes": list(cfg.seg_decode_classes),
+                      "seg_flip_mean": cfg.seg_flip_mean, **result}))  # fmt: skip
 
 
 if __name__ == "__main__":

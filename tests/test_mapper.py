@@ -111,7 +111,7 @@ def test_one_to_many_group_trains_only() -> None:
     aux = cfg.w_cls * parts["aux_cls"] + cfg.w_pts * parts["aux_pts"] + cfg.w_dir * parts["aux_dir"]
     assert float(parts["total"].detach()) == pytest.approx(float((main + cfg.w_aux * aux).detach()), rel=1e-5)
     # 3 GT x 2 repeats = 6 matched aux queries per layer: the point loss is normalised by those 6 elements
-    assert float(parts["aux_pts"]) > 0
+    assert float(parts["aux_pts"].detach()) > 0
     with torch.no_grad():
         assert model.eval()([sweep(cfg, 300, 0)]).aux is None  # inference decodes the main group only
 

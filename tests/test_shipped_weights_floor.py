@@ -5,8 +5,8 @@ Measured on the small build (format 5, seed 0; 245 test frames of Karlsruhe east
 realistic priors only: SD, HD-EX `outdated`, and for priordrive the local maps `priordrive-nolocal` predicts on
 the test split, other trips only. The two prior-taking models fine-tuned on the format 5 full build with the HD
 prior's lines joined (`MapperConfig.join_hd_prior`), the baseline on format 4 (the same sweeps and GT), its
-dividers and boundaries decoded from its raster (`seg_decode_classes`, chosen on the full build's val split); scored
-2026-12-24:
+segmentation the mean of four mirrored views (`seg_flip_mean`) and its dividers and boundaries decoded from that
+raster (`seg_decode_classes`), both chosen on the full build's val split; scored 2026-12-24:
 
     priordrive bench build --out S --size small --seed 0
     priordrive bench export-gt --data S --split test --out G
@@ -14,13 +14,13 @@ dividers and boundaries decoded from its raster (`seg_decode_classes`, chosen on
     priordrive predict --weights NAME --data S --split test --out P --threads 1 [--local-priors L]
     priordrive eval --gt G --pred P --workers 1
 
-    baseline    mAP 21.72   (ped_crossing 13.07, divider 26.14, boundary 25.97)
+    baseline    mAP 26.90   (ped_crossing 26.63, divider 27.32, boundary 26.75)
     priordrive  mAP 42.64   (ped_crossing 9.29, divider 60.47, boundary 58.15; with --local-priors L)
     priordrive-nolocal mAP 38.43 (ped_crossing 9.09, divider 52.67, boundary 53.51)
     random init mAP  0.00   (the baseline's configuration, torch seed 0, every fifth frame)
 
 The test scores every fifth test frame (49 frames, one torch thread) the same way, in process: there the
-baseline scores 21.63, priordrive 44.02 and priordrive-nolocal 37.98 (docs/results.md, "Shipped weights on the small build").
+baseline scores 28.60, priordrive 44.02 and priordrive-nolocal 37.98 (docs/results.md, "Shipped weights on the small build").
 """
 
 from __future__ import annotations
@@ -40,8 +40,8 @@ from model.mapper.checkpoint import load_mapper
 from model.mapper.train import predict, weights_dataset
 
 STRIDE = 5  # every fifth test frame
-# mAP as a fraction; measured on that subset: 0.2163, 0.4402 and 0.3798 (docstring)
-FLOORS = {"baseline": 0.19, "priordrive": 0.38, "priordrive-nolocal": 0.33}
+# mAP as a fraction; measured on that subset: 0.2860, 0.4402 and 0.3798 (docstring)
+FLOORS = {"baseline": 0.25, "priordrive": 0.38, "priordrive-nolocal": 0.33}
 
 
 @pytest.fixture(scope="module")
