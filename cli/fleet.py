@@ -209,7 +209,8 @@ def run_command(
         reader.frame_ids(split)
     except BenchDataError as e:
         fail(f"--data / --split: {e}")
-    cfg = FleetConfig(split, laps, vehicles, max_frames, rate, model, crowd=crowd)
+    # Its own server serves --model as its default (a checkpoint folder under the folder's name): ask for that.
+    cfg = FleetConfig(split, laps, vehicles, max_frames, rate, model if server is not None else None, crowd=crowd)
     title = f"fleet: {vehicles} vehicles x {laps} laps, {data.name} {split}"
 
     def drive(base: str, keys: list[str], ops: str | None) -> list[LapResult]:
@@ -236,7 +237,9 @@ def run_command(
     doc = {"laps": [r.to_dict() for r in results]}
     try:
         out.mkdir(parents=True, exist_ok=True)
-        (out / "fleet.json").write_text(json.dumps({"config": {"data": str(data), **vars(cfg)}, **doc}, indent=1))
+        (out / "fleet.json").write_text(
+            json.dumps({"config": {"data": str(data), **vars(cfg), "model": model}, **doc}, indent=1)
+        )
         plot_laps(results, out / "fleet.png", title)
         for r in results:  # each lap's uploaded maps, as the evaluator reads them (priordrive eval --pred)
             write_json(out / f"lap{r.lap}.pred.json", evaluator_pred_document(r.predictions))

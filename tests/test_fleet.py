@@ -39,8 +39,9 @@ def _scored_again(small_bench: Path, out: Path, lap: dict[str, Any]) -> float:
 
 
 def test_fleet_two_laps_on_its_own_server(small_bench: Path, tmp_path: Path) -> None:
+    weights = Path(__file__).resolve().parent.parent / "weights" / "priordrive"  # a checkpoint folder, as a run's
     r = _fleet("--data", str(small_bench), "--split", "test", "--laps", "2", "--vehicles", "2", "--max-frames", "6",
-               "--out", str(tmp_path))  # fmt: skip
+               "--model", str(weights), "--out", str(tmp_path))  # fmt: skip
     assert r.exit_code == 0, r.output
     laps = _laps(r.output)
     assert [lap["lap"] for lap in laps] == [1, 2] and all(lap["frames"] == 6 and lap["errors"] == 0 for lap in laps)
@@ -54,7 +55,8 @@ def test_fleet_two_laps_on_its_own_server(small_bench: Path, tmp_path: Path) -> 
     # its own server runs the jobs between laps (the jobs runner of `priordrive serve`)
     assert laps[0]["jobs"]["reencode"].startswith("done") and laps[0]["jobs"]["consolidate"].startswith("done")
     assert (tmp_path / "fleet.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert json.loads((tmp_path / "fleet.json").read_text())["laps"] == laps
+    report = json.loads((tmp_path / "fleet.json").read_text())
+    assert report["laps"] == laps and report["config"]["model"] == str(weights)
 
 
 def test_fleet_against_a_running_server(live: Live, small_bench: Path, tmp_path: Path) -> None:
