@@ -5,6 +5,7 @@ SD and HD-EX outdated maps imported) and a running one (both backends); bad inpu
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +40,10 @@ def _scored_again(small_bench: Path, out: Path, lap: dict[str, Any]) -> float:
 
 
 def test_fleet_two_laps_on_its_own_server(small_bench: Path, tmp_path: Path) -> None:
-    weights = Path(__file__).resolve().parent.parent / "weights" / "priordrive"  # a checkpoint folder, as a run's
+    # a checkpoint folder, as a training run's, under a name no shipped model has: the server and its reencode
+    # workers load it from the folder
+    weights = tmp_path / "run-pd"
+    shutil.copytree(Path(__file__).resolve().parent.parent / "weights" / "priordrive", weights)
     r = _fleet("--data", str(small_bench), "--split", "test", "--laps", "2", "--vehicles", "2", "--max-frames", "6",
                "--model", str(weights), "--out", str(tmp_path))  # fmt: skip
     assert r.exit_code == 0, r.output

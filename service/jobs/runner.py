@@ -33,6 +33,7 @@ from typing import Any
 from sqlalchemy import Engine
 from sqlalchemy.exc import SQLAlchemyError
 
+from model.mapper.checkpoint import WEIGHTS_FILE
 from service.jobs import consolidate, reencode
 from service.jobs.reencode import ItemResult, ReencodeWorker
 from service.jobs.repository import JobRepository
@@ -80,7 +81,16 @@ class Runner:
     def _worker_args(self, model: str) -> tuple[Any, ...]:
         # torch threads per actor: the server's setting (1); in process the caller's threads stay as they are
         threads = self.settings.torch_threads if self.use_ray else None
-        return (self.settings.db, model, self.settings.limits.model_dump(), threads)
+        return (self.settings.db, self._source(model), self.settings.limits.model_dump(), threads)
+
+    def _source(self, model: str) -> str:
+        """What the server was given for the served model ``model``: a checkpoint folder is served under its folder's
+        name, which only a shipped model's name resolves from."""
+        for given in self.settings.models:
+            folder = Path(given)
+            if folder.name == model and (folder / WEIGHTS_FILE).is_file():
+                return str(folder.resolve())
+        return model
 
     def workers_for(self, model: str) -> Any:
         if model not in self._pools:
