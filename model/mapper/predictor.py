@@ -32,6 +32,12 @@ from model.uve.packing import PriorBatch
 MODEL_CARD = "MODEL_CARD.md"
 
 
+def served_name(name_or_path: str | Path) -> str:
+    """The name a model is served and recorded under: a checkpoint folder's own name, else the name as given."""
+    folder = Path(str(name_or_path))
+    return folder.name if (folder / WEIGHTS_FILE).exists() else str(name_or_path)
+
+
 def seg_class_list(text: str) -> list[str]:
     """``--seg-classes`` as typed: comma-separated class names, or ``none`` for every class from the rows."""
     return [] if text.strip() == "none" else [c.strip() for c in text.split(",") if c.strip()]
@@ -96,8 +102,7 @@ class Predictor:
             raise WeightsError(str(e)) from None
         except Exception as e:  # truncated or foreign files fail in safetensors, json or load_state_dict alike
             raise WeightsError(f"{name_or_path}: unreadable mapper checkpoint ({type(e).__name__}: {e})") from None
-        name = Path(str(name_or_path)).name if (Path(str(name_or_path)) / WEIGHTS_FILE).exists() else str(name_or_path)
-        return cls(model, meta, name, path)
+        return cls(model, meta, served_name(name_or_path), path)
 
     # ------------------------------------------------------------------------------------------ description
     @property

@@ -33,7 +33,8 @@ from typing import Any
 from sqlalchemy import Engine
 from sqlalchemy.exc import SQLAlchemyError
 
-from model.mapper.checkpoint import WEIGHTS_FILE
+from model.mapper.checkpoint import resolve
+from model.mapper.predictor import served_name
 from service.jobs import consolidate, reencode
 from service.jobs.reencode import ItemResult, ReencodeWorker
 from service.jobs.repository import JobRepository
@@ -87,9 +88,8 @@ class Runner:
         """What the server was given for the served model ``model``: a checkpoint folder is served under its folder's
         name, which only a shipped model's name resolves from."""
         for given in self.settings.models:
-            folder = Path(given)
-            if folder.name == model and (folder / WEIGHTS_FILE).is_file():
-                return str(folder.resolve())
+            if served_name(given) == model:
+                return str(resolve(given).resolve())
         return model
 
     def workers_for(self, model: str) -> Any:
