@@ -3,6 +3,7 @@ checkpoint round trip, every HPQuery mode and the MLP prior encoder (timm-style 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -10,14 +11,16 @@ import numpy as np
 import pytest
 import torch
 
+from model.conventions import LAYER_HD, LAYER_IDS, LAYER_LOCAL, LAYER_SD
 from model.mapper.bev import pillarize
 from model.mapper.checkpoint import load_mapper, save_mapper
 from model.mapper.config import MapperConfig
 from model.mapper.criterion import Targets, best_orders, criterion, match, order_distance, seg_targets, targets_from_gt
-from model.mapper.data import augment, draw_augmentation
+from model.mapper.data import augment, draw_augmentation, withhold_layer
+from model.mapper.experiments import TrainConfig
 from model.mapper.model import build_mapper, postprocess, to_metres, to_unit
 from model.priorbench.torch_data import Batch
-from model.priors.packing import PaddedPriors
+from model.priors.packing import PaddedPriors, to_prior_batch
 from model.uve.config import UVEConfig
 from model.uve.packing import PriorVector, pack_maps
 from model.worlds.gt import PAD_VALUE, target_orders
@@ -452,3 +455,24 @@ def test_augment_turns_the_whole_frame_and_keeps_padding() -> None:
     a = draw_augmentation(3, 0.5, 0.3, 1.0, torch.Generator().manual_seed(2))
     b = draw_augmentation(3, 0.5, 0.3, 1.0, torch.Generator().manual_seed(2), 5.0)
     assert all(torch.equal(u, v) for u, v in zip(a[:4], b[:4], strict=True)) and not a[4].any() and b[4].any()
+
+
+def test_withhold_layer_drops_one_layer_of_the_chosen_frames_and_moves_the_rest_up() -> None:
+    sd, hd, local = (LAYER_IDS[n] for n in (LAYER_SD, LAYER_HD, LAYER_LOCAL))
+    g = torch.Generator().manual_seed(3)
+    mask = torch.tensor([[True, True, True, True, True], [True, True, False, False, False]])
+    batch = _batch(torch.randn(2, 4, 5, generator=g), torch.randn(2, 1, 4, 2, generator=g),
+                   torch.randn(2, 1, 2, 4, 2, generator=g), torch.randn(2, 5, 4, 2, generator=g), mask)  # fmt: skip
+    layer = torch.tensor([[hd, hd, sd, local, local], [hd, local, -1, -1, -1]])
+    batch.priors = dataclasses.replace(batch.priors, layer=layer, local_index=torch.tensor([[-1, -1, -1, 0, 1]] * 2))
+    before = batch.priors
+    withhold_layer(batch, hd, torch.tensor([True, False]))
+    after = batch.priors
+    assert after.mask[0].tolist() == [True, True, True, False, False]
+    assert after.layer[0, :3].tolist() == [sd, local, local] and after.local_index[0, :3].tolist() == [-1, 0, 1]
+    assert torch.equal(after.points[0, :3], before.points[0, 2:])  # the rest moved up, in their order
+    assert all(torch.equal(getattr(after, f)[1], getattr(before, f)[1]) for f in ("points", "layer", "mask"))
+    capped = to_prior_batch(after, UVEConfig(dropout=0.0), 2)  # the cap of 2 now takes SD and a local map
+    assert capped.vec_mask[0].all() and capped.source[0].tolist() == [0, 2]
+    with pytest.raises(ValueError, match="hd_drop_p"):
+        TrainConfig(hd_drop_p=1.0)

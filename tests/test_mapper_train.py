@@ -141,9 +141,13 @@ def test_train_resume_predict_and_cli(small_bench: Path, tmp_path: Path) -> None
     pts, _, scores = ds.reader.predicted(fid)
     assert 0 < len(scores) <= exp.model.topk
     assert not torch.equal(torch.as_tensor(pts[:1]), torch.as_tensor(stand_in.reader.predicted(fid)[0][:1]))
-    train(exp, small_bench, tmp_path / "c", seed=3, progress=False, stop_after=1, local_predictions=[npz])
+    drop = dataclasses.replace(exp, train=dataclasses.replace(exp.train, hd_drop_p=0.5))  # HD withheld from half
+    st = train(drop, small_bench, tmp_path / "c", seed=3, progress=False, stop_after=1, local_predictions=[npz])
+    assert torch.isfinite(torch.tensor(st["history"][-1]["loss_total"]))
     with pytest.raises(ValueError, match="another configuration"):  # resuming with other local priors
-        train(exp, small_bench, tmp_path / "c", seed=3, resume=True, progress=False)
+        train(drop, small_bench, tmp_path / "c", seed=3, resume=True, progress=False)
+    with pytest.raises(ValueError, match="hd_drop_p"):  # a model without an HD layer has nothing to withhold
+        train(dataclasses.replace(tiny(), train=drop.train), small_bench, tmp_path / "d", progress=False)
 
 
 @pytest.mark.parametrize(

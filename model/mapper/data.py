@@ -43,6 +43,21 @@ def priors_of(batch: Batch, cfg: MapperConfig) -> PriorBatch:
     return to_prior_batch(batch.priors, cfg.uve, cfg.max_prior_vectors)
 
 
+def withhold_layer(batch: Batch, layer: int, drop: Tensor) -> None:
+    """The frames where ``drop`` (B,) bool lose every prior vector of ``layer`` (a ``LAYER_IDS`` id), in place.
+    The vectors left move up in their order, so that the packer's cap (``max_prior_vectors``, the first ones)
+    now takes in those that came after the withheld layer: a frame without its HD map gets more local maps."""
+    pri = batch.priors
+    keep = pri.mask & ~((pri.layer == layer) & drop[:, None])  # (B, M)
+    order = torch.argsort((~keep).to(torch.int8), dim=1, stable=True)  # kept first, in their order
+
+    def gathered(t: Tensor) -> Tensor:  # (B, M, ...) along M
+        return t.gather(1, order.view(*order.shape, *(1,) * (t.dim() - 2)).expand_as(t))
+
+    fields = {f.name: gathered(getattr(pri, f.name)) for f in dataclasses.fields(pri) if f.name != "mask"}
+    batch.priors = dataclasses.replace(pri, **fields, mask=keep.gather(1, order))
+
+
 def _rotation(theta: Tensor, dtype: torch.dtype) -> Tensor:
     c, s = theta.cos().to(dtype), theta.sin().to(dtype)
     return torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)  # (B, 2, 2)

@@ -41,6 +41,13 @@ class TrainConfig(DictConfig):
     prior_shift_m: float = 0.0
     prior_rot_deg: float = 0.0
     frame_rot_deg: float = 0.0  # sd (degrees) of one turn of the whole frame (sweep, GT, priors) about the ego origin
+    # Probability per training frame that its HD prior is withheld (``data.withhold_layer``): a model that always
+    # has the vendor map learns to copy it and leaves its local maps nearly unused (docs/results.md). 0 = off.
+    hd_drop_p: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.hd_drop_p < 1.0:
+            raise ValueError(f"hd_drop_p must be in [0, 1), got {self.hd_drop_p}")
 
 
 @dataclass(frozen=True)
@@ -95,6 +102,8 @@ V2_PROP: dict[str, Any] = dict(**V2_SEG, proposals=60)
 V2_PRIORS = DataConfig(hd_mode=HDEX_OUTDATED, other_trips_only=True)
 V2_REAL = dataclasses.replace(V2_SHORT, prior_shift_m=0.5, prior_rot_deg=1.0)
 V2_REAL_FINETUNE = dataclasses.replace(V2_REAL, warmup_steps=50)  # the realistic schedule from a checkpoint (--init)
+# The same with the HD prior withheld from 30% of the frames, so that the local layer has to carry them.
+V2_REAL_HDDROP = dataclasses.replace(V2_REAL_FINETUNE, hd_drop_p=0.3)
 V2_ABLATIONS: dict[str, dict[str, Any]] = {
     "nouve": {"prior_encoder": "mlp", "uve_weights": None},
     "nopretrain": {"uve_weights": None},
@@ -148,6 +157,12 @@ def _registry() -> dict[str, Experiment]:
         _exp(
             "priordrive-v2-prop-join-short", V2_REAL_FINETUNE, V2_PRIORS, **{**pdv2, **V2_PROP, "join_hd_prior": True}
         ),
+        _exp(
+            "priordrive-v2-prop-join-hddrop-short",
+            V2_REAL_HDDROP,
+            V2_PRIORS,
+            **{**pdv2, **V2_PROP, "join_hd_prior": True},
+        ),  # fmt: skip
         # ablations (b) and HPQuery (c) in the realistic setting: each a one-change variant of priordrive-v2-short
         *(
             _exp(f"priordrive-v2-{suffix}-short", V2_REAL, V2_PRIORS, **{**pdv2, **change})

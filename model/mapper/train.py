@@ -25,12 +25,13 @@ from rich.progress import Progress, TextColumn
 from torch.utils.data import DataLoader, Subset
 
 from model.cli_common import progress_bar
+from model.conventions import LAYER_HD, LAYER_IDS
 from model.evaluation.evaluator import EvalResult, evaluate
 from model.evaluation.samples import Sample
 from model.mapper.checkpoint import CONFIG_FILE, WEIGHTS_FILE, load_mapper, resolve, save_mapper
 from model.mapper.config import MapperConfig
 from model.mapper.criterion import criterion
-from model.mapper.data import augment, draw_augmentation, priors_of, sweeps_of, targets_of
+from model.mapper.data import augment, draw_augmentation, priors_of, sweeps_of, targets_of, withhold_layer
 from model.mapper.experiments import Experiment
 from model.mapper.model import Mapper, build_mapper
 from model.mapper.predictor import Predictor
@@ -217,6 +218,8 @@ def train(
     console = console or Console(stderr=True)
     out = Path(out)
     tc = exp.train
+    if tc.hd_drop_p > 0 and LAYER_HD not in exp.model.priors:
+        raise ValueError(f"{exp.name}: hd_drop_p withholds the HD prior of a model that takes none")
     torch.manual_seed(seed)
     model = build_mapper(exp.model)
     opt = model.configure_optimizer(tc.lr, tc.weight_decay)
@@ -270,6 +273,9 @@ def train(
                 if augmenting:
                     augment(batch, *draw_augmentation(len(batch), tc.flip_p, tc.prior_shift_m,
                                                       tc.prior_rot_deg, aug, tc.frame_rot_deg))  # fmt: skip
+                if tc.hd_drop_p > 0:  # drawn after the augmentation, so runs without it keep their stream
+                    drop = torch.rand(len(batch), generator=aug) < tc.hd_drop_p
+                    withhold_layer(batch, LAYER_IDS[LAYER_HD], drop)
                 for group in opt.param_groups:
                     group["lr"] = warmup_cosine_lr(step, total, tc.lr, tc.warmup_steps, tc.lr_min_ratio)
                 losses = criterion(forward_batch(model, batch), targets_of(batch, model.cfg), model.cfg)
