@@ -20,7 +20,7 @@ from model.evaluation.io import load_samples
 from model.geometry.frames import wgs84_to_ecef
 from model.priorbench.build import build_bench
 from model.priorbench.config import FORMAT_VERSION, MANIFEST, BuildConfig, WorldSpec
-from model.priorbench.loader import BenchDataError, BenchReader, frame_priors
+from model.priorbench.loader import BenchDataError, BenchReader, frame_priors, load_predictions
 from model.priorbench.shards import SWEEP_XYZ_SCALE_M, decode_sweep, encode_lag, encode_sweep
 from model.priorbench.splits import WorldSplit
 from model.priorbench.torch_data import PriorBenchDataset
@@ -185,6 +185,17 @@ def test_export_gt_eval_and_plot(small: Path, tmp_path: Path) -> None:
     assert code == 0, text
     res = json.loads((tmp_path / "r.json").read_text())
     assert 0.1 < res["mAP"] < 0.9  # the stand-in: a weak mapper, not the GT
+    # the GT as a local-prior file: the other trips' true maps copied score far above the stand-in
+    npz = tmp_path / "gt.npz"
+    code, text = _cli("bench", "export-gt", "--data", str(small), "--split", "test", "--out", str(tmp_path / "g.json"),
+                      "--npz", str(npz))  # fmt: skip
+    assert code == 0, text
+    maps = load_predictions([npz])
+    assert len(maps) == len(samples) and all(p.shape[1:] == (NUM_POINTS, 2) for p, _, _ in maps.values())
+    code, text = _cli("bench", "passthrough", "--data", str(small), "--split", "test", "--rows", "local",
+                      "--local-priors", str(npz))  # fmt: skip
+    assert code == 0, text
+    assert json.loads(text.strip().splitlines()[-1])["local"]["mAP"] > 100 * res["mAP"] + 20
     token = samples[3].token
     code, text = _cli("bench", "frame", "--data", str(small), "--token", token, "--out-dir", str(tmp_path / "f"))
     assert code == 0, text

@@ -130,22 +130,39 @@ def export_gt_command(
     pred_out: Path | None = typer.Option(
         None, "--pred-out", help="Also write the frames' stand-in predictions in the prediction format."
     ),
+    npz: Path | None = typer.Option(
+        None,
+        "--npz",
+        help="Also write the GT as a local-prior file for --local-priors: a diagnostic of how much a "
+        "mapper takes from true local maps (GT-derived: never a realistic prior).",
+    ),
 ) -> None:
     """Write the evaluator's GT format for a split (tokens = frame tokens, f0000042)."""
     root = _dataset(data, positional)
     from model.evaluation.io import write_json
-    from model.priorbench.loader import BenchDataError, BenchReader, gt_document, standin_prediction_document
+    from model.priorbench.loader import (
+        GT_LOCAL_PRODUCER,
+        BenchDataError,
+        BenchReader,
+        gt_document,
+        gt_local_maps,
+        save_predictions,
+        standin_prediction_document,
+    )
 
     try:
         reader = BenchReader(root)
         doc = gt_document(reader, split)
         pred = standin_prediction_document(reader, split) if pred_out is not None else None
+        maps = gt_local_maps(reader, split) if npz is not None else None
     except BenchDataError as exc:
         fail(str(exc))
     try:
         write_json(out, doc)
         if pred_out is not None:
             write_json(pred_out, pred)
+        if npz is not None and maps is not None:
+            save_predictions(npz, maps, producer=GT_LOCAL_PRODUCER)
     except OSError as exc:
         fail(f"--out: cannot write ({exc})")
     _err.print(f"wrote {out}: {len(doc['samples'])} samples", highlight=False)

@@ -351,6 +351,23 @@ def gt_document(reader: BenchReader, split: str) -> dict[str, Any]:
     return {"samples": samples}
 
 
+GT_LOCAL_PRODUCER = "ground-truth (diagnostic, never a realistic prior)"
+
+
+def gt_local_maps(reader: BenchReader, split: str) -> dict[int, Predicted]:
+    """Every frame's clipped GT as a local-prior map (resampled, score 1): with ``--local-priors`` and other trips
+    only, a mapper is given the other trips' true maps of the place, the most a local layer can hold. A
+    diagnostic of how much a mapper takes from its local layer; GT-derived, so never in a realistic row."""
+    from model.geometry.resample import resample_polylines
+
+    maps: dict[int, Predicted] = {}
+    for fid in reader.frame_ids(split):
+        f = reader.frame(int(fid))
+        pts = resample_polylines(f.gt_lines, NUM_POINTS).astype(np.float32)
+        maps[int(fid)] = (pts, f.gt_labels.astype(np.int64), np.ones(len(pts), np.float32))
+    return maps
+
+
 def standin_prediction_document(reader: BenchReader, split: str) -> dict[str, Any]:
     """The frames' own stand-in predictions in the evaluator's prediction format (a baseline / smoke test)."""
     samples = []
