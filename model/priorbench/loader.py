@@ -185,6 +185,14 @@ class BenchReader:
         s, row = self.locate(frame_id)
         return self._shard(s)[frame_key(row, "gt_lab")].astype(np.int64)
 
+    def gt(self, frame_id: int) -> tuple[NDArray[np.int64], list[NDArray[np.float32]]]:
+        """A frame's GT label ids and clipped lines alone (no sweep decoded): what the GT exports read."""
+        s, row = self.locate(frame_id)
+        z = self._shard(s)
+        lens = z[frame_key(row, "gt_len")]
+        lines = np.split(z[frame_key(row, "gt_line")], np.cumsum(lens)[:-1]) if len(lens) else []
+        return z[frame_key(row, "gt_lab")].astype(np.int64), list(lines)
+
     def frame(self, frame_id: int) -> BenchFrame:
         s, row = self.locate(frame_id)
         z = self._shard(s)
@@ -194,8 +202,7 @@ class BenchReader:
         def get(field: str) -> np.ndarray:
             return z[frame_key(row, field)]
 
-        lens = get("gt_len")
-        lines = np.split(get("gt_line"), np.cumsum(lens)[:-1]) if len(lens) else []
+        gt_labels, gt_lines = self.gt(frame_id)
         lat, lon, yaw = (float(v) for v in m["pose"][row])
         keys = m["local_keys"][row]
         return BenchFrame(
@@ -209,8 +216,8 @@ class BenchReader:
             pose=GeoPose(lat, lon, yaw),
             sweep=decode_sweep(get("sweep_xyz"), get("sweep_i"), get("sweep_lag") if self._lag else None),
             gt_points=get("gt_pts"),
-            gt_labels=get("gt_lab").astype(np.int64),
-            gt_lines=list(lines),
+            gt_labels=gt_labels,
+            gt_lines=gt_lines,
             sd_points=get("sd_pts"),
             hd={mode: (get(f"{f}_pts"), get(f"{f}_lab").astype(np.int64)) for mode, f in _HD_FIELD.items()},
             pred_points=get("pred_pts"),
@@ -344,10 +351,10 @@ def gt_document(reader: BenchReader, split: str) -> dict[str, Any]:
     """The evaluator's GT format (docs/evaluation.md) for every frame of a split: the clipped GT lines."""
     samples = []
     for fid in reader.frame_ids(split):
-        f = reader.frame(int(fid))
+        labels, lines = reader.gt(int(fid))
         elements = [{"label": HD_CLASSES[int(lab)], "points": np.round(line.astype(np.float64), 4).tolist()}
-                    for lab, line in zip(f.gt_labels, f.gt_lines, strict=True)]  # fmt: skip
-        samples.append({"token": f.token, "elements": elements})
+                    for lab, line in zip(labels, lines, strict=True)]  # fmt: skip
+        samples.append({"token": frame_token(int(fid)), "elements": elements})
     return {"samples": samples}
 
 
@@ -362,9 +369,9 @@ def gt_local_maps(reader: BenchReader, split: str) -> dict[int, Predicted]:
 
     maps: dict[int, Predicted] = {}
     for fid in reader.frame_ids(split):
-        f = reader.frame(int(fid))
-        pts = resample_polylines(f.gt_lines, NUM_POINTS).astype(np.float32)
-        maps[int(fid)] = (pts, f.gt_labels.astype(np.int64), np.ones(len(pts), np.float32))
+        labels, lines = reader.gt(int(fid))
+        pts = resample_polylines(lines, NUM_POINTS).astype(np.float32)
+        maps[int(fid)] = (pts, labels, np.ones(len(pts), np.float32))
     return maps
 
 
